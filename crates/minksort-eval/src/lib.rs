@@ -1,0 +1,1 @@
+//! minksort-eval (placeholder, filled in by its issue).

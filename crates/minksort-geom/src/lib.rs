@@ -1,0 +1,1 @@
+//! minksort-geom (placeholder, filled in by its issue).

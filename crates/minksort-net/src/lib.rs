@@ -1,0 +1,1 @@
+//! minksort-net (placeholder, filled in by its issue).

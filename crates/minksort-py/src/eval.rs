@@ -1,0 +1,6 @@
+//! Bindings (placeholder until its issue lands).
+use pyo3::prelude::*;
+
+pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+    Ok(())
+}

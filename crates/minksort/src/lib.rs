@@ -1,0 +1,1 @@
+//! minksort (placeholder, filled in by its issue).

@@ -1,0 +1,28 @@
+"""MinkSORT: 3D multi-object tracking of tomatoes, and a MuJoCo simulation test bench.
+
+The computational cores (tracker, geometry, sparse feature network, metrics) are Rust,
+exposed through the extension module :mod:`minksort._native`; this package re-exports them
+with docstrings and type stubs, and holds the simulator harness and the command line.
+
+Main entry points::
+
+    import minksort
+    t = minksort.Tracker()                     # 3D-SORT / MinkSORT world model
+    ids = t.step(means, covs)                  # one frame of detections -> object ids
+    minksort.evaluate("gt.txt", "tracks.txt")  # TrackEval-identical HOTA / CLEAR / Identity
+"""
+
+from ._native import __version__
+
+# One module per concept; each lists its public names in ``__all__``.
+from .tracking import *  # noqa: F401,F403
+from .evaluation import *  # noqa: F401,F403
+from .geometry import *  # noqa: F401,F403
+from .features import *  # noqa: F401,F403
+
+from . import tracking as _tracking, evaluation as _evaluation
+from . import geometry as _geometry, features as _features
+
+__all__ = ["__version__"] + list(_tracking.__all__) + list(_evaluation.__all__) + list(
+    _geometry.__all__
+) + list(_features.__all__)

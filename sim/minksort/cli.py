@@ -1,0 +1,64 @@
+"""The ``minksort`` command line.
+
+Each subcommand lives in the module of the concept it drives; that module defines
+``register_cli(subparsers)`` which adds its parser and sets ``func`` on it. This file only
+collects them, so that adding a command never touches another command's code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand modules, in the order they appear in --help
+COMMAND_MODULES = [
+    "minksort.demo",         # demo
+    "minksort.evaluation",   # eval
+    "minksort.simcli",       # sim generate / sim preview
+    "minksort.detector",     # detect
+    "minksort.pipeline",     # track
+    "minksort.features",     # train
+    "minksort.experiment",   # experiment
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="minksort",
+        description="MinkSORT 3D tomato tracking and its MuJoCo simulation test bench.",
+    )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"minksort {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a command whose module is not there yet
+            if exc.name == name:
+                continue
+            raise
+        register = getattr(module, "register_cli", None)
+        if register is not None:
+            register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 2
+    try:
+        rc = args.func(args)
+    except (ValueError, OSError) as exc:
+        # bad input: one clear line, no traceback
+        print(f"minksort {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
