@@ -1,0 +1,290 @@
+"""Tables and figures of an experiment run: ``DIR/results.md`` and ``DIR/figures/*.png``.
+
+Tables use the paper's columns (HOTA, DetRe, DetPr, AssA, MOTA, IDSW), a configuration's value
+is the mean over the viewpoint subsets, and stars mark a paired t-test against 3D-SORT
+(* p < 0.05, ** p < 0.01, *** p < 0.001). The paper's own numbers (real greenhouse data) are
+printed beside ours for reference; they are not expected to match synthetic plants.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .experiment import (
+    BASELINE,
+    PAPER_DETECTOR,
+    PAPER_TABLE,
+    TABLE_METRICS,
+    ExperimentConfig,
+    atomic_write_text,
+    model_name,
+)
+
+
+def _fmt(entry: dict, m: str) -> str:
+    v = entry[m]
+    text = f"{v:.1f}" if m == "IDSW" else f"{v:.2f}"
+    return text + entry.get(m + "_stars", "")
+
+
+def _table(entries: list[dict], key_cols: list[str], paper: dict | None = None) -> str:
+    head = key_cols + TABLE_METRICS
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for e in entries:
+        lines.append("| " + " | ".join([str(e[k]) for k in key_cols] +
+                                       [_fmt(e, m) for m in TABLE_METRICS]) + " |")
+        if paper is not None:
+            ref = paper.get((e.get("order"), e.get("model")))
+            if ref is not None:
+                lines.append("| " + " | ".join(["*paper*" if i == 0 else f"*{e[k]}*"
+                                                for i, k in enumerate(key_cols)]) + " | " +
+                             " | ".join(f"*{v:g}*" for v in ref) + " |")
+    return "\n".join(lines)
+
+
+def _model_order(name: str) -> tuple:
+    return (name != BASELINE, name)
+
+
+def main_table_markdown(results: dict, cfg: ExperimentConfig | None = None) -> str:
+    """The sequential/random table at the main detector threshold (what ``make demo`` prints)."""
+    cfg_json = results["config"]
+    thr = cfg_json["main_threshold"]
+    rows = [e for e in results["summary"]["main"] if e["threshold"] == thr]
+    out = []
+    for order in cfg_json["orders"]:
+        es = sorted([e for e in rows if e["order"] == order], key=lambda e: _model_order(e["model"]))
+        out.append(f"### {order} order (detector threshold {thr})\n")
+        out.append(_table(es, ["model"], paper={(order, k[1]): v for k, v in PAPER_TABLE.items()
+                                                  if k[0] == order}))
+        out.append("")
+    return "\n".join(out)
+
+
+def write_report(exp, results: dict) -> None:
+    """Write DIR/results.md and DIR/figures/ for a finished experiment."""
+    out = Path(exp.out)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    cfg = results["config"]
+    summary = results["summary"]
+    figures = []
+    figures += plot_training_curves(exp, fig_dir)
+    figures += plot_lambda_sweep(results, fig_dir)
+    figures += plot_occlusion(results, fig_dir)
+    figures += draw_test_frame(exp, results, fig_dir)
+
+    md = [f"# MinkSORT on synthetic plants: preset `{cfg['name']}`, seed {results['seed']}\n"]
+    md.append(
+        f"{cfg['train_plants']} training plants, {cfg['test_plants']} test plants, "
+        f"{cfg['views'][0]}x{cfg['views'][1]} viewpoints at {cfg['width']}x{cfg['height']}; "
+        f"{cfg['subsets']} subsets of {cfg['subset_fraction']:.0%} of the viewpoints; "
+        f"values are means over the subsets of metrics TrackEval-combined over the test plants. "
+        f"Stars: paired t-test (scipy.stats.ttest_rel, two-sided) against 3D-SORT over the "
+        f"subsets, * p < 0.05, ** p < 0.01, *** p < 0.001. Rows in *italics* are the paper's "
+        f"numbers on real greenhouse data, for reference only. Run time {results['seconds']:.0f} s.\n"
+    )
+    md.append("Appearance weight chosen per loss on the training plants: " +
+              ", ".join(f"{k}: {v:g}" for k, v in results["chosen_lambda"].items()) +
+              "; feature gates (tau): " +
+              ", ".join(f"{k}: {v:.3f}" for k, v in results["feature_gates"].items()) + ".\n")
+    md.append("## Main table\n")
+    md.append(main_table_markdown(results))
+
+    if len(cfg["thresholds"]) > 1:
+        md.append("## Detector thresholds (Table 2)\n")
+        es = sorted(summary["main"], key=lambda e: (e["order"], e["threshold"],
+                                                    _model_order(e["model"])))
+        md.append(_table(es, ["order", "threshold", "model"]))
+        md.append("\nPaper, 3D-SORT DetRe / DetPr: " +
+                  "; ".join(f"{t}: {r:g} / {p:g}" for t, (r, p) in PAPER_DETECTOR.items()) + "\n")
+
+    if "gt_masks" in summary:
+        md.append("## Ground-truth masks as detections, recall reduced by random removal\n")
+        es = sorted(summary["gt_masks"], key=lambda e: (e["order"], -e["recall"],
+                                                        _model_order(e["model"])))
+        md.append(_table(es, ["order", "recall", "model"]))
+        md.append("")
+
+    if "occlusion" in summary:
+        md.append("## Occlusion stress test (leaf density)\n")
+        es = sorted(summary["occlusion"], key=lambda e: (e["order"], e["leaf_density"],
+                                                         _model_order(e["model"])))
+        lines = ["| order | leaf density | mean visible fraction | model | HOTA | AssA | IDSW |",
+                 "|---|---|---|---|---|---|---|"]
+        for e in es:
+            lines.append(f"| {e['order']} | {e['leaf_density']:g} | "
+                         f"{e['mean_visible_fraction']:.3f} | {e['model']} | {_fmt(e, 'HOTA')} | "
+                         f"{_fmt(e, 'AssA')} | {_fmt(e, 'IDSW')} |")
+        md.append("\n".join(lines))
+        md.append("\n### Metrics by visible-fraction bin of the ground truth\n")
+        lines = ["| order | leaf density | model | bin | " + " | ".join(TABLE_METRICS) + " |",
+                 "|" + "---|" * (4 + len(TABLE_METRICS))]
+        for e in es:
+            for b, ms in e["visibility_bins"].items():
+                lines.append(f"| {e['order']} | {e['leaf_density']:g} | {e['model']} | {b} | " +
+                             " | ".join(f"{ms[m]:.2f}" for m in TABLE_METRICS) + " |")
+        md.append("\n".join(lines))
+        md.append("")
+
+    for key, title in (("lambda_sweep_train", "Appearance-weight sweep, training plants "
+                        "(selection)"),
+                       ("lambda_sweep_test", "Appearance-weight sweep, test plants (Figure 6)")):
+        if key in summary:
+            md.append(f"## {title}\n")
+            lines = ["| model | lambda | order | HOTA | AssA | IDSW |", "|---|---|---|---|---|---|"]
+            for e in sorted(summary[key], key=lambda e: (e["model"], e["order"], e["lambda"])):
+                lines.append(f"| {e['model']} | {e['lambda']:g} | {e['order']} | "
+                             f"{e['HOTA']:.2f} | {e['AssA']:.2f} | {e['IDSW']:.1f} |")
+            md.append("\n".join(lines))
+            md.append("")
+
+    if figures:
+        md.append("## Figures\n")
+        md += [f"![{f.stem}](figures/{f.name})" for f in figures]
+    atomic_write_text(out / "results.md", "\n".join(md) + "\n")
+
+
+# --------------------------------------------------------------------------------------------
+# figures
+# --------------------------------------------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_training_curves(exp, fig_dir: Path) -> list[Path]:
+    """Figure 5: training/validation loss and top-1 accuracy per epoch, one line per loss."""
+    hists = {}
+    for loss in exp.cfg.losses:
+        p = exp.model_path(loss).with_suffix(".history.json")
+        if p.exists():
+            hists[loss] = json.loads(p.read_text())
+    if not hists:
+        return []
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for loss, h in hists.items():
+        for split, style in (("train", "-"), ("val", "--")):
+            lk, ak = f"{split}_loss", f"{split}_top1"
+            if lk in h and h[lk]:
+                axes[0].plot(np.arange(1, len(h[lk]) + 1), h[lk], style, label=f"{loss} {split}")
+            if ak in h and h[ak]:
+                axes[1].plot(np.arange(1, len(h[ak]) + 1), h[ak], style, label=f"{loss} {split}")
+    axes[0].set(xlabel="epoch", ylabel="loss", title="training loss")
+    axes[1].set(xlabel="epoch", ylabel="top-1", title="ID classification accuracy")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = fig_dir / "fig5_training_curves.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def plot_lambda_sweep(results: dict, fig_dir: Path) -> list[Path]:
+    """Figure 6: HOTA per appearance weight, bars per loss, one panel per order."""
+    key = "lambda_sweep_test" if "lambda_sweep_test" in results["summary"] else "lambda_sweep_train"
+    if key not in results["summary"]:
+        return []
+    entries = results["summary"][key]
+    orders = results["config"]["orders"]
+    base = {e["order"]: e for e in results["summary"]["main"]
+            if e["model"] == BASELINE and e["threshold"] == results["config"]["main_threshold"]}
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(orders), figsize=(5.5 * len(orders), 3.8), squeeze=False)
+    models = sorted({e["model"] for e in entries})
+    lambdas = sorted({e["lambda"] for e in entries})
+    width = 0.8 / max(1, len(models))
+    for ax, order in zip(axes[0], orders):
+        for i, m in enumerate(models):
+            vals = [next((e["HOTA"] for e in entries if e["model"] == m and e["lambda"] == lam
+                          and e["order"] == order), np.nan) for lam in lambdas]
+            ax.bar(np.arange(len(lambdas)) + i * width, vals, width, label=m)
+        if order in base and key == "lambda_sweep_test":
+            ax.axhline(base[order]["HOTA"], color="k", ls="--", lw=1, label=BASELINE)
+        ax.set_xticks(np.arange(len(lambdas)) + width * (len(models) - 1) / 2)
+        ax.set_xticklabels([f"{l:g}" for l in lambdas])
+        ax.set(xlabel="appearance weight lambda", ylabel="HOTA",
+               title=f"{order} order ({'test' if key.endswith('test') else 'training'} plants)")
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = fig_dir / "fig6_lambda_sweep.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def plot_occlusion(results: dict, fig_dir: Path) -> list[Path]:
+    if "occlusion" not in results["summary"]:
+        return []
+    entries = results["summary"]["occlusion"]
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for m in sorted({e["model"] for e in entries}, key=_model_order):
+        for order, style in (("sequential", "-o"), ("random", "--s")):
+            es = sorted([e for e in entries if e["model"] == m and e["order"] == order],
+                        key=lambda e: e["mean_visible_fraction"])
+            if es:
+                ax.plot([e["mean_visible_fraction"] for e in es], [e["HOTA"] for e in es], style,
+                        label=f"{m}, {order}")
+    ax.set(xlabel="mean visible fraction of the tomatoes", ylabel="HOTA",
+           title="HOTA vs occlusion (leaf density sweep)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = fig_dir / "occlusion_hota.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+def draw_test_frame(exp, results: dict, fig_dir: Path) -> list[Path]:
+    """One test frame with its detections (score) and the ids MinkSORT gave them."""
+    from PIL import Image, ImageDraw
+
+    from .dataset import SequenceReader
+    from .pipeline import track_sequence
+
+    plant_dir = exp.plant_dirs("test")[0]
+    reader = SequenceReader(plant_dir)
+    dets = exp.load_dets(plant_dir, "paper")
+    thr = results["config"]["main_threshold"]
+    keep = dets["score"] >= thr
+    from .experiment import select_detections
+
+    dets = select_detections(dets, keep)
+    loss = exp.cfg.losses[0] if exp.cfg.losses else None
+    order = list(range(1, reader.num_frames + 1))
+    feats = None
+    lam = 0.0
+    if loss is not None:
+        feats = np.load(exp.features_path(plant_dir, "paper", loss))[keep]
+        lam = results["chosen_lambda"][loss]
+    rows = track_sequence(dets, order, appearance_weight=lam, features=feats,
+                          feature_gate=results["feature_gates"].get(loss) if loss else None)
+    frame = max(1, reader.num_frames // 2)
+    img = Image.fromarray(reader.frame(frame)["rgb"]).convert("RGB")
+    scale = max(1, 640 // img.width)
+    img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
+    draw = ImageDraw.Draw(img)
+    rows = np.asarray(rows).reshape(-1, 13)
+    for r in rows[rows[:, 0] == frame]:
+        l, t, w, h = (r[2:6] * scale).tolist()
+        draw.rectangle([l, t, l + w, t + h], outline=(255, 255, 0), width=2)
+        draw.text((l + 2, max(0, t - 11)), f"id {int(r[1])} ({r[6]:.2f})", fill=(255, 255, 0))
+    path = fig_dir / "test_frame_tracks.png"
+    img.save(path)
+    return [path]
