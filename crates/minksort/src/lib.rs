@@ -1,1 +1,54 @@
-//! minksort (placeholder, filled in by its issue).
+//! # minksort: the MinkSORT 3D multi-object tracker
+//!
+//! A world model of static objects (tomatoes) with a static Kalman filter on their 3D
+//! centres, squared-Mahalanobis and cosine-gallery costs with hard gates, and an optimal
+//! assignment that maximises matches before minimising cost. With `appearance_weight = 0`
+//! it is the paper's 3D-SORT baseline; with features and `appearance_weight > 0`, MinkSORT.
+//!
+//! One module per concept:
+//! - [`detection`]: what a frame's detections look like;
+//! - [`kalman`]: static predict and Joseph-form update;
+//! - [`gallery`]: an object's feature gallery and its cosine distance;
+//! - [`costs`]: gates and costs (eqs. 1-3 of the paper);
+//! - [`assignment`]: the masked rectangular assignment solver;
+//! - [`world_model`]: the tracked objects;
+//! - [`tracker`]: the `step` that ties them together;
+//! - [`error`]: what can go wrong, by input field.
+//!
+//! ```
+//! use minksort::{Detection, Tracker, TrackerConfig};
+//!
+//! // MinkSORT: position and appearance, lambda = 0.5, feature gate 0.3.
+//! let config = TrackerConfig { appearance_weight: 0.5, feature_gate: Some(0.3), ..Default::default() };
+//! let mut tracker = Tracker::new(config)?;
+//! let red = [1.0f32, 0.0, 0.0];
+//! let green = [0.0f32, 1.0, 0.0];
+//! // Two tomatoes close together (both inside each other's position gate).
+//! let ids = tracker.step(&[
+//!     Detection::isotropic([0.00, 0.0, 1.0], 0.01).with_feature(&red),
+//!     Detection::isotropic([0.05, 0.0, 1.0], 0.01).with_feature(&green),
+//! ])?;
+//! assert_eq!(ids, vec![1, 2]);
+//! // Positions alone would swap them; their appearance keeps the ids.
+//! let ids = tracker.step(&[
+//!     Detection::isotropic([0.045, 0.0, 1.0], 0.01).with_feature(&red),
+//!     Detection::isotropic([0.005, 0.0, 1.0], 0.01).with_feature(&green),
+//! ])?;
+//! assert_eq!(ids, vec![1, 2]);
+//! # Ok::<(), minksort::TrackerError>(())
+//! ```
+
+pub mod assignment;
+pub mod costs;
+pub mod detection;
+pub mod error;
+pub mod gallery;
+pub mod kalman;
+pub mod tracker;
+pub mod world_model;
+
+pub use costs::AssociationStats;
+pub use detection::Detection;
+pub use error::TrackerError;
+pub use tracker::{CovarianceMode, Tracker, TrackerConfig, CHI2_95_3DOF};
+pub use world_model::TrackedObject;

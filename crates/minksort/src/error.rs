@@ -1,0 +1,64 @@
+//! The one error type of the crate.
+//!
+//! Every variant names the input field that was wrong, so that a caller (and the Python
+//! bindings, which turn these into `ValueError`) can say exactly what to fix. A `step` that
+//! returns an error has changed nothing.
+
+use thiserror::Error;
+
+/// Why a tracker could not be built or a step could not be taken.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TrackerError {
+    /// A configuration value is outside its allowed range.
+    #[error("{field}: {reason}")]
+    InvalidConfig {
+        /// The configuration field, e.g. `appearance_weight`.
+        field: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An input array has the wrong length or shape.
+    #[error("{field}: {reason}")]
+    Shape {
+        /// The input field, e.g. `covs`.
+        field: &'static str,
+        /// Expected and actual shape.
+        reason: String,
+    },
+    /// A value is NaN or infinite.
+    #[error("{field}: detection {index} contains a non-finite value (NaN or inf)")]
+    NonFinite {
+        /// The input field.
+        field: &'static str,
+        /// The detection (row) that holds it.
+        index: usize,
+    },
+    /// A covariance is not symmetric.
+    #[error("covs: covariance of detection {index} is not symmetric (largest |C - C^T| = {asymmetry:e})")]
+    NotSymmetric {
+        /// The detection whose covariance is wrong.
+        index: usize,
+        /// The largest absolute difference between the matrix and its transpose.
+        asymmetry: f64,
+    },
+    /// A covariance is not positive definite (Cholesky fails).
+    #[error("covs: covariance of detection {index} is not positive definite")]
+    NotPositiveDefinite {
+        /// The detection whose covariance is wrong.
+        index: usize,
+    },
+    /// A feature vector has length zero, so it cannot be normalised to unit length.
+    #[error("features: feature of detection {index} has zero norm and cannot be normalised")]
+    ZeroFeature {
+        /// The detection whose feature is wrong.
+        index: usize,
+    },
+    /// The feature dimension differs from the one fixed by the first features seen.
+    #[error("features: dimension {got} differs from earlier frames ({expected})")]
+    FeatureDimension {
+        /// The dimension fixed by earlier frames.
+        expected: usize,
+        /// The dimension given now.
+        got: usize,
+    },
+}

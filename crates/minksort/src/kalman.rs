@@ -1,0 +1,101 @@
+//! The static Kalman filter of the world model: state = the object's 3D centre.
+//!
+//! Tomatoes do not move (the plant sways a little, which the process noise absorbs), so the
+//! motion model is the identity: prediction only grows the covariance, `P += Q`. The
+//! measurement is the centre itself (`H = I`), with the detection's own covariance `R`.
+
+use nalgebra::{Matrix3, Vector3};
+
+/// Static prediction: the mean stays, the uncertainty grows by the process noise `Q`.
+pub fn predict(cov: &mut Matrix3<f64>, process_noise: &Matrix3<f64>) {
+    *cov += process_noise;
+}
+
+/// Kalman update with `H = I`, in Joseph form.
+///
+/// The Joseph form `P' = (I - K) P (I - K)^T + K R K^T` stays symmetric positive
+/// semi-definite under rounding, which the textbook `(I - K) P` does not; objects here are
+/// updated hundreds of times, so that matters. The result is re-symmetrised for the same
+/// reason.
+///
+/// `P` and `R` are symmetric positive definite (the tracker validates every `R` and starts
+/// every `P` from one), so `S = P + R` is too. Should rounding ever make `S` fail its
+/// Cholesky factorisation, the state is left unchanged instead of being corrupted.
+pub fn update(
+    mean: &mut Vector3<f64>,
+    cov: &mut Matrix3<f64>,
+    measurement: &Vector3<f64>,
+    measurement_cov: &Matrix3<f64>,
+) {
+    let innovation_cov = *cov + measurement_cov;
+    let Some(chol) = innovation_cov.cholesky() else {
+        return;
+    };
+    // K = P S^-1  <=>  S K^T = P^T = P  (S and P symmetric)
+    let gain = chol.solve(cov).transpose();
+    let innovation = measurement - *mean;
+    *mean += gain * innovation;
+    let i_minus_k = Matrix3::identity() - gain;
+    let joseph = i_minus_k * *cov * i_minus_k.transpose() + gain * measurement_cov * gain.transpose();
+    *cov = (joseph + joseph.transpose()) * 0.5;
+}
+
+/// Squared Mahalanobis distance `d^T M^-1 d` given the inverse `M^-1` (symmetric).
+#[inline]
+pub fn squared_mahalanobis(diff: &Vector3<f64>, inverse: &Matrix3<f64>) -> f64 {
+    diff.dot(&(inverse * diff))
+}
+
+/// Inverse of a symmetric positive-definite 3x3 matrix through its Cholesky factor; `None`
+/// if it is not positive definite.
+pub fn spd_inverse(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let inv = m.cholesky()?.inverse();
+    Some((inv + inv.transpose()) * 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn update_of_equal_variances_halves_the_variance_and_averages_the_mean() {
+        // P = R = 2 I: K = 1/2 I, mean -> midpoint, P' = (1/2)^2 2 + (1/2)^2 2 = 1.
+        let mut mean = Vector3::new(0.0, 0.0, 0.0);
+        let mut cov = Matrix3::identity() * 2.0;
+        update(&mut mean, &mut cov, &Vector3::new(2.0, -4.0, 6.0), &(Matrix3::identity() * 2.0));
+        assert!((mean - Vector3::new(1.0, -2.0, 3.0)).norm() < 1e-12);
+        assert!((cov - Matrix3::identity()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn update_matches_the_information_form() {
+        // Posterior covariance = (P^-1 + R^-1)^-1, mean = P' (P^-1 x + R^-1 z).
+        let p = Matrix3::new(0.04, 0.01, 0.0, 0.01, 0.03, 0.005, 0.0, 0.005, 0.02);
+        let r = Matrix3::new(0.01, -0.002, 0.001, -0.002, 0.02, 0.0, 0.001, 0.0, 0.015);
+        let x = Vector3::new(0.1, 0.2, 0.3);
+        let z = Vector3::new(0.15, 0.1, 0.35);
+        let (pi, ri) = (p.try_inverse().unwrap(), r.try_inverse().unwrap());
+        let post = (pi + ri).try_inverse().unwrap();
+        let post_mean = post * (pi * x + ri * z);
+        let (mut mean, mut cov) = (x, p);
+        update(&mut mean, &mut cov, &z, &r);
+        assert!((mean - post_mean).norm() < 1e-12);
+        assert!((cov - post).norm() < 1e-12);
+        assert_eq!(cov, cov.transpose());
+    }
+
+    #[test]
+    fn predict_adds_process_noise() {
+        let mut cov = Matrix3::identity();
+        predict(&mut cov, &(Matrix3::identity() * 1e-3));
+        assert!((cov - Matrix3::identity() * 1.001).norm() < 1e-15);
+    }
+
+    #[test]
+    fn mahalanobis_of_a_diagonal_covariance() {
+        let inv = spd_inverse(&Matrix3::from_diagonal(&Vector3::new(1.0, 4.0, 9.0))).unwrap();
+        let d = Vector3::new(1.0, 2.0, 3.0);
+        assert!((squared_mahalanobis(&d, &inv) - 3.0).abs() < 1e-12);
+        assert!(spd_inverse(&Matrix3::zeros()).is_none());
+    }
+}

@@ -1,0 +1,321 @@
+//! The tracker: one `step` per frame of detections.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::assignment;
+use crate::costs::{gated_costs, AssociationStats, PreparedDetection};
+use crate::detection::Detection;
+use crate::error::TrackerError;
+use crate::gallery::FeatureGallery;
+use crate::kalman;
+use crate::world_model::TrackedObject;
+
+/// The chi-square 0.95 quantile with 3 degrees of freedom: the paper's position gate.
+pub const CHI2_95_3DOF: f64 = 7.8147;
+
+/// Which covariance the squared Mahalanobis position cost uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CovarianceMode {
+    /// The object's (predicted) covariance `P`, as in the paper and its code.
+    #[default]
+    Track,
+    /// The innovation covariance `S = P + R`, as a textbook Kalman gate would use.
+    Innovation,
+}
+
+/// Tracker options; `Default` gives the paper's 3D-SORT baseline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackerConfig {
+    /// `lambda` in `C = (1 - lambda) C_pos + lambda C_feat`, in `[0, 1]`. At 0 features are
+    /// ignored for association (3D-SORT).
+    pub appearance_weight: f64,
+    /// Pairs with `C_pos` above this are forbidden. Default [`CHI2_95_3DOF`].
+    pub position_gate: f64,
+    /// Pairs with `C_feat` above this are forbidden (only when `appearance_weight > 0`).
+    /// `None`: no feature gate.
+    pub feature_gate: Option<f64>,
+    /// Process noise variance `q`; prediction adds `Q = q I` to every covariance.
+    pub process_noise: f64,
+    /// Covariance used by the position cost.
+    pub covariance: CovarianceMode,
+    /// Keep only the newest K features per object; `None` keeps all (the paper).
+    pub gallery_budget: Option<usize>,
+    /// Drop an object once it has gone this many steps without a detection; `None` keeps
+    /// objects forever (the paper).
+    pub max_age: Option<u64>,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            appearance_weight: 0.0,
+            position_gate: CHI2_95_3DOF,
+            feature_gate: None,
+            process_noise: 1e-3,
+            covariance: CovarianceMode::Track,
+            gallery_budget: None,
+            max_age: None,
+        }
+    }
+}
+
+impl TrackerConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), TrackerError> {
+        let bad = |field, reason: String| Err(TrackerError::InvalidConfig { field, reason });
+        let w = self.appearance_weight;
+        if !(0.0..=1.0).contains(&w) {
+            return bad("appearance_weight", format!("must be in [0, 1], got {w}"));
+        }
+        let g = self.position_gate;
+        if !(g.is_finite() && g > 0.0) {
+            return bad("position_gate", format!("must be finite and > 0, got {g}"));
+        }
+        if let Some(tau) = self.feature_gate {
+            if !(tau.is_finite() && tau >= 0.0) {
+                return bad("feature_gate", format!("must be finite and >= 0, got {tau}"));
+            }
+        }
+        let q = self.process_noise;
+        if !(q.is_finite() && q >= 0.0) {
+            return bad("process_noise", format!("must be finite and >= 0, got {q}"));
+        }
+        if self.gallery_budget == Some(0) {
+            return bad("gallery_budget", "must be >= 1 (or None for no limit)".into());
+        }
+        Ok(())
+    }
+}
+
+/// The MinkSORT tracker: a world model of static objects, updated one frame at a time.
+///
+/// Each [`step`](Tracker::step): predict every object (`P += Q`); gate and cost every
+/// object-detection pair (position first, gallery distances only where the position gate
+/// passes); solve the assignment (most matches, then least cost, gated pairs never); update
+/// the matched objects (Kalman, gallery, box); create objects from the unmatched detections in
+/// their input order. A step that returns an error has changed nothing.
+///
+/// ```
+/// use minksort::{Detection, Tracker, TrackerConfig};
+///
+/// let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+/// let frame1 = [Detection::isotropic([0.0, 0.0, 1.0], 0.01), Detection::isotropic([0.5, 0.0, 1.0], 0.01)];
+/// assert_eq!(tracker.step(&frame1).unwrap(), vec![1, 2]);
+/// // Next frame: the second tomato is seen first, slightly moved; a third one appears.
+/// let frame2 = [
+///     Detection::isotropic([0.51, 0.01, 1.0], 0.01),
+///     Detection::isotropic([2.0, 0.0, 1.0], 0.01),
+///     Detection::isotropic([0.01, 0.0, 1.0], 0.01),
+/// ];
+/// assert_eq!(tracker.step(&frame2).unwrap(), vec![2, 3, 1]);
+/// assert_eq!(tracker.objects().len(), 3);
+/// assert_eq!(tracker.objects()[0].hits(), 2);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tracker {
+    config: TrackerConfig,
+    process_noise: Matrix3<f64>,
+    objects: Vec<TrackedObject>,
+    next_id: u64,
+    feature_dim: Option<usize>,
+    last_stats: AssociationStats,
+}
+
+impl Tracker {
+    /// A tracker with an empty world model; fails if the configuration is out of range.
+    pub fn new(config: TrackerConfig) -> Result<Self, TrackerError> {
+        config.validate()?;
+        Ok(Self {
+            process_noise: Matrix3::identity() * config.process_noise,
+            config,
+            objects: Vec::new(),
+            next_id: 1,
+            feature_dim: None,
+            last_stats: AssociationStats::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.config
+    }
+
+    /// The objects of the world model, in creation order.
+    pub fn objects(&self) -> &[TrackedObject] {
+        &self.objects
+    }
+
+    /// The feature dimension, fixed by the first features given.
+    pub fn feature_dim(&self) -> Option<usize> {
+        self.feature_dim
+    }
+
+    /// What the gates and the solver did in the latest successful step.
+    pub fn last_stats(&self) -> AssociationStats {
+        self.last_stats
+    }
+
+    /// Processes one frame; returns the object id given to each detection, in input order.
+    ///
+    /// Zero detections is a valid frame (objects are still predicted and aged).
+    pub fn step(&mut self, detections: &[Detection<'_>]) -> Result<Vec<u64>, TrackerError> {
+        // 1. Validate everything before touching any state.
+        let (prepared, features, step_dim) = self.prepare(detections)?;
+        let feature_dim = self.feature_dim.or(step_dim).unwrap_or(0);
+
+        // 2. Predict.
+        for object in &mut self.objects {
+            kalman::predict(&mut object.cov, &self.process_noise);
+            object.time_since_update += 1;
+        }
+
+        // 3. Gate, cost, assign.
+        let mut stats = AssociationStats::default();
+        let costs = gated_costs(&self.objects, &prepared, &features, feature_dim, &self.config, &mut stats);
+        let matches = assignment::solve(&costs);
+        stats.matched = matches.len();
+
+        // 4. Update matched objects.
+        let keep_features = self.config.appearance_weight > 0.0;
+        let mut ids = vec![0u64; prepared.len()];
+        for &(i, j) in &matches {
+            let det = &prepared[j];
+            let object = &mut self.objects[i];
+            kalman::update(&mut object.mean, &mut object.cov, &det.mean, &det.cov);
+            if keep_features {
+                if let Some(row) = det.feature_row {
+                    object.gallery.push(&features[row * feature_dim..(row + 1) * feature_dim]);
+                }
+            }
+            if det.bbox.is_some() {
+                object.bbox = det.bbox;
+            }
+            if det.score.is_some() {
+                object.score = det.score;
+            }
+            object.hits += 1;
+            object.time_since_update = 0;
+            ids[j] = object.id;
+        }
+
+        // 5. New objects from unmatched detections, in input order.
+        for (j, det) in prepared.iter().enumerate() {
+            if ids[j] != 0 {
+                continue;
+            }
+            let mut gallery = FeatureGallery::new(feature_dim, self.config.gallery_budget);
+            if keep_features {
+                if let Some(row) = det.feature_row {
+                    gallery.push(&features[row * feature_dim..(row + 1) * feature_dim]);
+                }
+            }
+            let id = self.next_id;
+            self.next_id += 1;
+            self.objects.push(TrackedObject {
+                id,
+                mean: det.mean,
+                cov: det.cov,
+                gallery,
+                bbox: det.bbox,
+                score: det.score,
+                hits: 1,
+                time_since_update: 0,
+            });
+            ids[j] = id;
+        }
+
+        // 6. Forget objects unseen for too long (only if asked to).
+        if let Some(max_age) = self.config.max_age {
+            self.objects.retain(|o| o.time_since_update <= max_age);
+        }
+        if self.feature_dim.is_none() {
+            self.feature_dim = step_dim;
+        }
+        self.last_stats = stats;
+        Ok(ids)
+    }
+
+    /// Validates a frame and converts it: symmetrised covariances, unit features packed in one
+    /// buffer. Returns the step's feature dimension, if it has features.
+    #[allow(clippy::type_complexity)]
+    fn prepare(
+        &self,
+        detections: &[Detection<'_>],
+    ) -> Result<(Vec<PreparedDetection>, Vec<f32>, Option<usize>), TrackerError> {
+        let mut prepared = Vec::with_capacity(detections.len());
+        let mut features: Vec<f32> = Vec::new();
+        let mut dim = self.feature_dim;
+        let mut rows = 0usize;
+        for (index, det) in detections.iter().enumerate() {
+            if !det.mean.iter().all(|v| v.is_finite()) {
+                return Err(TrackerError::NonFinite { field: "means", index });
+            }
+            let cov = validate_covariance(&det.cov, index)?;
+            if let Some(b) = det.bbox {
+                if !b.iter().all(|v| v.is_finite()) {
+                    return Err(TrackerError::NonFinite { field: "boxes", index });
+                }
+            }
+            if let Some(s) = det.score {
+                if !s.is_finite() {
+                    return Err(TrackerError::NonFinite { field: "scores", index });
+                }
+            }
+            let feature_row = match det.feature {
+                None => None,
+                Some(f) => {
+                    if f.is_empty() {
+                        return Err(TrackerError::Shape {
+                            field: "features",
+                            reason: format!("feature of detection {index} is empty"),
+                        });
+                    }
+                    match dim {
+                        Some(d) if d != f.len() => {
+                            return Err(TrackerError::FeatureDimension { expected: d, got: f.len() })
+                        }
+                        _ => dim = Some(f.len()),
+                    }
+                    if !f.iter().all(|v| v.is_finite()) {
+                        return Err(TrackerError::NonFinite { field: "features", index });
+                    }
+                    let norm = f.iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>().sqrt();
+                    if !(norm > 0.0 && norm.is_finite()) {
+                        return Err(TrackerError::ZeroFeature { index });
+                    }
+                    features.extend(f.iter().map(|&v| (v as f64 / norm) as f32));
+                    rows += 1;
+                    Some(rows - 1)
+                }
+            };
+            prepared.push(PreparedDetection {
+                mean: Vector3::from(det.mean),
+                cov,
+                feature_row,
+                bbox: det.bbox,
+                score: det.score,
+            });
+        }
+        let step_dim = if rows > 0 { dim } else { None };
+        Ok((prepared, features, step_dim))
+    }
+}
+
+/// Finite, symmetric (to rounding) and positive definite; returns the symmetrised matrix.
+fn validate_covariance(cov: &[[f64; 3]; 3], index: usize) -> Result<Matrix3<f64>, TrackerError> {
+    if !cov.iter().flatten().all(|v| v.is_finite()) {
+        return Err(TrackerError::NonFinite { field: "covs", index });
+    }
+    let m = Matrix3::from_fn(|r, c| cov[r][c]);
+    let scale = m.amax();
+    let asymmetry = (m - m.transpose()).amax();
+    // relative tolerance: float32-computed covariances cast to float64 must pass
+    if asymmetry > 1e-6 * scale {
+        return Err(TrackerError::NotSymmetric { index, asymmetry });
+    }
+    let sym = (m + m.transpose()) * 0.5;
+    if sym.cholesky().is_none() {
+        return Err(TrackerError::NotPositiveDefinite { index });
+    }
+    Ok(sym)
+}

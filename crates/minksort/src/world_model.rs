@@ -1,0 +1,61 @@
+//! The world model: the objects (tomatoes) the tracker believes in.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::gallery::FeatureGallery;
+
+/// One object of the world model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackedObject {
+    pub(crate) id: u64,
+    pub(crate) mean: Vector3<f64>,
+    pub(crate) cov: Matrix3<f64>,
+    pub(crate) gallery: FeatureGallery,
+    pub(crate) bbox: Option<[f64; 4]>,
+    pub(crate) score: Option<f64>,
+    pub(crate) hits: u64,
+    pub(crate) time_since_update: u64,
+}
+
+impl TrackedObject {
+    /// Identity: 1, 2, 3, ... in creation order, never reused.
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
+    /// Estimated world-frame centre.
+    pub fn mean(&self) -> [f64; 3] {
+        [self.mean.x, self.mean.y, self.mean.z]
+    }
+
+    /// Covariance of the centre estimate (row-major).
+    pub fn cov(&self) -> [[f64; 3]; 3] {
+        let c = &self.cov;
+        [[c[(0, 0)], c[(0, 1)], c[(0, 2)]], [c[(1, 0)], c[(1, 1)], c[(1, 2)]], [c[(2, 0)], c[(2, 1)], c[(2, 2)]]]
+    }
+
+    /// The appearance features seen so far (newest `gallery_budget` of them).
+    pub fn gallery(&self) -> &FeatureGallery {
+        &self.gallery
+    }
+
+    /// The last image box given with a detection of this object, if any.
+    pub fn bbox(&self) -> Option<[f64; 4]> {
+        self.bbox
+    }
+
+    /// The last detector score given with a detection of this object, if any.
+    pub fn score(&self) -> Option<f64> {
+        self.score
+    }
+
+    /// Number of detections assigned to this object, including the one that created it.
+    pub fn hits(&self) -> u64 {
+        self.hits
+    }
+
+    /// Steps since the object was last detected (0 = detected in the latest step).
+    pub fn time_since_update(&self) -> u64 {
+        self.time_since_update
+    }
+}
