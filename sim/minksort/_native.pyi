@@ -11,6 +11,47 @@ __version__: str
 
 # ---- tracker (crates/minksort-py/src/tracker.rs) -------------------------------------------
 
+class Tracker:
+    """The MinkSORT / 3D-SORT tracker (documented in ``minksort.tracking.Tracker``)."""
+
+    def __init__(
+        self,
+        appearance_weight: float = 0.0,
+        position_gate: float = 7.8147,
+        feature_gate: Optional[float] = None,
+        process_noise: float = 1e-3,
+        covariance: str = "track",
+        gallery_budget: Optional[int] = None,
+        max_age: Optional[int] = None,
+    ) -> None: ...
+    def step(
+        self,
+        means: npt.ArrayLike,
+        covs: npt.ArrayLike,
+        boxes: Optional[npt.ArrayLike] = None,
+        features: Optional[npt.ArrayLike] = None,
+        scores: Optional[npt.ArrayLike] = None,
+    ) -> npt.NDArray[np.int64]: ...
+    def objects(self) -> dict[str, np.ndarray]: ...
+    def last_stats(self) -> dict[str, int]: ...
+    def __len__(self) -> int: ...
+    @property
+    def appearance_weight(self) -> float: ...
+    @property
+    def position_gate(self) -> float: ...
+    @property
+    def feature_gate(self) -> Optional[float]: ...
+    @property
+    def process_noise(self) -> float: ...
+    @property
+    def covariance(self) -> str: ...
+    @property
+    def gallery_budget(self) -> Optional[int]: ...
+    @property
+    def max_age(self) -> Optional[int]: ...
+    @property
+    def feature_dim(self) -> Optional[int]: ...
+
 # ---- eval (crates/minksort-py/src/eval.rs) ---------------------------------------------------
 
 # ---- geom (crates/minksort-py/src/geom.rs) ---------------------------------------------------

@@ -1,6 +1,276 @@
-//! Bindings (placeholder until its issue lands).
-use pyo3::prelude::*;
+//! Bindings of the `minksort` tracker crate: the `Tracker` class.
+//!
+//! Arrays come in as anything NumPy can convert (float64 arrays pass without a copy when
+//! contiguous; features may be float32 or float64), shapes are checked here with the field
+//! name in the message, and every crate error becomes a `ValueError`.
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use std::borrow::Cow;
+
+use minksort::{CovarianceMode, Detection, Tracker, TrackerConfig, TrackerError};
+use numpy::prelude::*;
+use numpy::{AllowTypeChange, Element, PyArray1, PyArrayLikeDyn};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+fn value_error(e: TrackerError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// A contiguous row-major copy (or view) of an array with its shape.
+fn flat<'a, T: Element + Copy>(a: &'a PyArrayLikeDyn<'_, T, AllowTypeChange>) -> (Cow<'a, [T]>, Vec<usize>) {
+    let shape = a.shape().to_vec();
+    let data = match a.as_slice() {
+        Ok(s) => Cow::Borrowed(s),
+        Err(_) => Cow::Owned(a.as_array().iter().copied().collect()),
+    };
+    (data, shape)
+}
+
+/// Checks `shape == (n, trailing...)`; an empty 1-D array counts as zero rows when `n` is
+/// not yet known. Returns the number of rows.
+fn check_shape(field: &str, shape: &[usize], n: Option<usize>, trailing: &[usize]) -> PyResult<usize> {
+    let describe = |n: Option<usize>| {
+        let mut dims = vec![n.map_or("N".to_string(), |n| n.to_string())];
+        dims.extend(trailing.iter().map(|d| d.to_string()));
+        format!("({})", dims.join(", "))
+    };
+    if shape == [0] && n.unwrap_or(0) == 0 {
+        return Ok(0);
+    }
+    let ok = shape.len() == 1 + trailing.len()
+        && shape[1..] == *trailing
+        && n.is_none_or(|n| shape[0] == n);
+    if !ok {
+        return Err(PyValueError::new_err(format!(
+            "{field}: expected shape {}, got {:?}",
+            describe(n),
+            shape
+        )));
+    }
+    Ok(shape[0])
+}
+
+/// The MinkSORT tracker (see ``minksort.Tracker`` for the documentation).
+#[pyclass(name = "Tracker", module = "minksort._native", subclass)]
+pub struct PyTracker {
+    inner: Tracker,
+}
+
+#[pymethods]
+impl PyTracker {
+    #[new]
+    #[pyo3(signature = (appearance_weight=0.0, position_gate=7.8147, feature_gate=None,
+                        process_noise=1e-3, covariance="track", gallery_budget=None, max_age=None))]
+    fn new(
+        appearance_weight: f64,
+        position_gate: f64,
+        feature_gate: Option<f64>,
+        process_noise: f64,
+        covariance: &str,
+        gallery_budget: Option<i64>,
+        max_age: Option<i64>,
+    ) -> PyResult<Self> {
+        let covariance = match covariance {
+            "track" => CovarianceMode::Track,
+            "innovation" => CovarianceMode::Innovation,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "covariance: must be \"track\" or \"innovation\", got {other:?}"
+                )))
+            }
+        };
+        let gallery_budget = match gallery_budget {
+            None => None,
+            Some(k) if k >= 1 => Some(k as usize),
+            Some(k) => return Err(PyValueError::new_err(format!("gallery_budget: must be >= 1 or None, got {k}"))),
+        };
+        let max_age = match max_age {
+            None => None,
+            Some(a) if a >= 0 => Some(a as u64),
+            Some(a) => return Err(PyValueError::new_err(format!("max_age: must be >= 0 or None, got {a}"))),
+        };
+        let config = TrackerConfig {
+            appearance_weight,
+            position_gate,
+            feature_gate,
+            process_noise,
+            covariance,
+            gallery_budget,
+            max_age,
+        };
+        Ok(Self { inner: Tracker::new(config).map_err(value_error)? })
+    }
+
+    /// One frame of detections -> the object id of each detection (int64, input order).
+    #[pyo3(signature = (means, covs, boxes=None, features=None, scores=None))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        means: PyArrayLikeDyn<'py, f64, AllowTypeChange>,
+        covs: PyArrayLikeDyn<'py, f64, AllowTypeChange>,
+        boxes: Option<PyArrayLikeDyn<'py, f64, AllowTypeChange>>,
+        features: Option<PyArrayLikeDyn<'py, f32, AllowTypeChange>>,
+        scores: Option<PyArrayLikeDyn<'py, f64, AllowTypeChange>>,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let (means, shape) = flat(&means);
+        let n = check_shape("means", &shape, None, &[3])?;
+        let (covs, shape) = flat(&covs);
+        check_shape("covs", &shape, Some(n), &[3, 3])?;
+        let boxes = boxes.as_ref().map(flat);
+        if let Some((_, shape)) = &boxes {
+            check_shape("boxes", shape, Some(n), &[4])?;
+        }
+        let scores = scores.as_ref().map(flat);
+        if let Some((_, shape)) = &scores {
+            check_shape("scores", shape, Some(n), &[])?;
+        }
+        let features = features.as_ref().map(flat);
+        let mut dim = 0;
+        if let Some((_, shape)) = &features {
+            if !(shape.len() == 2 && shape[0] == n) && !(n == 0 && shape == &[0]) {
+                return Err(PyValueError::new_err(format!(
+                    "features: expected shape ({n}, D), got {shape:?}"
+                )));
+            }
+            dim = shape.get(1).copied().unwrap_or(0);
+        }
+        let mut detections = Vec::with_capacity(n);
+        for j in 0..n {
+            let m = &means[3 * j..3 * j + 3];
+            let c = &covs[9 * j..9 * j + 9];
+            let mut d = Detection::new(
+                [m[0], m[1], m[2]],
+                [[c[0], c[1], c[2]], [c[3], c[4], c[5]], [c[6], c[7], c[8]]],
+            );
+            if let Some((b, _)) = &boxes {
+                d.bbox = Some([b[4 * j], b[4 * j + 1], b[4 * j + 2], b[4 * j + 3]]);
+            }
+            if let Some((s, _)) = &scores {
+                d.score = Some(s[j]);
+            }
+            if let Some((f, _)) = &features {
+                d.feature = Some(&f[dim * j..dim * (j + 1)]);
+            }
+            detections.push(d);
+        }
+        let ids = self.inner.step(&detections).map_err(value_error)?;
+        Ok(PyArray1::from_vec(py, ids.into_iter().map(|id| id as i64).collect()))
+    }
+
+    /// The world model as a dict of arrays (see ``minksort.Tracker.objects``).
+    fn objects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let objects = self.inner.objects();
+        let k = objects.len();
+        let mut ids = Vec::with_capacity(k);
+        let mut means = Vec::with_capacity(3 * k);
+        let mut covs: Vec<f64> = Vec::with_capacity(9 * k);
+        let mut boxes = Vec::with_capacity(4 * k);
+        let mut hits = Vec::with_capacity(k);
+        let mut scores = Vec::with_capacity(k);
+        let mut ages = Vec::with_capacity(k);
+        let mut gallery = Vec::with_capacity(k);
+        for o in objects {
+            ids.push(o.id() as i64);
+            means.extend(o.mean());
+            covs.extend(o.cov().iter().flatten());
+            boxes.extend(o.bbox().unwrap_or([f64::NAN; 4]));
+            hits.push(o.hits() as i64);
+            scores.push(o.score().unwrap_or(f64::NAN));
+            ages.push(o.time_since_update() as i64);
+            gallery.push(o.gallery().len() as i64);
+        }
+        let out = PyDict::new(py);
+        out.set_item("id", PyArray1::from_vec(py, ids))?;
+        out.set_item("mean", PyArray1::from_vec(py, means).reshape([k, 3])?)?;
+        out.set_item("cov", PyArray1::from_vec(py, covs).reshape([k, 3, 3])?)?;
+        out.set_item("box", PyArray1::from_vec(py, boxes).reshape([k, 4])?)?;
+        out.set_item("hits", PyArray1::from_vec(py, hits))?;
+        out.set_item("score", PyArray1::from_vec(py, scores))?;
+        out.set_item("time_since_update", PyArray1::from_vec(py, ages))?;
+        out.set_item("gallery_size", PyArray1::from_vec(py, gallery))?;
+        Ok(out)
+    }
+
+    /// Number of objects in the world model.
+    fn __len__(&self) -> usize {
+        self.inner.objects().len()
+    }
+
+    #[getter]
+    fn appearance_weight(&self) -> f64 {
+        self.inner.config().appearance_weight
+    }
+
+    #[getter]
+    fn position_gate(&self) -> f64 {
+        self.inner.config().position_gate
+    }
+
+    #[getter]
+    fn feature_gate(&self) -> Option<f64> {
+        self.inner.config().feature_gate
+    }
+
+    #[getter]
+    fn process_noise(&self) -> f64 {
+        self.inner.config().process_noise
+    }
+
+    #[getter]
+    fn covariance(&self) -> &'static str {
+        match self.inner.config().covariance {
+            CovarianceMode::Track => "track",
+            CovarianceMode::Innovation => "innovation",
+        }
+    }
+
+    #[getter]
+    fn gallery_budget(&self) -> Option<usize> {
+        self.inner.config().gallery_budget
+    }
+
+    #[getter]
+    fn max_age(&self) -> Option<u64> {
+        self.inner.config().max_age
+    }
+
+    /// Feature dimension fixed by the first features given, or None.
+    #[getter]
+    fn feature_dim(&self) -> Option<usize> {
+        self.inner.feature_dim()
+    }
+
+    /// Counts from the latest step: pairs, position_allowed, feature_distances, allowed, matched.
+    fn last_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.last_stats();
+        let out = PyDict::new(py);
+        out.set_item("pairs", s.pairs)?;
+        out.set_item("position_allowed", s.position_allowed)?;
+        out.set_item("feature_distances", s.feature_distances)?;
+        out.set_item("allowed", s.allowed)?;
+        out.set_item("matched", s.matched)?;
+        Ok(out)
+    }
+
+    fn __repr__(&self) -> String {
+        let c = self.inner.config();
+        format!(
+            "Tracker(appearance_weight={}, position_gate={}, feature_gate={}, process_noise={}, \
+             covariance={:?}, gallery_budget={}, max_age={}; {} objects)",
+            c.appearance_weight,
+            c.position_gate,
+            c.feature_gate.map_or("None".into(), |v| v.to_string()),
+            c.process_noise,
+            self.covariance(),
+            c.gallery_budget.map_or("None".into(), |v| v.to_string()),
+            c.max_age.map_or("None".into(), |v| v.to_string()),
+            self.inner.objects().len()
+        )
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyTracker>()?;
     Ok(())
 }
