@@ -68,6 +68,19 @@ pub(crate) fn gated_costs(
         };
         for (j, det) in detections.iter().enumerate() {
             let diff = det.mean - object.mean;
+            // Cheap exact pre-check: the gate ellipsoid d^T M^-1 d <= g lies within
+            // |d_k| <= sqrt(g M_kk) on each axis, so a pair outside that box fails the gate.
+            // (Widened by 1e-9 so that rounding can never reject a pair the full test keeps.)
+            let outside_box = (0..3).any(|k| {
+                let spread = match config.covariance {
+                    CovarianceMode::Track => object.cov[(k, k)],
+                    CovarianceMode::Innovation => object.cov[(k, k)] + det.cov[(k, k)],
+                };
+                diff[k] * diff[k] > config.position_gate * spread * (1.0 + 1e-9)
+            });
+            if outside_box {
+                continue;
+            }
             let position_cost = match config.covariance {
                 CovarianceMode::Track => track_inverse.map(|inv| squared_mahalanobis(&diff, &inv)),
                 CovarianceMode::Innovation => {

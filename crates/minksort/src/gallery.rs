@@ -3,12 +3,15 @@
 /// The feature vectors seen for one object, newest `budget` kept (all if no budget).
 ///
 /// Stored contiguously (`len * dim` floats) so that the distance to a new feature is one
-/// pass over memory. With a budget the storage is a ring: the oldest vector is overwritten.
+/// pass over memory. With a budget the storage is a ring allocated whole at the first push
+/// (so pushes never reallocate, also after a clone): the oldest vector is overwritten.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeatureGallery {
     dim: usize,
     budget: Option<usize>,
     data: Vec<f32>,
+    /// Number of stored features (`data` may be longer: the ring's unused slots).
+    count: usize,
     /// Slot the next feature goes into once the ring is full.
     next: usize,
 }
@@ -16,7 +19,7 @@ pub struct FeatureGallery {
 impl FeatureGallery {
     /// An empty gallery of `dim`-dimensional features keeping at most `budget` of them.
     pub fn new(dim: usize, budget: Option<usize>) -> Self {
-        Self { dim, budget, data: Vec::new(), next: 0 }
+        Self { dim, budget, data: Vec::new(), count: 0, next: 0 }
     }
 
     /// Feature dimension.
@@ -26,64 +29,177 @@ impl FeatureGallery {
 
     /// Number of stored features.
     pub fn len(&self) -> usize {
-        if self.dim == 0 {
-            0
-        } else {
-            self.data.len() / self.dim
-        }
+        self.count
     }
 
     /// True when no feature is stored.
     pub fn is_empty(&self) -> bool {
-        self.data.is_empty()
+        self.count == 0
     }
 
     /// Adds a (unit) feature, dropping the oldest one when the budget is reached.
     pub fn push(&mut self, feature: &[f32]) {
         debug_assert_eq!(feature.len(), self.dim);
+        let dim = self.dim;
         match self.budget {
-            Some(budget) if self.len() >= budget => {
-                let start = self.next * self.dim;
-                self.data[start..start + self.dim].copy_from_slice(feature);
-                self.next = (self.next + 1) % budget;
+            Some(budget) => {
+                if self.data.is_empty() {
+                    self.data = vec![0.0; budget * dim];
+                }
+                let slot = if self.count < budget {
+                    self.count += 1;
+                    self.count - 1
+                } else {
+                    let slot = self.next;
+                    self.next = (self.next + 1) % budget;
+                    slot
+                };
+                self.data[slot * dim..(slot + 1) * dim].copy_from_slice(feature);
             }
-            _ => self.data.extend_from_slice(feature),
+            None => {
+                self.data.extend_from_slice(feature);
+                self.count += 1;
+            }
         }
     }
 
     /// Stored features (in storage order, not necessarily age order).
     pub fn features(&self) -> impl Iterator<Item = &[f32]> {
-        self.data.chunks_exact(self.dim.max(1))
+        self.data[..self.count * self.dim].chunks_exact(self.dim.max(1))
     }
 
     /// `min_k (1 - f . g_k)`: the cosine distance to the most similar stored feature, or
     /// `None` if the gallery is empty. Both sides are unit vectors.
     pub fn min_cosine_distance(&self, feature: &[f32]) -> Option<f64> {
-        let best = self.features().map(|g| dot(g, feature)).fold(f32::NEG_INFINITY, f32::max);
         if self.is_empty() {
-            None
-        } else {
-            Some(1.0 - best as f64)
+            return None;
         }
+        Some(1.0 - max_dot(&self.data[..self.count * self.dim], self.dim, feature) as f64)
     }
 }
 
-/// Dot product with eight independent accumulators, so the compiler can vectorise it.
-#[inline]
+/// `max_k rows_k . f` over the `dim`-long rows of `rows` (non-empty). The instruction set is
+/// chosen once per call, not per row.
+fn max_dot(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            return unsafe { rows.chunks_exact(dim).map(|g| simd::dot_avx(g, f)).fold(f32::NEG_INFINITY, f32::max) };
+        }
+        // SSE2 is part of x86-64
+        rows.chunks_exact(dim).map(|g| simd::dot_sse2(g, f)).fold(f32::NEG_INFINITY, f32::max)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    rows.chunks_exact(dim).map(|g| dot_portable(g, f)).fold(f32::NEG_INFINITY, f32::max)
+}
+
+/// Lanes of independent partial sums in [`dot`]: enough independent add chains to hide the
+/// floating-point add latency.
+const LANES: usize = 32;
+
+/// Dot product of two equal-length vectors.
+///
+/// The summation order is fixed by this code, never by the instruction set: lane `k` sums
+/// the products at indices `k, k + 32, k + 64, ...` (separate multiply and add, no fused
+/// multiply-add), then the 32 lanes are reduced pairwise in a fixed order. The SSE2 and AVX
+/// versions compute exactly that, so results are bit-identical on every machine.
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            return unsafe { simd::dot_avx(a, b) };
+        }
+        simd::dot_sse2(a, b)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    dot_portable(a, b)
+}
+
+/// The reference definition of [`dot`] in plain Rust.
+pub fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
     for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
+        for k in 0..LANES {
             acc[k] += x[k] * y[k];
         }
     }
-    let mut sum = acc.iter().sum::<f32>();
-    for (x, y) in ra.iter().zip(rb) {
-        sum += x * y;
+    finish(acc, &a[n - n % LANES..], &b[n - n % LANES..])
+}
+
+/// Adds the tail (shorter than one block) into the lanes, then reduces pairwise.
+#[inline(always)]
+fn finish(mut acc: [f32; LANES], tail_a: &[f32], tail_b: &[f32]) -> f32 {
+    for (k, (x, y)) in tail_a.iter().zip(tail_b).enumerate() {
+        acc[k] += x * y;
     }
-    sum
+    let mut width = LANES / 2;
+    while width > 0 {
+        for k in 0..width {
+            acc[k] += acc[k + width];
+        }
+        width /= 2;
+    }
+    acc[0]
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use super::{finish, LANES};
+    use std::arch::x86_64::*;
+
+    /// [`super::dot_portable`] with eight 4-lane SSE2 accumulators (lanes 4q..4q+4 in `acc[q]`).
+    pub fn dot_sse2(a: &[f32], b: &[f32]) -> f32 {
+        let n = a.len().min(b.len());
+        let blocks = n / LANES;
+        // SAFETY: SSE2 is always available on x86-64; every load reads inside `a[..n]` and
+        // `b[..n]` (block i covers indices 32 i .. 32 i + 32 <= n); unaligned loads are used.
+        unsafe {
+            let mut acc = [_mm_setzero_ps(); 8];
+            for i in 0..blocks {
+                let (pa, pb) = (a.as_ptr().add(i * LANES), b.as_ptr().add(i * LANES));
+                for (q, lane) in acc.iter_mut().enumerate() {
+                    let prod = _mm_mul_ps(_mm_loadu_ps(pa.add(4 * q)), _mm_loadu_ps(pb.add(4 * q)));
+                    *lane = _mm_add_ps(*lane, prod);
+                }
+            }
+            let mut lanes = [0.0f32; LANES];
+            for (q, lane) in acc.iter().enumerate() {
+                _mm_storeu_ps(lanes.as_mut_ptr().add(4 * q), *lane);
+            }
+            finish(lanes, &a[blocks * LANES..n], &b[blocks * LANES..n])
+        }
+    }
+
+    /// [`super::dot_portable`] with four 8-lane AVX accumulators (lanes 8q..8q+8 in `acc[q]`).
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[target_feature(enable = "avx")]
+    pub unsafe fn dot_avx(a: &[f32], b: &[f32]) -> f32 {
+        let n = a.len().min(b.len());
+        let blocks = n / LANES;
+        // SAFETY: as in `dot_sse2`; AVX support is the caller's promise.
+        unsafe {
+            let mut acc = [_mm256_setzero_ps(); 4];
+            for i in 0..blocks {
+                let (pa, pb) = (a.as_ptr().add(i * LANES), b.as_ptr().add(i * LANES));
+                for (q, lane) in acc.iter_mut().enumerate() {
+                    let prod = _mm256_mul_ps(_mm256_loadu_ps(pa.add(8 * q)), _mm256_loadu_ps(pb.add(8 * q)));
+                    *lane = _mm256_add_ps(*lane, prod);
+                }
+            }
+            let mut lanes = [0.0f32; LANES];
+            for (q, lane) in acc.iter().enumerate() {
+                _mm256_storeu_ps(lanes.as_mut_ptr().add(8 * q), *lane);
+            }
+            finish(lanes, &a[blocks * LANES..n], &b[blocks * LANES..n])
+        }
+    }
 }
 
 #[cfg(test)]
@@ -120,5 +236,29 @@ mod tests {
         let b: Vec<f32> = (0..19).map(|i| (i % 3) as f32).collect();
         let expect: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
         assert_eq!(dot(&a, &b), expect);
+        // and lengths above one block of lanes, against a float64 sum
+        let a: Vec<f32> = (0..77).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..77).map(|i| (i as f32 * 0.11).cos()).collect();
+        let expect: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+        assert!((dot(&a, &b) as f64 - expect).abs() < 1e-5);
+        assert_eq!(dot(&a, &b), dot_portable(&a, &b));
+    }
+
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        for n in [1usize, 7, 31, 32, 33, 64, 100, 128, 131] {
+            let a: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 997.0 - 0.5).collect();
+            let b: Vec<f32> = (0..n).map(|i| ((i * 104729) % 1000) as f32 / 991.0 - 0.5).collect();
+            let reference = dot_portable(&a, &b);
+            #[cfg(target_arch = "x86_64")]
+            {
+                assert_eq!(simd::dot_sse2(&a, &b).to_bits(), reference.to_bits(), "sse2, n = {n}");
+                if std::is_x86_feature_detected!("avx") {
+                    // SAFETY: AVX support checked
+                    assert_eq!(unsafe { simd::dot_avx(&a, &b) }.to_bits(), reference.to_bits(), "avx, n = {n}");
+                }
+            }
+            assert_eq!(dot(&a, &b).to_bits(), reference.to_bits());
+        }
     }
 }

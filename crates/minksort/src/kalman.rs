@@ -27,12 +27,10 @@ pub fn update(
     measurement: &Vector3<f64>,
     measurement_cov: &Matrix3<f64>,
 ) {
-    let innovation_cov = *cov + measurement_cov;
-    let Some(chol) = innovation_cov.cholesky() else {
+    let Some(s_inv) = spd_inverse(&(*cov + measurement_cov)) else {
         return;
     };
-    // K = P S^-1  <=>  S K^T = P^T = P  (S and P symmetric)
-    let gain = chol.solve(cov).transpose();
+    let gain = *cov * s_inv;
     let innovation = measurement - *mean;
     *mean += gain * innovation;
     let i_minus_k = Matrix3::identity() - gain;
@@ -46,11 +44,31 @@ pub fn squared_mahalanobis(diff: &Vector3<f64>, inverse: &Matrix3<f64>) -> f64 {
     diff.dot(&(inverse * diff))
 }
 
-/// Inverse of a symmetric positive-definite 3x3 matrix through its Cholesky factor; `None`
-/// if it is not positive definite.
+/// Whether a symmetric 3x3 matrix is positive definite (Sylvester: all leading principal
+/// minors positive). Only the upper triangle is read.
+pub fn is_positive_definite(m: &Matrix3<f64>) -> bool {
+    let (a, b, c, d, e, f) = (m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 1)], m[(1, 2)], m[(2, 2)]);
+    let minor2 = a * d - b * b;
+    let det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d);
+    a > 0.0 && minor2 > 0.0 && det > 0.0
+}
+
+/// Inverse of a symmetric positive-definite 3x3 matrix (closed form: adjugate over
+/// determinant; exactly symmetric). `None` if it is not positive definite. Only the upper
+/// triangle is read.
+///
+/// Closed form rather than a general factorisation: this runs once per object and per
+/// matched pair every step, and 3x3 is small enough for the adjugate to be accurate.
 pub fn spd_inverse(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let inv = m.cholesky()?.inverse();
-    Some((inv + inv.transpose()) * 0.5)
+    let (a, b, c, d, e, f) = (m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 1)], m[(1, 2)], m[(2, 2)]);
+    let (ca, cb, cc) = (d * f - e * e, c * e - b * f, b * e - c * d);
+    let det = a * ca + b * cb + c * cc;
+    if !(a > 0.0 && a * d - b * b > 0.0 && det > 0.0 && det.is_finite()) {
+        return None;
+    }
+    let (cd, ce, cf) = (a * f - c * c, b * c - a * e, a * d - b * b);
+    let s = 1.0 / det;
+    Some(Matrix3::new(ca * s, cb * s, cc * s, cb * s, cd * s, ce * s, cc * s, ce * s, cf * s))
 }
 
 #[cfg(test)]
@@ -97,5 +115,19 @@ mod tests {
         let d = Vector3::new(1.0, 2.0, 3.0);
         assert!((squared_mahalanobis(&d, &inv) - 3.0).abs() < 1e-12);
         assert!(spd_inverse(&Matrix3::zeros()).is_none());
+        assert!(!is_positive_definite(&Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, 1.0))));
+        // indefinite although every diagonal entry is positive
+        let indefinite = Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0);
+        assert!(!is_positive_definite(&indefinite) && spd_inverse(&indefinite).is_none());
+    }
+
+    #[test]
+    fn closed_form_inverse_matches_a_general_inverse() {
+        let m = Matrix3::new(0.04, 0.01, -0.003, 0.01, 0.03, 0.005, -0.003, 0.005, 0.02);
+        assert!(is_positive_definite(&m));
+        let ours = spd_inverse(&m).unwrap();
+        let general = m.try_inverse().unwrap();
+        assert!((ours - general).norm() < 1e-9 * general.norm());
+        assert!((ours * m - Matrix3::identity()).norm() < 1e-12);
     }
 }

@@ -314,7 +314,7 @@ fn validate_covariance(cov: &[[f64; 3]; 3], index: usize) -> Result<Matrix3<f64>
         return Err(TrackerError::NotSymmetric { index, asymmetry });
     }
     let sym = (m + m.transpose()) * 0.5;
-    if sym.cholesky().is_none() {
+    if !kalman::is_positive_definite(&sym) {
         return Err(TrackerError::NotPositiveDefinite { index });
     }
     Ok(sym)

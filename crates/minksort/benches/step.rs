@@ -1,0 +1,135 @@
+//! Criterion benchmarks of `Tracker::step` on warmed-up world models.
+//!
+//! `cargo bench -p minksort --bench step`
+//!
+//! Scenes: static objects uniformly in a 1 x 1 x 0.5 m box, detections of a random subset
+//! each frame with 2 cm noise and a noisy copy of the object's 128-d feature.
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use minksort::{Detection, Tracker, TrackerConfig};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+struct Scene {
+    centres: Vec<[f64; 3]>,
+    features: Vec<Vec<f32>>,
+    rng: ChaCha8Rng,
+}
+
+fn normal(rng: &mut ChaCha8Rng) -> f64 {
+    // Box-Muller
+    let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+}
+
+impl Scene {
+    fn new(objects: usize, dim: usize, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let centres = (0..objects).map(|_| [rng.random(), rng.random(), 0.5 * rng.random::<f64>()]).collect();
+        let features = (0..objects).map(|_| (0..dim).map(|_| normal(&mut rng) as f32).collect()).collect();
+        Self { centres, features, rng }
+    }
+
+    /// One frame: `n` distinct objects, noisy centres and features (owned).
+    fn frame(&mut self, n: usize) -> (Vec<[f64; 3]>, Vec<Vec<f32>>) {
+        let k = self.centres.len();
+        let mut order: Vec<usize> = (0..k).collect();
+        for i in 0..n.min(k) {
+            let j = i + (self.rng.random::<u64>() as usize) % (k - i);
+            order.swap(i, j);
+        }
+        let sigma = 0.02;
+        let mut means = Vec::new();
+        let mut feats = Vec::new();
+        for &o in &order[..n.min(k)] {
+            let c = self.centres[o];
+            means.push([
+                c[0] + sigma * normal(&mut self.rng),
+                c[1] + sigma * normal(&mut self.rng),
+                c[2] + sigma * normal(&mut self.rng),
+            ]);
+            let dim = self.features[o].len() as f64;
+            let noise = 0.3 / dim.sqrt();
+            feats.push(self.features[o].iter().map(|&v| v + (noise * normal(&mut self.rng)) as f32).collect());
+        }
+        (means, feats)
+    }
+}
+
+fn detections<'a>(means: &[[f64; 3]], feats: &'a [Vec<f32>], with_features: bool) -> Vec<Detection<'a>> {
+    means
+        .iter()
+        .zip(feats)
+        .map(|(m, f)| {
+            let d = Detection::isotropic(*m, 0.02 * 0.02);
+            if with_features {
+                d.with_feature(f)
+            } else {
+                d
+            }
+        })
+        .collect()
+}
+
+/// A warmed-up tracker and one further frame to time.
+struct Case {
+    tracker: Tracker,
+    frame: (Vec<[f64; 3]>, Vec<Vec<f32>>),
+    with_features: bool,
+}
+
+fn setup(config: TrackerConfig, objects: usize, warm: (usize, usize), dets: usize, with_features: bool) -> Case {
+    let mut scene = Scene::new(objects, 128, 1);
+    let mut tracker = Tracker::new(config).unwrap();
+    for _ in 0..warm.0 {
+        let (m, f) = scene.frame(warm.1);
+        tracker.step(&detections(&m, &f, with_features)).unwrap();
+    }
+    Case { tracker, frame: scene.frame(dets), with_features }
+}
+
+/// Times `step` on clones of the warmed tracker; the clone and its drop are not timed.
+/// (Galleries with a budget are allocated whole, so a clone's first push does not
+/// reallocate.) The warm-up runs inside the closure: a filtered-out benchmark costs nothing.
+fn bench_case(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    make: impl Fn() -> Case,
+) {
+    let mut state: Option<Case> = None;
+    group.bench_function(name, |b| {
+        let case = state.get_or_insert_with(&make);
+        let dets = detections(&case.frame.0, &case.frame.1, case.with_features);
+        b.iter_batched(
+            || case.tracker.clone(),
+            |mut t| {
+                let ids = t.step(&dets).unwrap();
+                (t, ids)
+            },
+            BatchSize::LargeInput,
+        )
+    });
+}
+
+fn bench_step(c: &mut Criterion) {
+    let mut group = c.benchmark_group("step");
+    group.sample_size(30);
+    group.measurement_time(std::time::Duration::from_secs(3));
+    let minksort_cfg = |budget| TrackerConfig {
+        appearance_weight: 0.5,
+        feature_gate: Some(0.5),
+        gallery_budget: Some(budget),
+        ..Default::default()
+    };
+    bench_case(&mut group, "50obj_20det_3dsort", || setup(TrackerConfig::default(), 50, (100, 20), 20, false));
+    bench_case(&mut group, "50obj_20det_128d_gallery50", || setup(minksort_cfg(50), 50, (200, 20), 20, true));
+    bench_case(&mut group, "100obj_30det_3dsort", || setup(TrackerConfig::default(), 100, (100, 30), 30, false));
+    bench_case(&mut group, "100obj_30det_128d_gallery50", || setup(minksort_cfg(50), 100, (200, 30), 30, true));
+    // warm-up sees every object in every frame: galleries full at 100
+    group.sample_size(10);
+    bench_case(&mut group, "500obj_60det_128d_gallery100", || setup(minksort_cfg(100), 500, (100, 500), 60, true));
+    group.finish();
+}
+
+criterion_group!(benches, bench_step);
+criterion_main!(benches);
