@@ -336,3 +336,36 @@ def test_write_mot_rejects_bad_rows_and_keeps_the_old_file(tmp_path, rows, messa
         minksort.write_mot(path, rows)
     assert path.read_text() == "old\n"
     assert os.listdir(tmp_path) == ["tracks.txt"]
+
+
+# ---- demo --------------------------------------------------------------------------------
+
+def test_demo_scores_a_perfect_and_a_switched_run():
+    from minksort import demo
+
+    scene = demo.make_scene(seed=1, trusses=2, per_truss=3, frames=5, miss_rate=0.0, false_positives=0.0)
+    perfect = [truth.copy() for truth in scene.truth]  # tracker ids = true ids
+    s = demo.score(scene, perfect)
+    assert s == {"objects_created": 6, "true_objects_seen": 6, "id_switches": 0, "fragmented": 0,
+                 "merged_ids": 0, "false_positive_objects": 0}
+    swapped = [t.copy() for t in scene.truth]
+    last = swapped[-1]
+    a, b = np.flatnonzero(last == 1)[0], np.flatnonzero(last == 2)[0]
+    last[a], last[b] = 2, 1  # the last frame swaps tomatoes 1 and 2
+    s = demo.score(scene, swapped)
+    assert (s["id_switches"], s["fragmented"], s["merged_ids"]) == (2, 2, 2)
+
+
+def test_demo_command_is_deterministic(tmp_path):
+    import subprocess
+
+    cmd = [sys.executable, "-m", "minksort", "demo", "--frames", "15", "--seed", "3", "--out", str(tmp_path)]
+    outs = [subprocess.run(cmd, capture_output=True, text=True, check=True).stdout for _ in range(2)]
+    strip = lambda s: [ln for ln in s.splitlines() if "time" not in ln]  # noqa: E731
+    assert strip(outs[0]) == strip(outs[1])
+    assert "id switches" in outs[0] and "objects created" in outs[0]
+    rows = np.loadtxt(tmp_path / "minksort.txt", delimiter=",")
+    assert rows.shape[1] == 13 and rows[:, 0].max() == 15
+    assert np.loadtxt(tmp_path / "gt.txt", delimiter=",").shape[1] == 12
+    bad = subprocess.run([sys.executable, "-m", "minksort", "demo", "--frames", "0"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "--frames must be >= 1" in bad.stderr
