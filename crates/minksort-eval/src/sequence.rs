@@ -1,0 +1,305 @@
+//! One sequence ready for scoring: TrackEval's MOTChallenge preprocessing applied, ids
+//! relabelled contiguously, and each frame's non-zero similarities as a sparse pair list.
+
+use rayon::prelude::*;
+
+use crate::assignment::{Edge, SparseMatcher};
+use crate::error::{EvalError, Result};
+use crate::mot_file::{FileKind, MotTable, DISTRACTOR_CLASSES, EVALUATED_CLASS};
+use crate::similarity::{box_iou, centre_similarity, Similarity, EPS};
+
+/// A ground-truth table and a tracker table to be compared as one sequence.
+#[derive(Clone, Debug)]
+pub struct Sequence {
+    /// Ground-truth rows.
+    pub gt: MotTable,
+    /// Tracker rows.
+    pub tracker: MotTable,
+    /// Number of frames (TrackEval's `seqLength`); `None`: the largest frame in either table.
+    pub seq_length: Option<u32>,
+    /// Per ground-truth row: `true` = ignore it. An ignored row is treated like a MOTChallenge
+    /// distractor: it is not scored, and the tracker row matched to it in that frame (IoU >= 0.5,
+    /// optimal matching over all ground-truth rows of the frame) is removed as well.
+    pub gt_ignore: Option<Vec<bool>>,
+}
+
+impl Sequence {
+    /// A sequence from two tables, no declared length, nothing ignored.
+    pub fn new(gt: MotTable, tracker: MotTable) -> Self {
+        Sequence { gt, tracker, seq_length: None, gt_ignore: None }
+    }
+}
+
+/// A non-zero similarity between ground-truth row `gt` and tracker row `tracker` of one frame
+/// (indices into that frame's id lists); `key` numbers the (gt id, tracker id) pair over the
+/// whole sequence.
+#[derive(Clone, Copy, Debug)]
+pub struct PairSim {
+    pub gt: u32,
+    pub tracker: u32,
+    pub sim: f64,
+    pub key: u32,
+}
+
+/// One frame after preprocessing.
+#[derive(Clone, Debug, Default)]
+pub struct Frame {
+    /// Contiguous ground-truth ids of the scored rows, in input order.
+    pub gt_ids: Vec<u32>,
+    /// Contiguous tracker ids of the kept rows, in input order.
+    pub tracker_ids: Vec<u32>,
+    /// Pairs with similarity > 0, ordered by ground-truth row then tracker row.
+    pub pairs: Vec<PairSim>,
+}
+
+/// What the metrics read: TrackEval's preprocessed `data` dict, in sparse form.
+#[derive(Clone, Debug, Default)]
+pub struct PreparedSequence {
+    pub frames: Vec<Frame>,
+    pub num_gt_ids: usize,
+    pub num_tracker_ids: usize,
+    pub num_gt_dets: usize,
+    pub num_tracker_dets: usize,
+    /// Contiguous gt id and tracker id of each pair key.
+    pub key_gt: Vec<u32>,
+    pub key_tracker: Vec<u32>,
+}
+
+impl PreparedSequence {
+    /// Number of frames (TrackEval's `num_timesteps`).
+    pub fn num_timesteps(&self) -> usize {
+        self.frames.len()
+    }
+}
+
+/// Row indices of a table grouped by frame (0-based frame slot), keeping input order.
+fn rows_by_frame(table: &MotTable, frames: usize) -> (Vec<usize>, Vec<u32>) {
+    let mut start = vec![0usize; frames + 1];
+    for r in &table.rows {
+        start[r.frame as usize] += 1;
+    }
+    for f in 0..frames {
+        start[f + 1] += start[f];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0u32; table.rows.len()];
+    for (i, r) in table.rows.iter().enumerate() {
+        let slot = r.frame as usize - 1;
+        order[fill[slot]] = i as u32;
+        fill[slot] += 1;
+    }
+    (start, order)
+}
+
+fn check_unique_ids(table: &MotTable, start: &[usize], order: &[u32]) -> Result<()> {
+    let mut ids: Vec<(u64, usize)> = Vec::new();
+    for f in 0..start.len() - 1 {
+        let rows = &order[start[f]..start[f + 1]];
+        if rows.len() < 2 {
+            continue;
+        }
+        ids.clear();
+        ids.extend(rows.iter().map(|&r| (table.rows[r as usize].id, table.lines[r as usize])));
+        ids.sort_unstable();
+        if let Some(w) = ids.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(EvalError::DuplicateId {
+                source_name: table.source_name.clone(),
+                line: w[1].1,
+                first_line: w[0].1,
+                frame: f as u32 + 1,
+                id: w[0].0,
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_frames(table: &MotTable, seq_length: u32) -> Result<()> {
+    for (r, &line) in table.rows.iter().zip(&table.lines) {
+        if r.frame > seq_length {
+            return Err(EvalError::FramePastEnd {
+                source_name: table.source_name.clone(),
+                line,
+                frame: r.frame,
+                seq_length,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Frame result before ids are relabelled: original ids and pairs in local indices.
+struct RawFrame {
+    gt_ids: Vec<u64>,
+    tracker_ids: Vec<u64>,
+    pairs: Vec<(u32, u32, f64)>,
+}
+
+/// Applies TrackEval's MOTChallenge (MOT17) preprocessing and computes similarities.
+pub fn prepare(seq: &Sequence, similarity: Similarity) -> Result<PreparedSequence> {
+    if seq.gt.kind != FileKind::GroundTruth || seq.tracker.kind != FileKind::Tracker {
+        return Err(EvalError::Invalid("sequence needs a ground-truth table and a tracker table".into()));
+    }
+    if let Some(ignore) = &seq.gt_ignore {
+        if ignore.len() != seq.gt.rows.len() {
+            return Err(EvalError::Invalid(format!(
+                "gt_ignore has {} entries but {} has {} rows",
+                ignore.len(),
+                seq.gt.source_name,
+                seq.gt.rows.len()
+            )));
+        }
+    }
+    if let Similarity::Centre { d0 } = similarity {
+        if !(d0.is_finite() && d0 > 0.0) {
+            return Err(EvalError::Invalid(format!("centre distance d0 must be > 0, got {d0}")));
+        }
+        for (table, need) in [(&seq.gt, 12), (&seq.tracker, 13)] {
+            if !table.has_world() {
+                return Err(EvalError::Invalid(format!(
+                    "{}: centre similarity needs the world x,y,z columns ({need}-column files), found {} columns",
+                    table.source_name, table.columns
+                )));
+            }
+        }
+    }
+    let max_frame = seq.gt.max_frame().max(seq.tracker.max_frame());
+    let seq_length = seq.seq_length.unwrap_or(max_frame);
+    check_frames(&seq.gt, seq_length)?;
+    check_frames(&seq.tracker, seq_length)?;
+    let frames = seq_length as usize;
+    let (gt_start, gt_order) = rows_by_frame(&seq.gt, frames);
+    let (tr_start, tr_order) = rows_by_frame(&seq.tracker, frames);
+    check_unique_ids(&seq.tracker, &tr_start, &tr_order)?;
+    check_unique_ids(&seq.gt, &gt_start, &gt_order)?;
+
+    let ignore = seq.gt_ignore.as_deref();
+    let raw: Vec<RawFrame> = (0..frames)
+        .into_par_iter()
+        .map_init(SparseMatcher::new, |matcher, f| {
+            let gt_rows = &gt_order[gt_start[f]..gt_start[f + 1]];
+            let tr_rows = &tr_order[tr_start[f]..tr_start[f + 1]];
+            prepare_frame(seq, similarity, ignore, gt_rows, tr_rows, matcher)
+        })
+        .collect();
+
+    // Relabel ids to 0..n in increasing order of the original id (np.unique).
+    let mut gt_unique: Vec<u64> = raw.iter().flat_map(|f| f.gt_ids.iter().copied()).collect();
+    gt_unique.sort_unstable();
+    gt_unique.dedup();
+    let mut tr_unique: Vec<u64> = raw.iter().flat_map(|f| f.tracker_ids.iter().copied()).collect();
+    tr_unique.sort_unstable();
+    tr_unique.dedup();
+    let relabel = |unique: &[u64], id: u64| unique.binary_search(&id).unwrap() as u32;
+    let n_tr = tr_unique.len() as u64;
+    let mut frames_out: Vec<Frame> = raw
+        .par_iter()
+        .map(|f| Frame {
+            gt_ids: f.gt_ids.iter().map(|&id| relabel(&gt_unique, id)).collect(),
+            tracker_ids: f.tracker_ids.iter().map(|&id| relabel(&tr_unique, id)).collect(),
+            pairs: Vec::new(),
+        })
+        .collect();
+    // Number the (gt id, tracker id) pairs of the whole sequence.
+    let mut keys: Vec<u64> = raw
+        .iter()
+        .zip(&frames_out)
+        .flat_map(|(r, f)| r.pairs.iter().map(move |&(g, t, _)| f.gt_ids[g as usize] as u64 * n_tr + f.tracker_ids[t as usize] as u64))
+        .collect();
+    keys.par_sort_unstable();
+    keys.dedup();
+    frames_out.par_iter_mut().zip(raw.par_iter()).for_each(|(f, r)| {
+        f.pairs = r
+            .pairs
+            .iter()
+            .map(|&(g, t, sim)| {
+                let k = f.gt_ids[g as usize] as u64 * n_tr + f.tracker_ids[t as usize] as u64;
+                PairSim { gt: g, tracker: t, sim, key: keys.binary_search(&k).unwrap() as u32 }
+            })
+            .collect();
+    });
+    let key_gt = keys.iter().map(|&k| (k / n_tr.max(1)) as u32).collect();
+    let key_tracker = keys.iter().map(|&k| (k % n_tr.max(1)) as u32).collect();
+    Ok(PreparedSequence {
+        num_gt_dets: frames_out.iter().map(|f| f.gt_ids.len()).sum(),
+        num_tracker_dets: frames_out.iter().map(|f| f.tracker_ids.len()).sum(),
+        num_gt_ids: gt_unique.len(),
+        num_tracker_ids: tr_unique.len(),
+        frames: frames_out,
+        key_gt,
+        key_tracker,
+    })
+}
+
+fn prepare_frame(
+    seq: &Sequence,
+    similarity: Similarity,
+    ignore: Option<&[bool]>,
+    gt_rows: &[u32],
+    tr_rows: &[u32],
+    matcher: &mut SparseMatcher,
+) -> RawFrame {
+    let gt = &seq.gt.rows;
+    let tr = &seq.tracker.rows;
+    // Similarities between every ground-truth row (all classes) and every tracker row.
+    let mut pairs: Vec<(u32, u32, f64)> = Vec::new();
+    for (gi, &g) in gt_rows.iter().enumerate() {
+        let grow = &gt[g as usize];
+        for (ti, &t) in tr_rows.iter().enumerate() {
+            let trow = &tr[t as usize];
+            let s = match similarity {
+                Similarity::BoxIou => box_iou(&grow.bbox, &trow.bbox),
+                Similarity::Centre { d0 } => centre_similarity(&grow.world.unwrap(), &trow.world.unwrap(), d0),
+            };
+            if s > 0.0 {
+                pairs.push((gi as u32, ti as u32, s));
+            }
+        }
+    }
+    let is_ignored = |g: u32| ignore.is_some_and(|m| m[g as usize]);
+    let is_distractor = |g: u32| DISTRACTOR_CLASSES.contains(&gt[g as usize].class) || is_ignored(g);
+    // Tracker rows matched (sim >= 0.5, optimal matching) to a distractor are removed.
+    let mut removed = vec![false; tr_rows.len()];
+    if gt_rows.iter().any(|&g| is_distractor(g)) && !tr_rows.is_empty() {
+        let edges: Vec<Edge> =
+            pairs.iter().filter(|p| p.2 >= 0.5 - EPS).map(|&(g, t, s)| (g, t, s)).collect();
+        for e in matcher.solve(gt_rows.len(), tr_rows.len(), &edges) {
+            let (g, t, s) = edges[e];
+            if s > EPS && is_distractor(gt_rows[g as usize]) {
+                removed[t as usize] = true;
+            }
+        }
+    }
+    // Ground truth that is scored: not zero-marked (int(conf) != 0), evaluated class, not ignored.
+    let keep_gt: Vec<bool> = gt_rows
+        .iter()
+        .map(|&g| {
+            let r = &gt[g as usize];
+            r.conf.trunc() != 0.0 && r.class == EVALUATED_CLASS && !is_ignored(g)
+        })
+        .collect();
+    let mut gt_local = vec![u32::MAX; gt_rows.len()];
+    let mut gt_ids = Vec::with_capacity(gt_rows.len());
+    for (i, &g) in gt_rows.iter().enumerate() {
+        if keep_gt[i] {
+            gt_local[i] = gt_ids.len() as u32;
+            gt_ids.push(gt[g as usize].id);
+        }
+    }
+    let mut tr_local = vec![u32::MAX; tr_rows.len()];
+    let mut tracker_ids = Vec::with_capacity(tr_rows.len());
+    for (i, &t) in tr_rows.iter().enumerate() {
+        if !removed[i] {
+            tr_local[i] = tracker_ids.len() as u32;
+            tracker_ids.push(tr[t as usize].id);
+        }
+    }
+    let pairs = pairs
+        .into_iter()
+        .filter_map(|(g, t, s)| {
+            let (lg, lt) = (gt_local[g as usize], tr_local[t as usize]);
+            (lg != u32::MAX && lt != u32::MAX).then_some((lg, lt, s))
+        })
+        .collect();
+    RawFrame { gt_ids, tracker_ids, pairs }
+}
