@@ -1,3 +1,296 @@
-"""(placeholder until its issue lands)."""
+"""TrackEval-identical tracking metrics (HOTA, CLEAR, Identity) and the ``minksort eval`` command.
 
-__all__: list = []
+The numbers are computed in Rust (crate ``minksort-eval``) and equal what TrackEval 1.3
+(``MotChallenge2DBox``, MOT17 preprocessing, metrics HOTA + CLEAR + Identity) reports for the same
+MOTChallenge files; see docs/metrics.md for every definition and reproduced quirk.
+
+Result dictionaries use TrackEval's names. HOTA-family values (``HOTA DetA AssA DetRe DetPr AssRe
+AssPr LocA OWTA``) are 100 x the mean over the 19 alphas, ``HOTA(0)``/``LocA(0)`` the values at
+alpha = 0.05, and ``<name>_alpha`` the 19 per-alpha values, all in 0-100; ``MOTA MOTP MODA IDF1
+IDR IDP`` (and the secondary ratios) are 0-100 floats; counts (``IDSW Frag MT PT ML CLR_TP CLR_FN
+CLR_FP IDTP IDFN IDFP``, ``HOTA_TP``/``HOTA_FN``/``HOTA_FP`` per alpha) are ints.
+
+Example::
+
+    import minksort
+    m = minksort.evaluate("gt.txt", "tracks.txt")
+    print(m["HOTA"], m["MOTA"], m["IDF1"])
+"""
+
+from __future__ import annotations
+
+import argparse
+import configparser
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _native
+
+__all__ = ["evaluate", "evaluate_sequences", "evaluate_arrays", "read_mot", "SUMMARY_KEYS"]
+
+PathLike = Union[str, os.PathLike]
+#: ``gt_ignore``: one bool per ground-truth row, or a callable mapping the (M, C) GT rows to that.
+GtIgnore = Union[None, Sequence[bool], np.ndarray, Callable[[np.ndarray], Any]]
+
+#: The headline metrics, in the order the table prints them.
+SUMMARY_KEYS = [
+    "HOTA", "DetA", "AssA", "DetRe", "DetPr", "AssRe", "AssPr", "LocA", "HOTA(0)", "LocA(0)", "OWTA",
+    "MOTA", "MOTP", "MODA", "IDSW", "Frag", "MT", "PT", "ML", "CLR_TP", "CLR_FN", "CLR_FP",
+    "IDF1", "IDR", "IDP", "IDTP", "IDFN", "IDFP",
+]
+
+
+def read_mot(path: PathLike, kind: str = "tracker") -> np.ndarray:
+    """Read a MOTChallenge file (``kind`` = ``"gt"`` or ``"tracker"``) into a float64 (M, C) array.
+
+    Accepts 9/10-column MOTChallenge and our 12/13-column files (comma or whitespace separated).
+    Malformed input raises ``ValueError`` naming the file, line and column; a missing file ``OSError``.
+    """
+    return _native.read_mot(os.fspath(path), kind)
+
+
+def _as_rows(rows: Any, what: str) -> np.ndarray:
+    a = np.asarray(rows, dtype=np.float64)
+    if a.size == 0:
+        return np.zeros((0, 6 if a.ndim < 2 else max(a.shape[1], 6)), dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] < 6:
+        raise ValueError(f"{what}: expected an (M, >=6) array in file column order, got shape {a.shape}")
+    return np.ascontiguousarray(a)
+
+
+def _ignore_mask(gt_ignore: GtIgnore, gt_rows: Optional[np.ndarray], what: str) -> Optional[np.ndarray]:
+    if gt_ignore is None:
+        return None
+    if callable(gt_ignore):
+        mask = gt_ignore(gt_rows)
+    else:
+        mask = gt_ignore
+    mask = np.asarray(mask)
+    if mask.dtype != np.bool_:
+        raise ValueError(f"{what}: gt_ignore must give booleans, got dtype {mask.dtype}")
+    mask = mask.reshape(-1)
+    if gt_rows is not None and mask.shape[0] != gt_rows.shape[0]:
+        raise ValueError(
+            f"{what}: gt_ignore has {mask.shape[0]} entries but the ground truth has {gt_rows.shape[0]} rows"
+        )
+    return np.ascontiguousarray(mask)
+
+
+def _item(gt: Any, tracker: Any, seq_length: Optional[int], gt_ignore: GtIgnore, what: str, arrays: bool):
+    if seq_length is not None:
+        seq_length = int(seq_length)
+        if seq_length < 0:
+            raise ValueError(f"{what}: seq_length must be >= 0, got {seq_length}")
+    if arrays:
+        gt = _as_rows(gt, f"{what} ground truth")
+        tracker = _as_rows(tracker, f"{what} tracker")
+    else:
+        gt, tracker = os.fspath(gt), os.fspath(tracker)
+        if gt_ignore is not None:
+            gt = read_mot(gt, "gt")  # the mask refers to these rows; read once
+    gt_rows = gt if isinstance(gt, np.ndarray) else None
+    return (gt, tracker, seq_length, _ignore_mask(gt_ignore, gt_rows, what))
+
+
+def evaluate(
+    gt_path: PathLike,
+    tracker_path: PathLike,
+    similarity: str = "iou",
+    seq_length: Optional[int] = None,
+    centre_d0: float = 0.05,
+    gt_ignore: GtIgnore = None,
+) -> dict:
+    """Metrics of one tracker file against one ground-truth file.
+
+    similarity: ``"iou"`` (2D boxes, as TrackEval) or ``"centre"`` (world centres of 12/13-column
+    files, ``max(0, 1 - d / centre_d0)``, d in metres). seq_length: number of frames (TrackEval's
+    seqLength; a row past it is an error); None = the last frame in either file. gt_ignore: ground
+    truth rows to ignore, with the tracker rows matched to them (IoU >= 0.5, optimal matching)
+    removed, as TrackEval treats MOTChallenge distractors.
+    """
+    return evaluate_sequences(
+        [(gt_path, tracker_path)], similarity=similarity, seq_lengths=[seq_length],
+        centre_d0=centre_d0, gt_ignore=[gt_ignore],
+    )["sequences"][0]
+
+
+def _per_sequence(value: Any, n: int, name: str) -> list:
+    if value is None or callable(value):
+        return [value] * n
+    value = list(value)
+    if len(value) != n:
+        raise ValueError(f"{name} has {len(value)} entries for {n} sequences")
+    return value
+
+
+def evaluate_sequences(
+    pairs: Sequence[tuple],
+    similarity: str = "iou",
+    seq_lengths: Optional[Sequence[Optional[int]]] = None,
+    centre_d0: float = 0.05,
+    gt_ignore: Union[GtIgnore, Sequence[GtIgnore]] = None,
+) -> dict:
+    """Metrics of several (gt_path, tracker_path) pairs and their TrackEval combination.
+
+    Returns ``{"sequences": [metrics per pair], "COMBINED": metrics}``; COMBINED is computed as
+    TrackEval's COMBINED_SEQ (HOTA: TP/FN/FP summed per alpha, AssA/AssRe/AssPr/LocA weighted by
+    TP; CLEAR and Identity: counts summed, ratios recomputed). gt_ignore: a callable applied to
+    every sequence, or one entry (None, mask or callable) per sequence.
+    """
+    return _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore, arrays=False)
+
+
+def _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore, arrays: bool) -> dict:
+    pairs = list(pairs)
+    if isinstance(gt_ignore, np.ndarray) and len(pairs) == 1:
+        gt_ignore = [gt_ignore]
+    lengths = _per_sequence(seq_lengths, len(pairs), "seq_lengths")
+    ignores = _per_sequence(gt_ignore, len(pairs), "gt_ignore")
+    items = []
+    for i, (pair, length, ignore) in enumerate(zip(pairs, lengths, ignores)):
+        if len(pair) != 2:
+            raise ValueError(f"sequence {i}: expected a (gt, tracker) pair")
+        items.append(_item(pair[0], pair[1], length, ignore, f"sequence {i}", arrays))
+    sequences, combined = _native.evaluate_items(items, similarity, float(centre_d0))
+    return {"sequences": sequences, "COMBINED": combined}
+
+
+def evaluate_arrays(
+    gt_rows: Any,
+    tracker_rows: Any,
+    similarity: str = "iou",
+    seq_length: Optional[int] = None,
+    centre_d0: float = 0.05,
+    gt_ignore: GtIgnore = None,
+) -> dict:
+    """Like :func:`evaluate` on in-memory (M, >=6) float arrays in the file column order
+    (GT ``frame,id,left,top,width,height[,conf,class,vis[,x,y,z]]``, tracker
+    ``frame,id,left,top,width,height[,conf,-1,-1,-1[,x,y,z]]``; GT conf/class default to 1)."""
+    return _run([(gt_rows, tracker_rows)], similarity, [seq_length], centre_d0, [gt_ignore], arrays=True)[
+        "sequences"
+    ][0]
+
+
+# ---- command line ------------------------------------------------------------------------------
+
+def _declared_length(gt_file: Path) -> Optional[int]:
+    """Sequence length declared next to a GT file: MOTChallenge seqinfo.ini or our sequence.json."""
+    for folder in (gt_file.parent, gt_file.parent.parent):
+        ini = folder / "seqinfo.ini"
+        if ini.is_file():
+            cp = configparser.ConfigParser()
+            cp.read(ini)
+            if cp.has_option("Sequence", "seqLength"):
+                return int(cp.get("Sequence", "seqLength"))
+        meta = folder / "sequence.json"
+        if meta.is_file():
+            with open(meta) as fp:
+                num = json.load(fp).get("num_frames")
+            if num is not None:
+                return int(num)
+    return None
+
+
+def _folder_pairs(gt_dir: Path, tracker_dir: Path) -> list:
+    """(name, gt file, tracker file) for every sequence of a GT folder: `<name>.txt` files,
+    `<name>/gt.txt` (our dataset folders) or `<name>/gt/gt.txt` (MOTChallenge)."""
+    found = []
+    for entry in sorted(gt_dir.iterdir()):
+        if entry.is_file() and entry.suffix == ".txt":
+            found.append((entry.stem, entry))
+        elif entry.is_dir():
+            for cand in (entry / "gt.txt", entry / "gt" / "gt.txt"):
+                if cand.is_file():
+                    found.append((entry.name, cand))
+                    break
+    if not found:
+        raise ValueError(f"{gt_dir}: no ground truth found (<name>.txt, <name>/gt.txt or <name>/gt/gt.txt)")
+    out = []
+    for name, gt in found:
+        tr = tracker_dir / f"{name}.txt"
+        if not tr.is_file():
+            raise OSError(f"{tr}: tracker file for sequence {name} not found")
+        out.append((name, gt, tr))
+    return out
+
+
+def _format_value(v: Any) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def _print_table(rows: list, out=sys.stdout) -> None:
+    keys = SUMMARY_KEYS
+    width = max([len("sequence")] + [len(name) for name, _ in rows])
+    cells = [[_format_value(m[k]) for k in keys] for _, m in rows]
+    widths = [max(len(k), *(len(c[i]) for c in cells)) for i, k in enumerate(keys)]
+    print(f"{'sequence':<{width}}  " + "  ".join(f"{k:>{w}}" for k, w in zip(keys, widths)), file=out)
+    for (name, _), c in zip(rows, cells):
+        print(f"{name:<{width}}  " + "  ".join(f"{x:>{w}}" for x, w in zip(c, widths)), file=out)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    gts, trs = args.gt, args.tracker
+    if len(gts) != len(trs):
+        raise ValueError(f"give as many --tracker as --gt ({len(gts)} --gt, {len(trs)} --tracker)")
+    named = []  # (name, gt, tracker)
+    for gt, tr in zip(gts, trs):
+        gt, tr = Path(gt), Path(tr)
+        if gt.is_dir():
+            if not tr.is_dir():
+                raise ValueError(f"--gt {gt} is a folder, so --tracker must be one too")
+            named.extend(_folder_pairs(gt, tr))
+        else:
+            name = gt.parent.name if gt.name == "gt.txt" else gt.stem
+            named.append((name, gt, tr))
+    lengths = args.seq_length or []
+    if len(lengths) not in (0, 1, len(named)):
+        raise ValueError(f"give one --seq-length, or one per sequence ({len(named)}), not {len(lengths)}")
+    if len(lengths) == 1:
+        lengths = lengths * len(named)
+    if not lengths:
+        lengths = [_declared_length(gt) for _, gt, _ in named]
+    res = evaluate_sequences(
+        [(gt, tr) for _, gt, tr in named], similarity=args.similarity, seq_lengths=lengths,
+        centre_d0=args.centre_d0,
+    )
+    seqs = res["sequences"]
+    if args.json:
+        if len(named) == 1:
+            obj = seqs[0]
+        else:
+            obj = {"sequences": {name: m for (name, _, _), m in zip(named, seqs)}, "COMBINED": res["COMBINED"]}
+        json.dump(obj, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        rows = [(name, m) for (name, _, _), m in zip(named, seqs)]
+        if len(named) > 1:
+            rows.append(("COMBINED", res["COMBINED"]))
+        _print_table(rows)
+    return 0
+
+
+def register_cli(subparsers) -> None:
+    """Add ``minksort eval``."""
+    p = subparsers.add_parser(
+        "eval",
+        help="HOTA / CLEAR / Identity metrics, identical to TrackEval",
+        description="Evaluate MOTChallenge tracker files against ground truth (TrackEval-identical "
+        "HOTA, CLEAR, Identity). Repeat --gt/--tracker for several sequences, or pass folders: "
+        "GT_DIR/<name>.txt, GT_DIR/<name>/gt.txt or GT_DIR/<name>/gt/gt.txt against TR_DIR/<name>.txt.",
+    )
+    p.add_argument("--gt", action="append", required=True, metavar="GT", help="ground-truth file or folder")
+    p.add_argument("--tracker", action="append", required=True, metavar="TR", help="tracker file or folder")
+    p.add_argument("--seq-length", action="append", type=int, metavar="N",
+                   help="frames per sequence (once for all, or once per sequence); default: seqinfo.ini / "
+                   "sequence.json next to the GT, else the last frame in either file")
+    p.add_argument("--similarity", choices=["iou", "centre"], default="iou",
+                   help="2D box IoU (default) or 3D world-centre similarity")
+    p.add_argument("--centre-d0", type=float, default=0.05, metavar="M",
+                   help="distance in metres at which the centre similarity reaches 0 (default 0.05)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=_cmd_eval)

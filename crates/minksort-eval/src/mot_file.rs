@@ -60,12 +60,14 @@ pub struct MotTable {
     pub rows: Vec<MotRow>,
     /// 1-based line (file) or row (array) number of each row, for error messages.
     pub lines: Vec<usize>,
+    /// The numbers of every row as read, row-major (`rows.len() x columns`).
+    pub values: Vec<f64>,
 }
 
 impl MotTable {
     /// An empty table (no rows): an empty file.
     pub fn empty(source_name: &str, kind: FileKind) -> Self {
-        MotTable { source_name: source_name.to_string(), kind, columns: 0, rows: Vec::new(), lines: Vec::new() }
+        MotTable { source_name: source_name.to_string(), kind, columns: 0, rows: Vec::new(), lines: Vec::new(), values: Vec::new() }
     }
 
     /// Reads a MOTChallenge text file.
@@ -191,6 +193,7 @@ impl MotTable {
         }
         self.rows.push(MotRow { frame: frame as u32, id: id as u64, bbox: [v[2], v[3], v[4], v[5]], conf, class, world });
         self.lines.push(line);
+        self.values.extend_from_slice(v);
         Ok(())
     }
 

@@ -1,6 +1,114 @@
-//! Bindings (placeholder until its issue lands).
-use pyo3::prelude::*;
+//! Bindings of `minksort-eval`: MOTChallenge reading and TrackEval-identical metrics.
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use std::path::PathBuf;
+
+use minksort_eval::{
+    evaluate_sequences, EvalError, FileKind, MetricValue, Metrics, MotTable, Sequence, Similarity,
+};
+use numpy::ndarray::Array2;
+use numpy::{PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+fn to_py_err(e: EvalError) -> PyErr {
+    match e {
+        EvalError::Io { .. } => PyOSError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    }
+}
+
+fn parse_kind(kind: &str) -> PyResult<FileKind> {
+    match kind {
+        "gt" => Ok(FileKind::GroundTruth),
+        "tracker" => Ok(FileKind::Tracker),
+        other => Err(PyValueError::new_err(format!("kind must be 'gt' or 'tracker', got {other:?}"))),
+    }
+}
+
+fn parse_similarity(name: &str, centre_d0: f64) -> PyResult<Similarity> {
+    match name {
+        "iou" => Ok(Similarity::BoxIou),
+        "centre" | "center" => Ok(Similarity::Centre { d0: centre_d0 }),
+        other => Err(PyValueError::new_err(format!("similarity must be 'iou' or 'centre', got {other:?}"))),
+    }
+}
+
+/// A table from a path (read now) or a float64 2-D array in file column order.
+fn load_table(obj: &Bound<'_, PyAny>, kind: FileKind, label: &str) -> PyResult<MotTable> {
+    if let Ok(array) = obj.extract::<PyReadonlyArray2<f64>>() {
+        let view = array.as_array();
+        let columns = view.ncols();
+        let data: Vec<f64> = view.iter().copied().collect();
+        return MotTable::from_array(&data, columns, label, kind).map_err(to_py_err);
+    }
+    let path: PathBuf = obj.extract().map_err(|_| {
+        PyValueError::new_err(format!("{label}: expected a file path or a float64 (M, >=6) array"))
+    })?;
+    MotTable::read(&path, kind).map_err(to_py_err)
+}
+
+fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for (name, value) in m.fields() {
+        match value {
+            MetricValue::Float(x) => d.set_item(name, x)?,
+            MetricValue::Int(x) => d.set_item(name, x)?,
+            MetricValue::Floats(v) => d.set_item(name, PyList::new(py, v)?)?,
+            MetricValue::Ints(v) => d.set_item(name, PyList::new(py, v)?)?,
+        }
+    }
+    Ok(d)
+}
+
+/// Reads a MOTChallenge file into a float64 (M, C) array (rows in file order).
+#[pyfunction]
+#[pyo3(signature = (path, kind="tracker"))]
+fn read_mot<'py>(py: Python<'py>, path: PathBuf, kind: &str) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let kind = parse_kind(kind)?;
+    let table = py.detach(|| MotTable::read(&path, kind)).map_err(to_py_err)?;
+    let array = Array2::from_shape_vec((table.rows.len(), table.columns), table.values)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(PyArray2::from_owned_array(py, array))
+}
+
+/// Evaluates sequences. `items`: list of `(gt, tracker, seq_length or None, gt_ignore or None)`
+/// where gt/tracker are paths or float64 arrays and gt_ignore a bool array per GT row.
+/// Returns `(per-sequence dicts, combined dict)`.
+#[pyfunction]
+#[pyo3(signature = (items, similarity="iou", centre_d0=0.05))]
+fn evaluate_items<'py>(
+    py: Python<'py>,
+    items: &Bound<'py, PyList>,
+    similarity: &str,
+    centre_d0: f64,
+) -> PyResult<(Bound<'py, PyList>, Bound<'py, PyDict>)> {
+    let similarity = parse_similarity(similarity, centre_d0)?;
+    let mut seqs = Vec::with_capacity(items.len());
+    for (i, item) in items.iter().enumerate() {
+        let (gt, tracker, seq_length, ignore): (
+            Bound<'py, PyAny>,
+            Bound<'py, PyAny>,
+            Option<u32>,
+            Option<PyReadonlyArray1<'py, bool>>,
+        ) = item.extract().map_err(|e| {
+            PyValueError::new_err(format!("sequence {i}: expected (gt, tracker, seq_length, gt_ignore): {e}"))
+        })?;
+        let gt = load_table(&gt, FileKind::GroundTruth, &format!("sequence {i} ground truth"))?;
+        let tracker = load_table(&tracker, FileKind::Tracker, &format!("sequence {i} tracker"))?;
+        let gt_ignore = ignore.map(|a| a.as_array().iter().copied().collect::<Vec<bool>>());
+        seqs.push(Sequence { gt, tracker, seq_length, gt_ignore });
+    }
+    let report = py.detach(|| evaluate_sequences(&seqs, similarity)).map_err(to_py_err)?;
+    let list = PyList::empty(py);
+    for m in &report.sequences {
+        list.append(metrics_dict(py, m)?)?;
+    }
+    Ok((list, metrics_dict(py, &report.combined)?))
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(read_mot, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate_items, m)?)?;
     Ok(())
 }
