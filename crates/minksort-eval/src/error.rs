@@ -14,26 +14,30 @@ pub enum EvalError {
     },
     /// A field could not be parsed or has an invalid value. `line` is 1-based (the row number
     /// for in-memory arrays), `column` is 1-based.
-    #[error("{source_name}: line {line}, column {column}: {message}")]
+    #[error("{source_name}: {unit} {line}, column {column}: {message}")]
     Parse {
         source_name: String,
+        /// "line" for files, "row" for arrays.
+        unit: &'static str,
         line: usize,
         column: usize,
         message: String,
     },
     /// The same id twice in one frame (TrackEval refuses this too).
-    #[error("{source_name}: line {line}: id {id} appears twice in frame {frame} (first on line {first_line})")]
+    #[error("{source_name}: {unit} {line}: id {id} appears twice in frame {frame} (first on {unit} {first_line})")]
     DuplicateId {
         source_name: String,
+        unit: &'static str,
         line: usize,
         first_line: usize,
         frame: u32,
         id: u64,
     },
     /// A row whose frame lies beyond the declared sequence length (TrackEval: "invalid timesteps").
-    #[error("{source_name}: line {line}: frame {frame} is past the sequence length {seq_length}")]
+    #[error("{source_name}: {unit} {line}: frame {frame} is past the sequence length {seq_length}")]
     FramePastEnd {
         source_name: String,
+        unit: &'static str,
         line: usize,
         frame: u32,
         seq_length: u32,

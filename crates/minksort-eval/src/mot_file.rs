@@ -62,12 +62,14 @@ pub struct MotTable {
     pub lines: Vec<usize>,
     /// The numbers of every row as read, row-major (`rows.len() x columns`).
     pub values: Vec<f64>,
+    /// What `lines` count in messages: "line" (files) or "row" (arrays).
+    pub unit: &'static str,
 }
 
 impl MotTable {
     /// An empty table (no rows): an empty file.
     pub fn empty(source_name: &str, kind: FileKind) -> Self {
-        MotTable { source_name: source_name.to_string(), kind, columns: 0, rows: Vec::new(), lines: Vec::new(), values: Vec::new() }
+        MotTable { source_name: source_name.to_string(), kind, columns: 0, rows: Vec::new(), lines: Vec::new(), values: Vec::new(), unit: "line" }
     }
 
     /// Reads a MOTChallenge text file.
@@ -100,6 +102,7 @@ impl MotTable {
             for (c, field) in fields.iter().enumerate() {
                 let v: f64 = field.parse().map_err(|_| EvalError::Parse {
                     source_name: source_name.to_string(),
+                    unit: "line",
                     line: line_no,
                     column: c + 1,
                     message: format!("'{field}' is not a number"),
@@ -115,6 +118,7 @@ impl MotTable {
     /// Errors name the row (1-based) as the "line".
     pub fn from_array(data: &[f64], columns: usize, source_name: &str, kind: FileKind) -> Result<Self> {
         let mut table = MotTable::empty(source_name, kind);
+        table.unit = "row";
         if data.is_empty() {
             return Ok(table);
         }
@@ -131,7 +135,7 @@ impl MotTable {
     }
 
     fn parse_error(&self, line: usize, column: usize, message: String) -> EvalError {
-        EvalError::Parse { source_name: self.source_name.clone(), line, column, message }
+        EvalError::Parse { source_name: self.source_name.clone(), unit: self.unit, line, column, message }
     }
 
     /// Validates one row of numbers and appends it.

@@ -104,6 +104,7 @@ fn check_unique_ids(table: &MotTable, start: &[usize], order: &[u32]) -> Result<
         if let Some(w) = ids.windows(2).find(|w| w[0].0 == w[1].0) {
             return Err(EvalError::DuplicateId {
                 source_name: table.source_name.clone(),
+                unit: table.unit,
                 line: w[1].1,
                 first_line: w[0].1,
                 frame: f as u32 + 1,
@@ -119,6 +120,7 @@ fn check_frames(table: &MotTable, seq_length: u32) -> Result<()> {
         if r.frame > seq_length {
             return Err(EvalError::FramePastEnd {
                 source_name: table.source_name.clone(),
+                unit: table.unit,
                 line,
                 frame: r.frame,
                 seq_length,
