@@ -12,7 +12,54 @@
 
 use std::path::Path;
 
+use rayon::prelude::*;
+
 use crate::error::{EvalError, Result};
+
+/// Numbers of the rows of one chunk of text (line numbers local to the chunk, 1-based).
+struct ParsedChunk {
+    values: Vec<f64>,
+    row_len: Vec<u32>,
+    row_lines: Vec<usize>,
+    lines: usize,
+}
+
+/// (local line, column, message)
+type ChunkError = (usize, usize, String);
+
+fn parse_chunk(text: &str) -> std::result::Result<ParsedChunk, ChunkError> {
+    let mut out = ParsedChunk { values: Vec::new(), row_len: Vec::new(), row_lines: Vec::new(), lines: 0 };
+    for (index, line) in text.lines().enumerate() {
+        let line_no = index + 1;
+        out.lines = line_no;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let before = out.values.len();
+        let mut parse_field = |field: &str, column: usize| -> std::result::Result<(), ChunkError> {
+            let v: f64 =
+                field.parse().map_err(|_| (line_no, column, format!("'{field}' is not a number")))?;
+            out.values.push(v);
+            Ok(())
+        };
+        if line.contains(',') {
+            let mut fields = line.split(',').map(str::trim).enumerate().peekable();
+            while let Some((c, field)) = fields.next() {
+                if field.is_empty() && fields.peek().is_none() && c > 0 {
+                    break; // trailing delimiter
+                }
+                parse_field(field, c + 1)?;
+            }
+        } else {
+            for (c, field) in line.split_whitespace().enumerate() {
+                parse_field(field, c + 1)?;
+            }
+        }
+        out.row_len.push((out.values.len() - before) as u32);
+        out.row_lines.push(line_no);
+    }
+    Ok(out)
+}
 
 /// Which side of the evaluation a table holds (the column meanings differ).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,35 +128,38 @@ impl MotTable {
     }
 
     /// Parses MOTChallenge text. Blank lines are skipped; a trailing delimiter is allowed.
+    /// Large texts are split at line boundaries and the chunks parsed in parallel.
     pub fn parse(text: &str, source_name: &str, kind: FileKind) -> Result<Self> {
+        const CHUNK: usize = 256 * 1024;
+        let n_chunks = (text.len() / CHUNK).clamp(1, 256);
+        let mut bounds = vec![0usize];
+        for k in 1..n_chunks {
+            let from = (k * text.len() / n_chunks).max(*bounds.last().unwrap());
+            match text[from..].find('\n') {
+                Some(p) => bounds.push(from + p + 1),
+                None => break,
+            }
+        }
+        bounds.push(text.len());
+        bounds.dedup();
+        let chunks: Vec<std::result::Result<ParsedChunk, ChunkError>> =
+            bounds.par_windows(2).map(|w| parse_chunk(&text[w[0]..w[1]])).collect();
         let mut table = MotTable::empty(source_name, kind);
-        let mut values: Vec<f64> = Vec::with_capacity(13);
-        for (index, line) in text.lines().enumerate() {
-            let line_no = index + 1;
-            if line.trim().is_empty() {
-                continue;
+        let mut line_offset = 0usize;
+        for chunk in chunks {
+            let chunk = chunk.map_err(|(line, column, message)| EvalError::Parse {
+                source_name: source_name.to_string(),
+                unit: "line",
+                line: line_offset + line,
+                column,
+                message,
+            })?;
+            let mut at = 0usize;
+            for (&line, &n) in chunk.row_lines.iter().zip(&chunk.row_len) {
+                table.push_values(&chunk.values[at..at + n as usize], line_offset + line)?;
+                at += n as usize;
             }
-            values.clear();
-            let fields: Vec<&str> = if line.contains(',') {
-                let mut f: Vec<&str> = line.split(',').map(str::trim).collect();
-                if f.last().is_some_and(|s| s.is_empty()) {
-                    f.pop();
-                }
-                f
-            } else {
-                line.split_whitespace().collect()
-            };
-            for (c, field) in fields.iter().enumerate() {
-                let v: f64 = field.parse().map_err(|_| EvalError::Parse {
-                    source_name: source_name.to_string(),
-                    unit: "line",
-                    line: line_no,
-                    column: c + 1,
-                    message: format!("'{field}' is not a number"),
-                })?;
-                values.push(v);
-            }
-            table.push_values(&values, line_no)?;
+            line_offset += chunk.lines;
         }
         Ok(table)
     }
@@ -255,6 +305,25 @@ mod tests {
         assert!(e.contains("column 8"), "{e}");
         let e = MotTable::parse("1,1,1,1,1,1,1,14,1\n", "g", FileKind::GroundTruth).unwrap_err().to_string();
         assert!(e.contains("column 8"), "{e}");
+    }
+
+    #[test]
+    fn large_texts_parse_in_chunks_with_true_line_numbers() {
+        let mut text = String::new();
+        for i in 1..=40_000u32 {
+            if i % 1000 == 0 {
+                text.push('\n'); // blank lines shift the numbering
+            }
+            text.push_str(&format!("{},{},1.5,2.5,10.25,20.125,1,-1,-1,-1\n", i, i % 7));
+        }
+        let t = MotTable::parse(&text, "big", FileKind::Tracker).unwrap();
+        assert_eq!(t.rows.len(), 40_000);
+        assert_eq!(t.rows[39_999].frame, 40_000);
+        assert_eq!(t.lines[39_999], 40_000 + 40);
+        assert_eq!(t.values.len(), 400_000);
+        let bad = text.replacen("35000,0,1.5", "35000,0,x", 1);
+        let e = MotTable::parse(&bad, "big", FileKind::Tracker).unwrap_err().to_string();
+        assert!(e.contains("line 35035, column 3"), "{e}");
     }
 
     #[test]

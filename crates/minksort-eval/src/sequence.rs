@@ -243,21 +243,10 @@ fn prepare_frame(
 ) -> RawFrame {
     let gt = &seq.gt.rows;
     let tr = &seq.tracker.rows;
-    // Similarities between every ground-truth row (all classes) and every tracker row.
-    let mut pairs: Vec<(u32, u32, f64)> = Vec::new();
-    for (gi, &g) in gt_rows.iter().enumerate() {
-        let grow = &gt[g as usize];
-        for (ti, &t) in tr_rows.iter().enumerate() {
-            let trow = &tr[t as usize];
-            let s = match similarity {
-                Similarity::BoxIou => box_iou(&grow.bbox, &trow.bbox),
-                Similarity::Centre { d0 } => centre_similarity(&grow.world.unwrap(), &trow.world.unwrap(), d0),
-            };
-            if s > 0.0 {
-                pairs.push((gi as u32, ti as u32, s));
-            }
-        }
-    }
+    // Similarities between every ground-truth row (all classes) and every tracker row that can
+    // overlap it: a sweep over the tracker rows sorted by their left edge (or x for centres)
+    // finds the candidates; each candidate is then scored exactly as TrackEval scores it.
+    let pairs = frame_similarities(gt, tr, gt_rows, tr_rows, similarity);
     let is_ignored = |g: u32| ignore.is_some_and(|m| m[g as usize]);
     let is_distractor = |g: u32| DISTRACTOR_CLASSES.contains(&gt[g as usize].class) || is_ignored(g);
     // Tracker rows matched (sim >= 0.5, optimal matching) to a distractor are removed.
@@ -304,4 +293,116 @@ fn prepare_frame(
         })
         .collect();
     RawFrame { gt_ids, tracker_ids, pairs }
+}
+
+/// Non-zero similarities `(gt index, tracker index, sim)` of one frame, ordered by gt then tracker.
+fn frame_similarities(
+    gt: &[crate::mot_file::MotRow],
+    tr: &[crate::mot_file::MotRow],
+    gt_rows: &[u32],
+    tr_rows: &[u32],
+    similarity: Similarity,
+) -> Vec<(u32, u32, f64)> {
+    let mut pairs = Vec::new();
+    if gt_rows.is_empty() || tr_rows.is_empty() {
+        return pairs;
+    }
+    // Sort key and the reach around it within which a non-zero similarity is possible.
+    let key = |r: &crate::mot_file::MotRow| match similarity {
+        Similarity::BoxIou => r.bbox[0],
+        Similarity::Centre { .. } => r.world.unwrap()[0],
+    };
+    let mut order: Vec<(f64, u32)> = tr_rows.iter().enumerate().map(|(i, &t)| (key(&tr[t as usize]), i as u32)).collect();
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let reach_left = match similarity {
+        // a tracker box reaches right to x0 + width; the widest one bounds how far left to look
+        Similarity::BoxIou => tr_rows
+            .iter()
+            .map(|&t| {
+                let b = &tr[t as usize].bbox;
+                (b[0] + b[2]) - b[0]
+            })
+            .fold(0.0f64, f64::max),
+        Similarity::Centre { d0 } => d0,
+    };
+    let mut candidates: Vec<u32> = Vec::new();
+    for (gi, &g) in gt_rows.iter().enumerate() {
+        let grow = &gt[g as usize];
+        let (lo, hi) = match similarity {
+            Similarity::BoxIou => (grow.bbox[0] - reach_left, grow.bbox[0] + grow.bbox[2]),
+            Similarity::Centre { d0 } => (grow.world.unwrap()[0] - d0, grow.world.unwrap()[0] + d0),
+        };
+        // generous slack against rounding: extra candidates are only scored, never wrongly kept
+        let slack = 1e-9 * (1.0 + lo.abs().max(hi.abs()) + reach_left);
+        let (lo, hi) = (lo - slack, hi + slack);
+        let start = order.partition_point(|&(k, _)| k < lo);
+        candidates.clear();
+        candidates.extend(order[start..].iter().take_while(|&&(k, _)| k <= hi).map(|&(_, i)| i));
+        candidates.sort_unstable();
+        for &ti in &candidates {
+            let trow = &tr[tr_rows[ti as usize] as usize];
+            let s = match similarity {
+                Similarity::BoxIou => box_iou(&grow.bbox, &trow.bbox),
+                Similarity::Centre { d0 } => centre_similarity(&grow.world.unwrap(), &trow.world.unwrap(), d0),
+            };
+            if s > 0.0 {
+                pairs.push((gi as u32, ti, s));
+            }
+        }
+    }
+    pairs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mot_file::MotRow;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn row(rng: &mut ChaCha8Rng, id: u64) -> MotRow {
+        let scale = if rng.random_bool(0.5) { 1.0 } else { 1e4 };
+        MotRow {
+            frame: 1,
+            id,
+            bbox: [
+                rng.random_range(-50.0..50.0) * scale,
+                rng.random_range(-50.0..50.0),
+                rng.random_range(-2.0..40.0) * scale,
+                rng.random_range(0.0..40.0),
+            ],
+            conf: 1.0,
+            class: 1,
+            world: Some([rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2)]),
+        }
+    }
+
+    #[test]
+    fn sweep_finds_every_pair_brute_force_finds() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..200 {
+            let ng = rng.random_range(0..30usize);
+            let nt = rng.random_range(0..30usize);
+            let gt: Vec<MotRow> = (0..ng).map(|i| row(&mut rng, i as u64)).collect();
+            let tr: Vec<MotRow> = (0..nt).map(|i| row(&mut rng, i as u64)).collect();
+            let gr: Vec<u32> = (0..ng as u32).collect();
+            let trr: Vec<u32> = (0..nt as u32).collect();
+            for sim in [Similarity::BoxIou, Similarity::Centre { d0: 0.05 }] {
+                let fast = frame_similarities(&gt, &tr, &gr, &trr, sim);
+                let mut brute = Vec::new();
+                for (gi, g) in gt.iter().enumerate() {
+                    for (ti, t) in tr.iter().enumerate() {
+                        let s = match sim {
+                            Similarity::BoxIou => box_iou(&g.bbox, &t.bbox),
+                            Similarity::Centre { d0 } => centre_similarity(&g.world.unwrap(), &t.world.unwrap(), d0),
+                        };
+                        if s > 0.0 {
+                            brute.push((gi as u32, ti as u32, s));
+                        }
+                    }
+                }
+                assert_eq!(fast, brute);
+            }
+        }
+    }
 }
