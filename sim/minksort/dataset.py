@@ -1,0 +1,666 @@
+"""On-disk dataset format v1: one folder per sequence (see docs/dataset-format.md).
+
+::
+
+    sequence.json      format, num_frames, intrinsics, depth_scale, source, complete
+    frames/NNNNNN/     rgb.png (8-bit RGB), depth.png (uint16, metres = value * depth_scale,
+                       0 = no return), instances.png (uint16 instance id, 0 = background)
+    poses.json         {"frames": [{"frame", "T_world_camera", "T_world_camera_true", "joints"}]}
+    gt.txt             MOTChallenge GT: frame,id,left,top,width,height,1,1,1,x,y,z
+    gt_objects.json    {"objects": [...], "visibility": [...]}
+
+Why it is written the way it is:
+
+* A frame is built in a hidden temporary folder and renamed into place, so a folder
+  ``frames/NNNNNN`` exists only when all its images are complete.
+* ``sequence.json`` is written first with ``"complete": false`` (so a resumed run can check it
+  is continuing the same dataset) and rewritten with ``"complete": true`` as the very last step
+  of :meth:`SequenceWriter.finish`. Until then each frame's pose lives in a hidden journal file
+  inside its frame folder; ``finish`` gathers them into ``poses.json`` and removes them.
+* PNGs are written by Pillow with fixed settings (no timestamps, fixed compression level), so
+  the same arrays give the same bytes.
+
+Example::
+
+    >>> import numpy as np, tempfile, os
+    >>> from minksort.dataset import SequenceWriter, SequenceReader
+    >>> d = os.path.join(tempfile.mkdtemp(), "seq")
+    >>> K = {"fx": 10.0, "fy": 10.0, "cx": 2.0, "cy": 1.5, "width": 4, "height": 3}
+    >>> w = SequenceWriter(d, K, source={"generator": "doctest"})
+    >>> w.write_frame(1, np.zeros((3, 4, 3), np.uint8), np.full((3, 4), 1.5, np.float32),
+    ...               None, np.eye(4))
+    >>> w.finish(None, None)
+    >>> r = SequenceReader(d)
+    >>> r.num_frames, r.is_complete(), float(r.frame(1)["depth"][0, 0])
+    (1, True, 1.5)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from typing import Any, Iterator
+
+import numpy as np
+from PIL import Image
+
+__all__ = [
+    "FORMAT",
+    "SequenceReader",
+    "SequenceWriter",
+    "format_gt_rows",
+    "parse_gt_text",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "write_png",
+]
+
+FORMAT = "minksort-sequence/1"
+SEQUENCE_FILE = "sequence.json"
+POSES_FILE = "poses.json"
+GT_FILE = "gt.txt"
+GT_OBJECTS_FILE = "gt_objects.json"
+FRAMES_DIR = "frames"
+JOURNAL_FILE = ".journal.json"  # per-frame pose etc. while the sequence is incomplete
+INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
+# Fixed PNG settings: same arrays -> same bytes. Level 1 because zlib dominates write time
+# and the depth/instance images compress well anyway.
+PNG_COMPRESS_LEVEL = 1
+
+
+# --------------------------------------------------------------------------- file helpers
+
+
+def atomic_write_bytes(path: str, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_bytes(obj: Any) -> bytes:
+    # sort_keys: no output depends on dict insertion order; allow_nan=False: the format is JSON
+    return (json.dumps(obj, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+def atomic_write_json(path: str, obj: Any) -> None:
+    """Deterministic, atomic JSON write."""
+    atomic_write_bytes(path, _json_bytes(obj))
+
+
+def write_png(path: str, array: np.ndarray) -> None:
+    """Write an 8-bit RGB (H,W,3) or a 16-bit grey (H,W) PNG with fixed settings."""
+    if array.ndim == 3:
+        img = Image.fromarray(np.ascontiguousarray(array, dtype=np.uint8))
+    else:
+        img = Image.fromarray(np.ascontiguousarray(array, dtype=np.uint16))
+    img.save(path, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+
+
+def _read_png(path: str, kind: str) -> np.ndarray:
+    """Read rgb (H,W,3 uint8) or a 16-bit image (H,W uint16); errors name the file."""
+    try:
+        with Image.open(path) as img:
+            img.load()
+            mode = img.mode
+            arr = np.asarray(img)
+    except FileNotFoundError:
+        raise OSError(f"{path}: file missing") from None
+    except OSError as exc:
+        raise OSError(f"{path}: cannot read PNG ({exc})") from None
+    if kind == "rgb":
+        if mode == "RGBA":
+            arr = arr[..., :3]
+        elif mode == "L":
+            arr = np.repeat(arr[..., None], 3, axis=2)
+        elif mode != "RGB":
+            raise ValueError(f"{path}: expected an 8-bit RGB PNG, got mode {mode}")
+        return np.ascontiguousarray(arr, dtype=np.uint8)
+    # 16-bit grey: Pillow gives I;16 (or I, 32-bit, in older versions / some encoders)
+    if mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
+        raise ValueError(f"{path}: expected a 16-bit grey PNG, got mode {mode}")
+    if arr.ndim != 2:
+        raise ValueError(f"{path}: expected a single-channel image, got shape {arr.shape}")
+    if mode == "I" and (arr.min(initial=0) < 0 or arr.max(initial=0) > 65535):
+        raise ValueError(f"{path}: values outside uint16 range")
+    return np.ascontiguousarray(arr.astype(np.uint16))
+
+
+def _read_json(path: str) -> Any:
+    try:
+        with open(path, "rb") as f:
+            text = f.read()
+    except FileNotFoundError:
+        raise OSError(f"{path}: file missing") from None
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: invalid JSON ({exc})") from None
+
+
+def _frame_dir(seq_dir: str, n: int) -> str:
+    return os.path.join(seq_dir, FRAMES_DIR, f"{n:06d}")
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_intrinsics(intr: Any, where: str) -> dict:
+    if not isinstance(intr, dict):
+        raise ValueError(f"{where}: intrinsics must be an object with keys {INTRINSIC_KEYS}")
+    out = {}
+    for k in INTRINSIC_KEYS:
+        if k not in intr:
+            raise ValueError(f"{where}: intrinsics.{k} missing")
+        v = intr[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{where}: intrinsics.{k} must be a number, got {v!r}")
+        if not math.isfinite(float(v)):
+            raise ValueError(f"{where}: intrinsics.{k} must be finite, got {v!r}")
+        out[k] = float(v)
+    for k in ("width", "height"):
+        if out[k] != int(out[k]) or out[k] < 1:
+            raise ValueError(f"{where}: intrinsics.{k} must be a positive integer, got {intr[k]!r}")
+        out[k] = int(out[k])
+    for k in ("fx", "fy"):
+        if out[k] <= 0:
+            raise ValueError(f"{where}: intrinsics.{k} must be > 0, got {intr[k]!r}")
+    return out
+
+
+def _check_pose(T: Any, what: str) -> np.ndarray:
+    try:
+        M = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: not a 4x4 numeric matrix") from None
+    if M.shape != (4, 4):
+        raise ValueError(f"{what}: expected shape (4, 4), got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"{what}: contains NaN or inf")
+    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise ValueError(f"{what}: last row must be [0, 0, 0, 1]")
+    R = M[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) <= 0:
+        raise ValueError(f"{what}: rotation part is not a proper rotation")
+    return M
+
+
+def _normalise(obj: Any) -> Any:
+    """JSON round trip, so that comparisons see what a file would hold."""
+    return json.loads(json.dumps(obj, sort_keys=True))
+
+
+def _diff_keys(old: Any, new: Any, prefix: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            p = f"{prefix}.{k}" if prefix else str(k)
+            if k not in old or k not in new:
+                out.append(p)
+            else:
+                out += _diff_keys(old[k], new[k], p)
+        return out
+    return [] if old == new else [prefix or "(value)"]
+
+
+# --------------------------------------------------------------------------- ground truth text
+
+
+def format_gt_rows(rows: Any) -> bytes:
+    """MOTChallenge GT text ``frame,id,left,top,width,height,c,cls,vis,x,y,z`` from (M,12) rows.
+
+    Frame and id are written as integers, boxes with 2 decimals, the three flag columns with
+    ``%g`` and the world centre with 6 decimals (micrometres).
+    """
+    a = np.asarray(rows, dtype=np.float64)
+    if a.size == 0:
+        return b""
+    if a.ndim != 2 or a.shape[1] != 12:
+        raise ValueError(f"gt rows: expected shape (M, 12), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("gt rows: contain NaN or inf")
+    if np.any(a[:, 0] < 1) or np.any(a[:, 0] != np.round(a[:, 0])):
+        raise ValueError("gt rows: frame numbers must be integers >= 1")
+    if np.any(a[:, 1] < 1) or np.any(a[:, 1] != np.round(a[:, 1])):
+        raise ValueError("gt rows: ids must be integers >= 1")
+    lines = []
+    for r in a:
+        lines.append(
+            f"{int(r[0])},{int(r[1])},{r[2]:.2f},{r[3]:.2f},{r[4]:.2f},{r[5]:.2f},"
+            f"{r[6]:g},{r[7]:g},{r[8]:g},{r[9]:.6f},{r[10]:.6f},{r[11]:.6f}"
+        )
+    return ("\n".join(lines) + "\n").encode()
+
+
+def parse_gt_text(text: str, path: str = GT_FILE) -> np.ndarray:
+    """Parse 12-column (or plain 9-column MOTChallenge) GT text into (M,12); x,y,z NaN if absent."""
+    rows = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line:
+            continue
+        parts = line.replace(" ", "").split(",")
+        if len(parts) not in (9, 12):
+            raise ValueError(f"{path}:{lineno}: expected 9 or 12 columns, got {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"{path}:{lineno}: non-numeric value") from None
+        if len(vals) == 9:
+            vals += [math.nan] * 3
+        rows.append(vals)
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 12)
+
+
+# --------------------------------------------------------------------------- reader
+
+
+class SequenceReader:
+    """Read one sequence folder of format v1.
+
+    Attributes: ``num_frames``, ``intrinsics`` (dict fx fy cx cy width height), ``depth_scale``,
+    ``source`` (dict). Raises ``OSError`` (missing/unreadable file) or ``ValueError`` (malformed
+    content), always naming the file.
+
+    An incomplete sequence (``"complete": false``, written by an interrupted generator) can be
+    read too: it exposes the frames that were finished, contiguous from frame 1.
+    """
+
+    def __init__(self, seq_dir: str | os.PathLike):
+        self.seq_dir = os.fspath(seq_dir)
+        self._seq_path = os.path.join(self.seq_dir, SEQUENCE_FILE)
+        if not os.path.isdir(self.seq_dir):
+            raise OSError(f"{self.seq_dir}: not a folder")
+        meta = _read_json(self._seq_path)
+        if not isinstance(meta, dict):
+            raise ValueError(f"{self._seq_path}: expected a JSON object")
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"{self._seq_path}: format must be {FORMAT!r}, got {meta.get('format')!r}")
+        self.intrinsics = _check_intrinsics(meta.get("intrinsics"), self._seq_path)
+        ds = meta.get("depth_scale", 0.001)
+        if isinstance(ds, bool) or not isinstance(ds, (int, float)) or not (ds > 0 and math.isfinite(ds)):
+            raise ValueError(f"{self._seq_path}: depth_scale must be a positive number, got {ds!r}")
+        self.depth_scale = float(ds)
+        src = meta.get("source", {})
+        if not isinstance(src, dict):
+            raise ValueError(f"{self._seq_path}: source must be an object")
+        self.source = src
+        # hand-written / recorded sequences need not carry the flag: absent means complete
+        self._marked_complete = bool(meta.get("complete", True))
+        nf = meta.get("num_frames")
+        if self._marked_complete:
+            if isinstance(nf, bool) or not isinstance(nf, int) or nf < 0:
+                raise ValueError(f"{self._seq_path}: num_frames must be a non-negative integer, got {nf!r}")
+            self.num_frames = nf
+            self._poses = self._load_poses()
+        else:
+            n = 0
+            while os.path.isdir(_frame_dir(self.seq_dir, n + 1)):
+                n += 1
+            self.num_frames = n
+            self._poses = {}
+            for i in range(1, n + 1):
+                j = _read_json(os.path.join(_frame_dir(self.seq_dir, i), JOURNAL_FILE))
+                self._poses[i] = self._check_pose_entry(j, os.path.join(_frame_dir(self.seq_dir, i), JOURNAL_FILE), i)
+
+    # -- poses
+    def _check_pose_entry(self, e: Any, path: str, n: int) -> dict:
+        if not isinstance(e, dict) or "T_world_camera" not in e:
+            raise ValueError(f"{path}: frame {n}: entry needs T_world_camera")
+        out = {"T_world_camera": _check_pose(e["T_world_camera"], f"{path}: frame {n}: T_world_camera")}
+        t = e.get("T_world_camera_true")
+        out["T_world_camera_true"] = (
+            None if t is None else _check_pose(t, f"{path}: frame {n}: T_world_camera_true")
+        )
+        j = e.get("joints")
+        out["joints"] = None if j is None else np.asarray(j, dtype=np.float64)
+        return out
+
+    def _load_poses(self) -> dict:
+        path = os.path.join(self.seq_dir, POSES_FILE)
+        data = _read_json(path)
+        if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
+            raise ValueError(f"{path}: expected {{\"frames\": [...]}}")
+        poses = {}
+        for e in data["frames"]:
+            n = e.get("frame") if isinstance(e, dict) else None
+            if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= self.num_frames:
+                raise ValueError(f"{path}: frame number {n!r} outside 1..{self.num_frames}")
+            if n in poses:
+                raise ValueError(f"{path}: frame {n} listed twice")
+            poses[n] = self._check_pose_entry(e, path, n)
+        missing = [n for n in range(1, self.num_frames + 1) if n not in poses]
+        if missing:
+            raise ValueError(f"{path}: no pose for frame(s) {missing[:5]}")
+        return poses
+
+    # -- frames
+    def frame(self, n: int) -> dict:
+        """Frame ``n`` (1-based) as numpy arrays; see the module docstring for the keys."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_frames:
+            raise ValueError(f"{self.seq_dir}: frame {n!r} outside 1..{self.num_frames}")
+        n = int(n)
+        d = _frame_dir(self.seq_dir, n)
+        H, W = self.intrinsics["height"], self.intrinsics["width"]
+        rgb = _read_png(os.path.join(d, "rgb.png"), "rgb")
+        depth_raw = _read_png(os.path.join(d, "depth.png"), "u16")
+        inst_path = os.path.join(d, "instances.png")
+        inst = _read_png(inst_path, "u16") if os.path.exists(inst_path) else None
+        for name, arr in (("rgb.png", rgb), ("depth.png", depth_raw), ("instances.png", inst)):
+            if arr is not None and arr.shape[:2] != (H, W):
+                raise ValueError(
+                    f"{os.path.join(d, name)}: size {arr.shape[1]}x{arr.shape[0]} differs from "
+                    f"intrinsics {W}x{H}"
+                )
+        # in float64 first, so each value is the float32 nearest to value * depth_scale
+        depth = (depth_raw * self.depth_scale).astype(np.float32)
+        p = self._poses[n]
+        return {
+            "frame": n,
+            "rgb": rgb,
+            "depth": depth,
+            "instances": inst,
+            "T_world_camera": p["T_world_camera"].copy(),
+            "T_world_camera_true": None if p["T_world_camera_true"] is None else p["T_world_camera_true"].copy(),
+            "joints": None if p["joints"] is None else p["joints"].copy(),
+        }
+
+    def frames(self) -> Iterator[dict]:
+        """Frame dicts in file order (1, 2, ...)."""
+        for n in range(1, self.num_frames + 1):
+            yield self.frame(n)
+
+    # -- ground truth
+    def gt_rows(self) -> np.ndarray | None:
+        """(M,12) float array of gt.txt, or None when the sequence has no gt.txt."""
+        path = os.path.join(self.seq_dir, GT_FILE)
+        if not os.path.exists(path):
+            return None
+        with open(path, encoding="utf-8") as f:
+            return parse_gt_text(f.read(), path)
+
+    def gt_objects(self) -> dict | None:
+        """The dict of gt_objects.json, or None when absent."""
+        path = os.path.join(self.seq_dir, GT_OBJECTS_FILE)
+        if not os.path.exists(path):
+            return None
+        data = _read_json(path)
+        if not isinstance(data, dict) or not isinstance(data.get("objects", []), list):
+            raise ValueError(f"{path}: expected {{\"objects\": [...], \"visibility\": [...]}}")
+        return data
+
+    def is_complete(self) -> bool:
+        """True when the sequence is marked complete and every frame's images are present."""
+        if not self._marked_complete:
+            return False
+        for n in range(1, self.num_frames + 1):
+            d = _frame_dir(self.seq_dir, n)
+            if not (os.path.isfile(os.path.join(d, "rgb.png")) and os.path.isfile(os.path.join(d, "depth.png"))):
+                return False
+        return True
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def __repr__(self) -> str:
+        return f"SequenceReader({self.seq_dir!r}, num_frames={self.num_frames})"
+
+
+# --------------------------------------------------------------------------- writer
+
+# files and folders a writer owns inside a sequence folder (``overwrite`` removes only these)
+_OWNED = (SEQUENCE_FILE, POSES_FILE, GT_FILE, GT_OBJECTS_FILE, FRAMES_DIR, "contact-sheet.png", "summary.json")
+
+
+class SequenceWriter:
+    """Write one sequence folder of format v1, atomically and resumably.
+
+    * Empty or absent folder: a new sequence is started.
+    * Folder holding a sequence with the same intrinsics, depth_scale and source: with
+      ``resume=True`` the finished frames are kept (:meth:`has_frame`), otherwise refused.
+    * Folder holding a different sequence (or other files): refused with a ``ValueError`` naming
+      what differs, unless ``overwrite=True`` (which removes only the files of the format).
+
+    ``write_frame`` writes one frame atomically; ``finish`` writes poses.json, gt.txt and
+    gt_objects.json and then marks the sequence complete.
+    """
+
+    def __init__(
+        self,
+        seq_dir: str | os.PathLike,
+        intrinsics: dict,
+        depth_scale: float = 0.001,
+        source: dict | None = None,
+        resume: bool = False,
+        overwrite: bool = False,
+    ):
+        self.seq_dir = os.fspath(seq_dir)
+        self.intrinsics = _check_intrinsics(intrinsics, "SequenceWriter")
+        if isinstance(depth_scale, bool) or not (float(depth_scale) > 0 and math.isfinite(float(depth_scale))):
+            raise ValueError(f"SequenceWriter: depth_scale must be a positive number, got {depth_scale!r}")
+        self.depth_scale = float(depth_scale)
+        if source is None:
+            source = {}
+        if not isinstance(source, dict):
+            raise ValueError("SequenceWriter: source must be a dict")
+        try:
+            self.source = _normalise(source)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"SequenceWriter: source is not JSON-able ({exc})") from None
+        if resume and overwrite:
+            raise ValueError("SequenceWriter: resume and overwrite exclude each other")
+        self._seq_path = os.path.join(self.seq_dir, SEQUENCE_FILE)
+        self.complete = False
+        self._prepare(resume, overwrite)
+
+    def _header(self, num_frames: int, complete: bool) -> dict:
+        return {
+            "format": FORMAT,
+            "num_frames": num_frames,
+            "intrinsics": self.intrinsics,
+            "depth_scale": self.depth_scale,
+            "source": self.source,
+            "complete": complete,
+        }
+
+    def _prepare(self, resume: bool, overwrite: bool) -> None:
+        d = self.seq_dir
+        if os.path.exists(d) and not os.path.isdir(d):
+            raise OSError(f"{d}: exists and is not a folder")
+        entries = [e for e in os.listdir(d)] if os.path.isdir(d) else []
+        if entries and overwrite:
+            self._remove_owned()
+        elif entries:
+            if SEQUENCE_FILE not in entries:
+                raise ValueError(
+                    f"{d}: folder is not empty and holds no {SEQUENCE_FILE}; refusing to write a "
+                    f"dataset into it (use overwrite)"
+                )
+            try:
+                old = _read_json(self._seq_path)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"{exc}; refusing to write into it (use overwrite)") from None
+            mine = _normalise(self._header(0, False))
+            old = old if isinstance(old, dict) else {}
+            diffs = []
+            for key in ("format", "intrinsics", "depth_scale", "source"):
+                diffs += _diff_keys(old.get(key), mine[key], key)
+            if diffs:
+                raise ValueError(
+                    f"{d}: holds a different dataset (differs in {', '.join(diffs[:6])}); "
+                    f"use overwrite to replace it"
+                )
+            if not resume:
+                raise ValueError(f"{d}: already holds this dataset; use resume to continue or overwrite to redo it")
+            self.complete = bool(old.get("complete", True))
+            if not self.complete:
+                self._clean_temporaries()
+            return
+        os.makedirs(os.path.join(d, FRAMES_DIR), exist_ok=True)
+        atomic_write_json(self._seq_path, self._header(0, False))
+
+    def _remove_owned(self) -> None:
+        for name in _OWNED:
+            p = os.path.join(self.seq_dir, name)
+            if os.path.isdir(p):
+                shutil.rmtree(p)
+            elif os.path.exists(p):
+                os.unlink(p)
+        os.makedirs(os.path.join(self.seq_dir, FRAMES_DIR), exist_ok=True)
+        atomic_write_json(self._seq_path, self._header(0, False))
+
+    def _clean_temporaries(self) -> None:
+        fd = os.path.join(self.seq_dir, FRAMES_DIR)
+        os.makedirs(fd, exist_ok=True)
+        for e in os.listdir(fd):
+            if e.startswith(".tmp-"):
+                shutil.rmtree(os.path.join(fd, e), ignore_errors=True)
+        for e in os.listdir(self.seq_dir):
+            if e.startswith(".tmp-"):
+                os.unlink(os.path.join(self.seq_dir, e))
+
+    # -- frames
+    def has_frame(self, n: int) -> bool:
+        """True when frame ``n`` was finished (by this writer or by an earlier, resumed run)."""
+        d = _frame_dir(self.seq_dir, int(n))
+        return os.path.isdir(d) and (self.complete or os.path.isfile(os.path.join(d, JOURNAL_FILE)))
+
+    def frame_meta(self, n: int) -> Any:
+        """The ``meta`` stored with frame ``n`` by ``write_frame`` (for resuming), or None."""
+        p = os.path.join(_frame_dir(self.seq_dir, int(n)), JOURNAL_FILE)
+        if not os.path.isfile(p):
+            return None
+        return _read_json(p).get("meta")
+
+    def write_frame(
+        self,
+        n: int,
+        rgb: np.ndarray,
+        depth_m: np.ndarray,
+        instances: np.ndarray | None,
+        T_reported: Any,
+        T_true: Any = None,
+        joints: Any = None,
+        meta: Any = None,
+    ) -> None:
+        """Write frame ``n`` (1-based) atomically.
+
+        ``depth_m`` is metric z-depth (float, 0 or NaN = no return; values beyond the uint16
+        range are stored as 0 = no return). ``instances`` is an integer (H,W) array of ids
+        0..65535 or None. ``meta``: optional JSON-able data kept with the frame until
+        ``finish`` (a generator uses it to resume without re-rendering).
+        """
+        if self.complete:
+            raise ValueError(f"{self.seq_dir}: sequence is already complete")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"write_frame: frame number must be an integer >= 1, got {n!r}")
+        n = int(n)
+        H, W = self.intrinsics["height"], self.intrinsics["width"]
+        rgb = np.asarray(rgb)
+        if rgb.shape != (H, W, 3) or rgb.dtype != np.uint8:
+            raise ValueError(f"write_frame {n}: rgb must be uint8 ({H}, {W}, 3), got {rgb.dtype} {rgb.shape}")
+        depth = np.asarray(depth_m, dtype=np.float64)
+        if depth.shape != (H, W):
+            raise ValueError(f"write_frame {n}: depth must be ({H}, {W}), got {depth.shape}")
+        if np.any(depth < 0):
+            raise ValueError(f"write_frame {n}: depth has negative values")
+        if np.any(np.isinf(depth)):
+            raise ValueError(f"write_frame {n}: depth has inf values (use 0 for no return)")
+        raw = np.rint(np.nan_to_num(depth, nan=0.0) / self.depth_scale)
+        raw[raw > 65535] = 0  # beyond the encodable range: no return
+        raw = raw.astype(np.uint16)
+        inst = None
+        if instances is not None:
+            inst = np.asarray(instances)
+            if inst.shape != (H, W) or not np.issubdtype(inst.dtype, np.integer):
+                raise ValueError(f"write_frame {n}: instances must be integer ({H}, {W}), got {inst.dtype} {inst.shape}")
+            if inst.size and (inst.min() < 0 or inst.max() > 65535):
+                raise ValueError(f"write_frame {n}: instance ids must be in 0..65535")
+        journal = {
+            "frame": n,
+            "T_world_camera": _check_pose(T_reported, f"write_frame {n}: T_reported").tolist(),
+            "T_world_camera_true": None
+            if T_true is None
+            else _check_pose(T_true, f"write_frame {n}: T_true").tolist(),
+            "joints": None if joints is None else [float(j) for j in np.asarray(joints, dtype=np.float64).ravel()],
+            "meta": meta,
+        }
+        try:
+            journal_bytes = _json_bytes(journal)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"write_frame {n}: meta is not JSON-able ({exc})") from None
+
+        frames_dir = os.path.join(self.seq_dir, FRAMES_DIR)
+        os.makedirs(frames_dir, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=f".tmp-{n:06d}-", dir=frames_dir)
+        try:
+            write_png(os.path.join(tmp, "rgb.png"), rgb)
+            write_png(os.path.join(tmp, "depth.png"), raw)
+            if inst is not None:
+                write_png(os.path.join(tmp, "instances.png"), inst.astype(np.uint16))
+            with open(os.path.join(tmp, JOURNAL_FILE), "wb") as f:
+                f.write(journal_bytes)
+            target = _frame_dir(self.seq_dir, n)
+            if os.path.isdir(target):  # rewriting a frame: the old one goes first
+                shutil.rmtree(target)
+            os.rename(tmp, target)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    def finish(self, gt_rows: Any, gt_objects: dict | None) -> None:
+        """Gather poses, write gt.txt / gt_objects.json (None: not written), mark complete.
+
+        Frames must be 1..N without gaps. Marking complete is the last write.
+        """
+        if self.complete:
+            raise ValueError(f"{self.seq_dir}: sequence is already complete")
+        frames_dir = os.path.join(self.seq_dir, FRAMES_DIR)
+        numbers = sorted(int(e) for e in os.listdir(frames_dir) if e.isdigit())
+        if numbers != list(range(1, len(numbers) + 1)):
+            missing = sorted(set(range(1, (numbers[-1] if numbers else 0) + 1)) - set(numbers))
+            raise ValueError(f"{self.seq_dir}: frames must be 1..N without gaps; missing {missing[:10]}")
+        entries = []
+        for n in numbers:
+            p = os.path.join(_frame_dir(self.seq_dir, n), JOURNAL_FILE)
+            j = _read_json(p)
+            e = {"frame": n, "T_world_camera": j["T_world_camera"]}
+            if j.get("T_world_camera_true") is not None:
+                e["T_world_camera_true"] = j["T_world_camera_true"]
+            if j.get("joints") is not None:
+                e["joints"] = j["joints"]
+            entries.append(e)
+        gt_bytes = None
+        if gt_rows is not None:
+            gt_bytes = format_gt_rows(gt_rows)
+            a = np.asarray(gt_rows, dtype=np.float64).reshape(-1, 12)
+            if a.size and a[:, 0].max() > len(numbers):
+                raise ValueError(f"gt rows: frame {int(a[:, 0].max())} beyond the {len(numbers)} frames written")
+        if gt_objects is not None and not isinstance(gt_objects, dict):
+            raise ValueError("finish: gt_objects must be a dict or None")
+        atomic_write_json(os.path.join(self.seq_dir, POSES_FILE), {"frames": entries})
+        if gt_bytes is not None:
+            atomic_write_bytes(os.path.join(self.seq_dir, GT_FILE), gt_bytes)
+        if gt_objects is not None:
+            try:
+                atomic_write_json(os.path.join(self.seq_dir, GT_OBJECTS_FILE), _normalise(gt_objects))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"finish: gt_objects is not JSON-able ({exc})") from None
+        atomic_write_json(self._seq_path, self._header(len(numbers), True))
+        self.complete = True
+        # the journal is redundant now; removing it is cosmetic (a leftover is harmless)
+        for n in numbers:
+            try:
+                os.unlink(os.path.join(_frame_dir(self.seq_dir, n), JOURNAL_FILE))
+            except OSError:
+                pass
