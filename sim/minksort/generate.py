@@ -1,0 +1,534 @@
+"""Synthetic dataset generation: preset + seed -> one format-v1 sequence per plant.
+
+For each plant: generate the plant (and its row neighbours), build the scene, place the
+viewpoints, solve the IK for every viewpoint in serpentine order (unreachable ones are
+reported and skipped), then per reached viewpoint apply the realism knobs, render, compute the
+ground truth and write the frame. Output: ``OUT/plant-0000/``, ... plus a contact sheet and a
+summary per plant.
+
+Realism knobs (each seeded, each with an off switch in the preset's ``[realism]`` table):
+
+* hand-eye calibration error: the true camera sits at ``nominal @ offset`` on the flange, a
+  fixed offset per run (default sigma 2 mm per axis, 0.3 deg per axis);
+* joint encoder noise: the arm stands at ``reported + N(0, 0.02 deg)`` per joint per view;
+  poses.json holds the reported pose (nominal camera at reported joints) and the true one;
+* plant sway: per view each truss moves rigidly by N(0, 3 mm) (1 mm vertically), each fruit by
+  a further N(0, 1 mm), each leaf turns about its base by N(0, 1 deg); gt.txt holds each
+  frame's true centres, gt_objects.json the rest positions;
+* lighting: per view the sun direction turns by up to 15 deg and its intensity and the
+  ambient light change by up to +-25 %;
+* depth noise (render.DEPTH_NOISE_DEFAULTS), off with ``clean_depth=True``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from . import dataset as ds
+from .arm import ARM_DEFAULTS, ArmIK
+from .plants import PLANT_DEFAULTS, generate_plant, plant_extent, stream
+from .scene import SCENE_DEFAULTS, build_scene
+
+__all__ = [
+    "DEFAULTS",
+    "PRESET_DIR",
+    "GENERATOR",
+    "generate_dataset",
+    "resolve_config",
+    "load_preset",
+    "plant_seed",
+    "prepare_plant",
+    "PlantRun",
+]
+
+GENERATOR = "minksort-sim/1"
+PRESET_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "presets"))
+
+#: Every preset key with its default; a preset (TOML) or an override may set only these.
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "camera": {"width": 640, "height": 480, "hfov_deg": 70.0},
+    "views": {"heights": 10, "angles": 10, "radius": 0.35, "height_margin": 0.08, "arc_deg": 180.0},
+    "row": {"plant_x": 0.66, "plant_y": 0.0, "neighbours": 0, "spacing": 0.5},
+    "plant": copy.deepcopy(PLANT_DEFAULTS),
+    "scene": copy.deepcopy(SCENE_DEFAULTS),
+    "arm": {k: copy.deepcopy(v) for k, v in ARM_DEFAULTS.items() if k not in ("limits_deg", "home_deg")},
+    "ik": {"damping": 0.02, "max_iterations": 150, "tol_position": 5e-4, "tol_rotation_deg": 0.2, "restarts": 4},
+    "realism": {
+        "hand_eye": True, "hand_eye_translation": 0.002, "hand_eye_rotation_deg": 0.3,
+        "joint_noise": True, "joint_noise_deg": 0.02,
+        "sway": True, "truss_sway": 0.003, "fruit_sway": 0.001, "leaf_sway_deg": 1.0,
+        "lighting": True, "light_dir_deg": 15.0, "light_intensity": 0.25,
+        "depth_noise": True,
+    },
+    "depth_noise": {
+        "sigma0": 0.0005, "sigma_z2": 0.0025, "edge_jump": 0.03, "edge_dropout": 0.5,
+        "random_dropout": 0.002, "min_range": 0.25, "max_range": 3.0,
+    },
+}
+
+# values that must be > 0 / >= 0 (key -> strict)
+_POSITIVE = {
+    "camera.width": True, "camera.height": True, "camera.hfov_deg": True, "views.heights": True,
+    "views.angles": True, "views.radius": True, "views.arc_deg": True, "plant.internode": True,
+    "plant.radius_min": True, "plant.radius_max": True, "plant.leaf_size": True, "plant.stem_radius": True,
+    "plant.truss_every": True, "plant.fruits_min": False, "plant.fruits_max": True, "plant.leaf_density": False,
+    "plant.leaflet_pairs": False, "row.neighbours": False, "row.spacing": True, "ik.max_iterations": True,
+    "scene.fruit_segments": True, "depth_noise.max_range": True, "depth_noise.min_range": False,
+}
+
+
+def _toml_load(path: str) -> dict:
+    try:
+        import tomllib  # Python >= 3.11
+    except ModuleNotFoundError:  # pragma: no cover
+        import tomli as tomllib  # type: ignore
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise OSError(f"{path}: preset file missing") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML ({exc})") from None
+
+
+def _check_value(key: str, value: Any, default: Any, where: str) -> Any:
+    def bad(msg):
+        return ValueError(f"{where}: {key}: {msg} (got {value!r})")
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise bad("must be true or false")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("must be an integer")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("must be a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise bad("must be finite")
+    elif isinstance(default, list):
+        if not isinstance(value, list) or len(value) != len(default):
+            raise bad(f"must be a list of {len(default)}")
+        return [_check_value(f"{key}[{i}]", v, d, where) for i, (v, d) in enumerate(zip(value, default))]
+    if key in _POSITIVE:
+        strict = _POSITIVE[key]
+        if (strict and not value > 0) or (not strict and value < 0):
+            raise bad("must be > 0" if strict else "must be >= 0")
+    return value
+
+
+def _apply(cfg: dict, table: dict, where: str, prefix: str = "") -> None:
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if prefix == "":
+            if k in ("name", "description"):
+                continue
+            if k not in cfg or not isinstance(v, dict):
+                raise ValueError(f"{where}: unknown key {key!r} (sections: {', '.join(sorted(cfg))})")
+            _apply(cfg[k], v, where, f"{k}.")
+            continue
+        if k not in cfg:
+            raise ValueError(f"{where}: unknown key {key!r}")
+        cfg[k] = _check_value(key, v, cfg[k], where)
+
+
+def load_preset(preset: str) -> tuple[str, dict]:
+    """(name, table) of a preset given by name (scenes/presets/NAME.toml) or path."""
+    if os.sep in preset or preset.endswith(".toml"):
+        path = preset
+    else:
+        path = os.path.join(PRESET_DIR, f"{preset}.toml")
+        if not os.path.exists(path):
+            have = sorted(f[:-5] for f in os.listdir(PRESET_DIR) if f.endswith(".toml")) if os.path.isdir(PRESET_DIR) else []
+            raise ValueError(f"unknown preset {preset!r} (available: {', '.join(have)})")
+    return os.path.splitext(os.path.basename(path))[0], _toml_load(path)
+
+
+def resolve_config(preset: str = "default", overrides: dict | None = None) -> dict:
+    """DEFAULTS <- preset file <- overrides ({"plant.leaf_density": 1.5, ...}); validated."""
+    cfg = copy.deepcopy(DEFAULTS)
+    name, table = load_preset(preset)
+    _apply(cfg, table, f"preset {name}")
+    for key, v in (overrides or {}).items():
+        parts = str(key).split(".")
+        if len(parts) != 2 or parts[0] not in cfg or parts[1] not in cfg[parts[0]]:
+            raise ValueError(f"overrides: unknown key {key!r}")
+        cfg[parts[0]][parts[1]] = _check_value(key, v, cfg[parts[0]][parts[1]], "overrides")
+    p = cfg["plant"]
+    if p["radius_min"] > p["radius_max"]:
+        raise ValueError("plant.radius_min: must not exceed plant.radius_max")
+    if p["fruits_min"] > p["fruits_max"]:
+        raise ValueError("plant.fruits_min: must not exceed plant.fruits_max")
+    if p["stem_bottom"] >= p["stem_top"]:
+        raise ValueError("plant.stem_bottom: must be below plant.stem_top")
+    return cfg
+
+
+def plant_seed(seed: int, index: int) -> int:
+    """The seed of plant ``index`` of a run with ``seed`` (plant 3 of seed 0 is always the same)."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(index), 0x9E3779B9]).generate_state(1)[0])
+
+
+def _rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
+    w = rng.normal(0.0, sigma_rad, 3)
+    a = np.linalg.norm(w)
+    if a < 1e-15:
+        return np.eye(3)
+    k = w / a
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+class PlantRun:
+    """Everything about one plant that does not depend on a view: plant(s), scene, viewpoints,
+    IK. Shared by :func:`generate_dataset` and ``sim preview``."""
+
+    def __init__(self, cfg: dict, seed: int, index: int, width: int, height: int, plant_model: str = "procedural",
+                 run_seed: int | None = None):
+        self.cfg = cfg
+        self.index = index
+        self.seed = plant_seed(seed, index)
+        self.run_seed = seed if run_seed is None else run_seed
+        from .render import intrinsics_for
+
+        self.intrinsics = intrinsics_for(width, height, cfg["camera"]["hfov_deg"])
+        row = cfg["row"]
+        if plant_model == "procedural":
+            main = generate_plant(cfg["plant"], self.seed, origin=(row["plant_x"], row["plant_y"]), plant_index=0)
+            plants = [main]
+            for k in range(int(row["neighbours"])):
+                side = (k // 2 + 1) * (1 if k % 2 == 0 else -1)
+                nb = generate_plant(cfg["plant"], int(stream(self.seed, "neighbour", k).integers(2**31)),
+                                    origin=(row["plant_x"], row["plant_y"] + side * row["spacing"]),
+                                    id_offset=sum(len(p["fruits"]) for p in plants), plant_index=k + 1)
+                plants.append(nb)
+        elif plant_model == "helios":
+            raise ValueError("plant_model 'helios' is not available in this build (see docs/dataset-format.md)")
+        else:
+            raise ValueError(f"plant_model must be 'procedural' or 'helios', got {plant_model!r}")
+        self.plants = plants
+        rz = cfg["realism"]
+        g = stream(self.run_seed, "handeye")
+        self.hand_eye = np.eye(4)
+        if rz["hand_eye"]:
+            self.hand_eye[:3, :3] = _rotation(g, math.radians(rz["hand_eye_rotation_deg"]))
+            self.hand_eye[:3, 3] = g.normal(0.0, rz["hand_eye_translation"], 3)
+        self.scene = build_scene(plants, cfg["scene"], cfg["arm"], width, height, self.intrinsics["fy"],
+                                 hand_eye_true=self.hand_eye, texture_seed=self.seed)
+        from .viewpoints import semicylinder_viewpoints, viewpoint_heights
+
+        v = cfg["views"]
+        ext = plant_extent(plants[0])
+        m = v["height_margin"]
+        lo, hi = ext["z_min"] + m, ext["z_max"] - m
+        if lo > hi:
+            lo = hi = 0.5 * (ext["z_min"] + ext["z_max"])
+        self.viewpoints = semicylinder_viewpoints(plants[0]["origin"], viewpoint_heights(lo, hi, int(v["heights"])),
+                                                  v["radius"], int(v["angles"]), v["arc_deg"])
+        ik = cfg["ik"]
+        self.ik = ArmIK(self.scene.model, damping=ik["damping"], max_iterations=int(ik["max_iterations"]),
+                        tol_position=ik["tol_position"], tol_rotation=math.radians(ik["tol_rotation_deg"]),
+                        seed=self.seed)
+        self.reached: list[tuple[dict, np.ndarray]] = []
+        self.unreachable: list[dict] = []
+        q = None
+        for vp in self.viewpoints:
+            r = self.ik.solve(np.asarray(vp["T_world_camera"]), q, restarts=int(ik["restarts"]))
+            if r.reached:
+                q = r.q
+                self.reached.append((vp, r.q.copy()))
+            else:
+                self.unreachable.append({"viewpoint": vp["index"], "height_index": vp["height_index"],
+                                         "angle_index": vp["angle_index"],
+                                         "position_error": round(r.position_error, 6),
+                                         "rotation_error_deg": round(math.degrees(r.rotation_error), 4)})
+
+    def main_fruit_ids(self) -> list[int]:
+        return [f["id"] for f in self.plants[0]["fruits"]]
+
+    def apply_view_state(self, view_index: int, q_reported: np.ndarray) -> dict:
+        """Set joints, sway and lights for a view; returns the true/reported poses."""
+        from .render import camera_pose_opencv, update_kinematics
+
+        sc, rz = self.scene, self.cfg["realism"]
+        m, d = sc.model, sc.data
+        g_joint = stream(self.seed, "view", view_index, "joints")
+        g_sway = stream(self.seed, "view", view_index, "sway")
+        g_light = stream(self.seed, "view", view_index, "light")
+        q_true = np.array(q_reported, dtype=np.float64)
+        if rz["joint_noise"]:
+            q_true = q_true + g_joint.normal(0.0, math.radians(rz["joint_noise_deg"]), 6)
+        d.qpos[self.ik.qadr] = q_true
+        d.mocap_pos[:] = sc.rest_pos
+        d.mocap_quat[:] = sc.rest_quat
+        if rz["sway"] and len(sc.fruit_mocap):
+            ntruss = int(sc.fruit_truss.max()) + 1
+            t_off = g_sway.normal(0.0, rz["truss_sway"], (ntruss, 3)) * [1.0, 1.0, 1.0 / 3.0]
+            f_off = g_sway.normal(0.0, rz["fruit_sway"], (len(sc.fruit_mocap), 3))
+            d.mocap_pos[sc.fruit_mocap] += t_off[sc.fruit_truss] + f_off
+        if rz["sway"] and len(sc.leaf_mocap):
+            for li in sc.leaf_mocap:
+                w = g_sway.normal(0.0, math.radians(rz["leaf_sway_deg"]), 3)
+                a = np.linalg.norm(w)
+                dq = np.concatenate([[math.cos(a / 2)], (w / a) * math.sin(a / 2)]) if a > 0 else np.array([1.0, 0, 0, 0])
+                d.mocap_quat[li] = _quat_mul(dq, sc.rest_quat[li])
+        s = self.cfg["scene"]
+        base_dir = np.asarray(s["sun_dir"], dtype=np.float64)
+        base_dir = base_dir / np.linalg.norm(base_dir)
+        if rz["lighting"]:
+            R = _rotation(g_light, math.radians(rz["light_dir_deg"]) / math.sqrt(3))
+            m.light_dir[sc.sun_light] = R @ base_dir
+            k = 1.0 + g_light.uniform(-rz["light_intensity"], rz["light_intensity"])
+            m.light_diffuse[sc.sun_light] = [s["sun_diffuse"] * k] * 3
+            k2 = 1.0 + g_light.uniform(-rz["light_intensity"], rz["light_intensity"])
+            m.vis.headlight.ambient[:] = [s["headlight_ambient"] * k2] * 3
+        else:
+            m.light_dir[sc.sun_light] = base_dir
+            m.light_diffuse[sc.sun_light] = [s["sun_diffuse"]] * 3
+            m.vis.headlight.ambient[:] = [s["headlight_ambient"]] * 3
+        update_kinematics(m, d)
+        return {
+            "T_true": camera_pose_opencv(m, d, sc.camera_id),
+            "T_reported": self.ik.site_pose(q_reported),
+            "q_true": q_true,
+            "fruit_centres": d.mocap_pos[sc.fruit_mocap].copy(),
+        }
+
+
+def frame_ground_truth(frame: int, instances: np.ndarray, unoccluded: np.ndarray, centres: dict,
+                       min_pixels: int) -> tuple[list, list]:
+    """GT rows (frame,id,box,1,1,1,x,y,z) and visibility entries for one frame.
+
+    Boxes are the tight boxes of the instance masks; only fruits with >= min_pixels visible.
+    """
+    flat = instances.ravel()
+    counts = np.bincount(flat, minlength=len(unoccluded))
+    rows, vis = [], []
+    W = instances.shape[1]
+    ids = [i for i in np.nonzero(counts)[0] if i != 0 and counts[i] >= min_pixels]
+    if ids:
+        order = np.argsort(flat, kind="stable")
+        sorted_ids = flat[order]
+        for fid in ids:
+            lo, hi = np.searchsorted(sorted_ids, [fid, fid + 1])
+            pix = order[lo:hi]
+            ys, xs = pix // W, pix % W
+            x0, y0 = int(xs.min()), int(ys.min())
+            w, h = int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1
+            c = centres[int(fid)]
+            rows.append([frame, int(fid), x0, y0, w, h, 1, 1, 1, float(c[0]), float(c[1]), float(c[2])])
+            full = max(int(unoccluded[fid]), int(counts[fid]))
+            vis.append({"frame": frame, "id": int(fid), "visible_pixels": int(counts[fid]),
+                        "unoccluded_pixels": full, "visible_fraction": round(int(counts[fid]) / full, 6)})
+    return rows, vis
+
+
+def _contact_sheet(seq_dir: str, reader_frames: list[tuple[np.ndarray, list]], columns: int, path: str) -> None:
+    from PIL import Image, ImageDraw
+
+    if not reader_frames:
+        return
+    th_w = 160
+    H, W = reader_frames[0][0].shape[:2]
+    th_h = max(1, int(round(H * th_w / W)))
+    s = th_w / W
+    rows = (len(reader_frames) + columns - 1) // columns
+    sheet = Image.new("RGB", (columns * th_w, rows * th_h), (30, 30, 30))
+    for i, (rgb, boxes) in enumerate(reader_frames):
+        im = Image.fromarray(rgb).resize((th_w, th_h), Image.Resampling.BILINEAR)
+        dr = ImageDraw.Draw(im)
+        for b in boxes:
+            dr.rectangle([b[2] * s, b[3] * s, (b[2] + b[4]) * s, (b[3] + b[5]) * s], outline=(255, 255, 0))
+        sheet.paste(im, ((i % columns) * th_w, (i // columns) * th_h))
+    import io
+
+    buf = io.BytesIO()
+    sheet.save(buf, format="PNG", compress_level=6)
+    ds.atomic_write_bytes(path, buf.getvalue())
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, desc=desc, unit="view", file=sys.stderr, leave=True)
+
+
+def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: int = 0, views=None,
+                     width: int | None = None, height: int | None = None, min_pixels: int = 50,
+                     resume: bool = False, overwrite: bool = False, clean_depth: bool = False,
+                     overrides: dict | None = None, plant_model: str = "procedural",
+                     progress: bool = True) -> list[dict]:
+    """Generate ``plants`` sequences into ``out_dir`` (see the module docstring).
+
+    ``views`` (heights, angles) and ``width``/``height`` default to the preset's values
+    (10 x 10 and 640 x 480 for ``default``). Returns one summary dict per plant: plant, dir,
+    tomatoes, views_total, views_reached, unreachable, gt_rows, mean_visible_fraction,
+    seconds, seconds_per_view, skipped (True when an already complete sequence was kept).
+    """
+    ov = dict(overrides or {})
+    if views is not None:
+        try:
+            h, a = (int(views[0]), int(views[1]))
+        except (TypeError, ValueError, IndexError):
+            raise ValueError(f"views must be (heights, angles), got {views!r}") from None
+        ov["views.heights"], ov["views.angles"] = h, a
+    if width is not None:
+        ov["camera.width"] = width
+    if height is not None:
+        ov["camera.height"] = height
+    cfg = resolve_config(preset, ov)
+    if isinstance(plants, bool) or not isinstance(plants, int) or plants < 1:
+        raise ValueError(f"plants must be a positive integer, got {plants!r}")
+    if isinstance(min_pixels, bool) or not isinstance(min_pixels, int) or min_pixels < 1:
+        raise ValueError(f"min_pixels must be a positive integer, got {min_pixels!r}")
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    W, H = int(cfg["camera"]["width"]), int(cfg["camera"]["height"])
+    preset_name = load_preset(preset)[0]
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    summaries = []
+    gl = None
+    for i in range(plants):
+        seq_dir = os.path.join(out_dir, f"plant-{i:04d}")
+        t0 = time.perf_counter()
+        run = PlantRun(cfg, seed, i, W, H, plant_model)
+        frames_vp = [
+            {"frame": n + 1, "viewpoint": vp["index"], "height_index": vp["height_index"],
+             "angle_index": vp["angle_index"]}
+            for n, (vp, _) in enumerate(run.reached)
+        ]
+        source = {
+            "generator": GENERATOR,
+            "preset": preset_name,
+            "config": cfg,
+            "seed": int(seed),
+            "plant_index": i,
+            "plant_seed": run.seed,
+            "plant_model": plant_model,
+            "views": [int(cfg["views"]["heights"]), int(cfg["views"]["angles"])],
+            "min_pixels": min_pixels,
+            "clean_depth": bool(clean_depth),
+            "order": "serpentine",
+            "frames": frames_vp,
+            "unreachable": run.unreachable,
+            "hand_eye_offset": run.hand_eye.round(9).tolist(),
+            "main_plant_fruit_ids": run.main_fruit_ids(),
+        }
+        writer = ds.SequenceWriter(seq_dir, run.intrinsics, 0.001, source=source, resume=resume, overwrite=overwrite)
+        summary_path = os.path.join(seq_dir, "summary.json")
+        if writer.complete:
+            try:
+                with open(summary_path) as f:
+                    import json
+
+                    s = json.load(f)
+                s["skipped"] = True
+                summaries.append(s)
+                continue
+            except (OSError, ValueError):
+                pass  # no readable summary: recompute it from the sequence below
+        if gl is None:
+            import mujoco
+
+            from .render import WristRenderer  # noqa: F401  (sets MUJOCO_GL before the context)
+
+            gl = mujoco.GLContext(max(W, 640), max(H, 480))
+        from .render import WristRenderer, apply_depth_noise
+
+        all_rows, all_vis, sheet = [], [], []
+        rendered = 0
+        bar = _progress(len(run.reached), f"plant-{i:04d}", progress) if not writer.complete else None
+        renderer = None
+        reader = None  # opened lazily when frames of an earlier run are reused
+        try:
+            for n, (vp, q) in enumerate(run.reached, start=1):
+                meta = writer.frame_meta(n) if writer.has_frame(n) else None
+                if writer.complete or meta is not None:
+                    if reader is None:
+                        reader = ds.SequenceReader(seq_dir)
+                        old_rows = reader.gt_rows() if writer.complete else None
+                        old_vis = (reader.gt_objects() or {}).get("visibility", []) if writer.complete else None
+                    if writer.complete:
+                        rows = [x.tolist() for x in (old_rows if old_rows is not None else []) if int(x[0]) == n]
+                        vis = [v for v in old_vis if v["frame"] == n]
+                    else:
+                        rows, vis = meta["gt"], meta["visibility"]
+                    rgb = reader.frame(n)["rgb"]
+                else:
+                    if renderer is None:
+                        renderer = WristRenderer(run.scene, W, H, gl_context=gl)
+                    st = run.apply_view_state(vp["index"], q)
+                    out = renderer.render(run.scene.data)
+                    centres = {f["id"]: st["fruit_centres"][k] for k, f in enumerate(run.scene.fruits)}
+                    rows, vis = frame_ground_truth(n, out["instances"], out["unoccluded"], centres, min_pixels)
+                    depth = out["depth"]
+                    if not clean_depth and cfg["realism"]["depth_noise"]:
+                        depth = apply_depth_noise(depth, cfg["depth_noise"], stream(run.seed, "view", vp["index"], "depth"))
+                    writer.write_frame(n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"],
+                                       joints=q, meta={"gt": rows, "visibility": vis})
+                    rgb = out["rgb"]
+                    rendered += 1
+                all_rows += rows
+                all_vis += vis
+                sheet.append((rgb, rows))
+                if bar is not None:
+                    bar.update(1)
+        finally:
+            if bar is not None:
+                bar.close()
+            if renderer is not None:
+                renderer.close()
+        objects = []
+        for f in run.scene.fruits:
+            objects.append({"id": f["id"], "centre": [round(c, 6) for c in f["centre"]], "radius": round(f["radius"], 6),
+                            "ripeness": round(f["ripeness"], 6), "plant": f["plant"], "truss": f["truss"],
+                            "oblateness": round(f["oblateness"], 6), "lobes": f["lobes"], "calyx": f["calyx"]})
+        if not writer.complete:
+            gt = np.asarray(all_rows, dtype=np.float64).reshape(-1, 12)
+            writer.finish(gt, {"objects": objects, "visibility": all_vis})
+        elapsed = time.perf_counter() - t0
+        _contact_sheet(seq_dir, sheet, max(1, int(cfg["views"]["angles"])), os.path.join(seq_dir, "contact-sheet.png"))
+        seen = {v["id"] for v in all_vis}
+        summary = {
+            "plant": i,
+            "dir": seq_dir,
+            "tomatoes": len(run.main_fruit_ids()),
+            "tomatoes_all_plants": len(run.scene.fruits),
+            "tomatoes_seen": len(seen),
+            "views_total": len(run.viewpoints),
+            "views_reached": len(run.reached),
+            "unreachable": [u["viewpoint"] for u in run.unreachable],
+            "gt_rows": len(all_rows),
+            "mean_visible_fraction": round(float(np.mean([v["visible_fraction"] for v in all_vis])), 4) if all_vis else 0.0,
+            "views_rendered": rendered,
+            "seconds": round(elapsed, 3),
+            "seconds_per_view": round(elapsed / max(1, rendered), 4) if rendered else None,
+            "skipped": False,
+        }
+        # timing is not part of the dataset: it lives in summary.json, outside the format
+        ds.atomic_write_json(summary_path, summary)
+        summaries.append(summary)
+    if gl is not None:
+        gl.free()
+    return summaries

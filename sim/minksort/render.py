@@ -1,0 +1,251 @@
+"""Wrist-camera rendering: RGB, metric z-depth, instance ids, unoccluded fruit areas; the
+depth-sensor noise model; the one place where MuJoCo's camera axes become OpenCV's.
+
+Three passes per view (shadows off):
+
+1. lit RGB (groups 0-2: greenhouse, plant, fruits);
+2. segmentation (flat id colours, no lighting) of the same geoms; its depth buffer is read in
+   the same call, so depth and instance ids come from one rasterisation and agree pixel by
+   pixel. The depth buffer is linearised to z-depth along the optical axis;
+3. segmentation of the fruit bodies alone (group 2): the pixels each fruit would cover if no
+   leaf, stem, calyx, pedicel, background or neighbouring organ were in the way. Visible
+   fraction = pass-2 pixels / pass-3 pixels. Fruits still hide each other in pass 3, so
+   fruit-on-fruit occlusion is *not* counted as occlusion (a fruit half hidden behind another
+   fruit reads as fully visible); counting it would take one pass per fruit.
+
+The arm (group 3) is not drawn in the wrist views (its own camera cannot see it); the preview
+draws it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .scene import GROUP_ARM, GROUP_ENV, GROUP_FRUIT, GROUP_PLANT, Scene  # noqa: E402
+
+__all__ = [
+    "DEPTH_NOISE_DEFAULTS",
+    "WristRenderer",
+    "camera_pose_opencv",
+    "apply_depth_noise",
+    "intrinsics_for",
+    "render_overview",
+    "update_kinematics",
+]
+
+#: Depth noise (L515-like, in metres): z + N(0, (sigma0 + sigma_z2 * z^2)^2); pixels at a depth
+#: edge (neighbour difference > edge_jump) dropped with probability edge_dropout; returns
+#: beyond max_range or nearer than min_range dropped; a small random dropout everywhere.
+DEPTH_NOISE_DEFAULTS = {
+    "sigma0": 0.0005,
+    "sigma_z2": 0.0025,
+    "edge_jump": 0.03,
+    "edge_dropout": 0.5,
+    "random_dropout": 0.002,
+    "min_range": 0.25,
+    "max_range": 3.0,
+}
+
+MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
+
+
+def intrinsics_for(width: int, height: int, hfov_deg: float) -> dict:
+    """Pinhole intrinsics matching MuJoCo's symmetric frustum (square pixels).
+
+    Pixel centres are at integer coordinates (OpenCV), so the principal point is
+    ((W-1)/2, (H-1)/2).
+    """
+    fx = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    return {"fx": fx, "fy": fx, "cx": (width - 1) / 2.0, "cy": (height - 1) / 2.0, "width": int(width),
+            "height": int(height)}
+
+
+def update_kinematics(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Body, camera and light poses from qpos and mocap poses (no dynamics needed)."""
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_camlight(model, data)
+
+
+def camera_pose_opencv(model: mujoco.MjModel, data: mujoco.MjData, cam_id: int) -> np.ndarray:
+    """T_world_camera with OpenCV axes of MuJoCo camera ``cam_id`` (after kinematics)."""
+    T = np.eye(4)
+    T[:3, :3] = data.cam_xmat[cam_id].reshape(3, 3) @ MJ_TO_CV
+    T[:3, 3] = data.cam_xpos[cam_id]
+    return T
+
+
+def apply_depth_noise(depth: np.ndarray, params: dict, rng: np.random.Generator) -> np.ndarray:
+    """Noisy copy of clean z-depth (0 = no return stays 0)."""
+    p = dict(DEPTH_NOISE_DEFAULTS)
+    p.update(params or {})
+    z = np.asarray(depth, dtype=np.float32)
+    valid = z > 0
+    sigma = np.float32(p["sigma0"]) + np.float32(p["sigma_z2"]) * z * z
+    noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * sigma
+    # depth edges: the largest jump to a 4-neighbour
+    jump = np.zeros_like(z)
+    dz = np.abs(np.diff(z, axis=0))
+    np.maximum(jump[1:], dz, out=jump[1:])
+    np.maximum(jump[:-1], dz, out=jump[:-1])
+    dz = np.abs(np.diff(z, axis=1))
+    np.maximum(jump[:, 1:], dz, out=jump[:, 1:])
+    np.maximum(jump[:, :-1], dz, out=jump[:, :-1])
+    u = rng.random(z.shape, dtype=np.float32)
+    drop = (jump > p["edge_jump"]) & (u < p["edge_dropout"])
+    drop |= rng.random(z.shape, dtype=np.float32) < p["random_dropout"]
+    drop |= (z > p["max_range"]) | (z < p["min_range"])
+    return np.where(valid & ~drop, np.maximum(noisy, np.float32(0.0)), np.float32(0.0)).astype(np.float32)
+
+
+class WristRenderer:
+    """Offscreen renderer of one scene's wrist camera at a fixed image size.
+
+    ``render()`` -> dict rgb (H,W,3) uint8, depth (H,W) float32 metres (0 = nothing),
+    instances (H,W) uint16, unoccluded (n_ids+1,) int64 pixel counts per instance id from the
+    fruits-only pass.
+    """
+
+    def __init__(self, scene: Scene, width: int, height: int, gl_context=None):
+        self.scene = scene
+        self.model = scene.model
+        self.width, self.height = int(width), int(height)
+        self._own_gl = gl_context is None
+        self.gl = gl_context if gl_context is not None else mujoco.GLContext(max(self.width, 640), max(self.height, 480))
+        self.gl.make_current()
+        self.ctx = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.ctx)
+        self.ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self.scn = mujoco.MjvScene(self.model, maxgeom=max(1000, 2 * self.model.ngeom + 100))
+        self.rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self.cam = mujoco.MjvCamera()
+        self.cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.cam.fixedcamid = scene.camera_id
+        self.opt_all = self._option([GROUP_ENV, GROUP_PLANT, GROUP_FRUIT])
+        self.opt_fruit = self._option([GROUP_FRUIT])
+        self._rgb = np.empty((self.height, self.width, 3), np.uint8)
+        self._seg = np.empty((self.height, self.width, 3), np.uint8)
+        self._dep = np.empty((self.height, self.width), np.float32)
+        near = self.model.vis.map.znear * self.model.stat.extent
+        far = self.model.vis.map.zfar * self.model.stat.extent
+        self.near, self.far = float(near), float(far)
+        self.n_ids = int(scene.geom_instance.max()) if len(scene.geom_instance) else 0
+
+    @staticmethod
+    def _option(groups) -> mujoco.MjvOption:
+        o = mujoco.MjvOption()
+        for g in range(len(o.geomgroup)):
+            o.geomgroup[g] = 1 if g in groups else 0
+        o.sitegroup[:] = 0
+        return o
+
+    def _update(self, data, opt) -> None:
+        mujoco.mjv_updateScene(self.model, data, opt, None, self.cam, mujoco.mjtCatBit.mjCAT_ALL.value, self.scn)
+
+    def _segment_lut(self) -> np.ndarray:
+        """segid+1 -> instance id for the geoms now in the scene (0 = not a fruit body)."""
+        n = self.scn.ngeom
+        lut = np.zeros(n + 2, dtype=np.uint16)
+        gi = self.scene.geom_instance
+        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for k in range(n):
+            g = self.scn.geoms[k]
+            if g.segid >= 0 and g.objtype == geom_type and 0 <= g.objid < len(gi):
+                lut[g.segid + 1] = gi[g.objid]
+        return lut
+
+    def _render_segment(self, data, opt, want_depth: bool):
+        self._update(data, opt)
+        self.scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+        self.scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+        try:
+            mujoco.mjr_render(self.rect, self.scn, self.ctx)
+            mujoco.mjr_readPixels(self._seg, self._dep if want_depth else None, self.rect, self.ctx)
+        finally:
+            self.scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 0
+            self.scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 0
+        lut = self._segment_lut()
+        s = self._seg.astype(np.uint32)
+        code = s[..., 0] | (s[..., 1] << 8) | (s[..., 2] << 16)
+        code = np.minimum(code, len(lut) - 1)
+        return lut[code][::-1]  # OpenGL rows start at the bottom
+
+    def render(self, data: mujoco.MjData) -> dict:
+        """All passes for the current state of ``data`` (kinematics must be up to date)."""
+        self.gl.make_current()
+        self._update(data, self.opt_all)
+        mujoco.mjr_render(self.rect, self.scn, self.ctx)
+        mujoco.mjr_readPixels(self._rgb, None, self.rect, self.ctx)
+        rgb = self._rgb[::-1].copy()
+        inst = self._render_segment(data, self.opt_all, want_depth=True)
+        # reverse-Z buffer (1 at the near plane, 0 at the far plane) -> z-depth
+        d = self._dep[::-1].astype(np.float64)
+        with np.errstate(divide="ignore"):
+            z = self.near * self.far / (self.near + d * (self.far - self.near))
+        z[(d <= 0.0) | (z >= 0.999 * self.far)] = 0.0  # nothing hit
+        fruit_only = self._render_segment(data, self.opt_fruit, want_depth=False)
+        unocc = np.bincount(fruit_only.ravel(), minlength=self.n_ids + 1)
+        return {"rgb": rgb, "depth": z.astype(np.float32), "instances": np.ascontiguousarray(inst),
+                "unoccluded": unocc}
+
+    def close(self) -> None:
+        if self.ctx is not None:
+            self.gl.make_current()
+            self.ctx.free()
+            self.ctx = None
+        if self._own_gl and self.gl is not None:
+            self.gl.free()
+            self.gl = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def render_overview(scene: Scene, data: mujoco.MjData, width: int = 960, height: int = 720,
+                    lookat=None, distance: float = 2.4, azimuth: float = 215.0, elevation: float = -22.0,
+                    markers: list | None = None, gl_context=None) -> np.ndarray:
+    """A free-camera picture of arm, plant and (optionally) viewpoint markers (world points).
+
+    Markers are drawn as small spheres: (position, rgba) pairs.
+    """
+    model = scene.model
+    own = gl_context is None
+    gl = gl_context if gl_context is not None else mujoco.GLContext(max(width, 640), max(height, 480))
+    gl.make_current()
+    ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100.value)
+    try:
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, ctx)
+        scn = mujoco.MjvScene(model, maxgeom=2 * model.ngeom + 100 + len(markers or []))
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = lookat if lookat is not None else [0.4, 0.0, 0.3]
+        cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
+        opt = mujoco.MjvOption()
+        for g in range(len(opt.geomgroup)):
+            opt.geomgroup[g] = 1 if g in (GROUP_ENV, GROUP_PLANT, GROUP_FRUIT, GROUP_ARM) else 0
+        mujoco.mjv_updateScene(model, data, opt, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, scn)
+        for pos, rgba in markers or []:
+            if scn.ngeom >= scn.maxgeom:
+                break
+            g = scn.geoms[scn.ngeom]
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.array([0.012, 0, 0]), np.asarray(pos, float),
+                                np.eye(3).ravel(), np.asarray(rgba, np.float32))
+            scn.ngeom += 1
+        w, h = min(width, model.vis.global_.offwidth), min(height, model.vis.global_.offheight)
+        rect = mujoco.MjrRect(0, 0, w, h)
+        buf = np.empty((h, w, 3), np.uint8)
+        mujoco.mjr_render(rect, scn, ctx)
+        mujoco.mjr_readPixels(buf, None, rect, ctx)
+        return buf[::-1].copy()
+    finally:
+        ctx.free()
+        if own:
+            gl.free()
