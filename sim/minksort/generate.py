@@ -54,8 +54,8 @@ PRESET_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", ".."
 #: Every preset key with its default; a preset (TOML) or an override may set only these.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "camera": {"width": 640, "height": 480, "hfov_deg": 70.0},
-    "views": {"heights": 10, "angles": 10, "radius": 0.35, "height_margin": 0.08, "arc_deg": 180.0},
-    "row": {"plant_x": 0.66, "plant_y": 0.0, "neighbours": 0, "spacing": 0.5},
+    "views": {"heights": 10, "angles": 10, "radius": 0.32, "height_margin": 0.08, "arc_deg": 180.0},
+    "row": {"plant_x": 0.67, "plant_y": 0.0, "neighbours": 0, "spacing": 0.5},
     "plant": copy.deepcopy(PLANT_DEFAULTS),
     "scene": copy.deepcopy(SCENE_DEFAULTS),
     "arm": {k: copy.deepcopy(v) for k, v in ARM_DEFAULTS.items() if k not in ("limits_deg", "home_deg")},
