@@ -155,7 +155,7 @@ def generate_plant(params: dict, seed: int, origin=(0.6, 0.0), id_offset: int = 
                 if ok:
                     placed = (attach, centre)
                     break
-                r *= 0.95
+                r = max(r * 0.96, p["radius_min"])  # crowded: a little smaller, never below the minimum
             if placed is None:
                 continue  # no room: a truss may hold fewer fruits (recorded by count)
             attach, centre = placed
@@ -209,7 +209,7 @@ def generate_plant(params: dict, seed: int, origin=(0.6, 0.0), id_offset: int = 
             out = np.array([math.cos(az), math.sin(az), 0.0])
             L = size * g.uniform(0.32, 0.5)
             rise = g.uniform(0.3, 0.9)  # initial upward angle (rad)
-            droop = g.uniform(0.8, 1.6)
+            droop = g.uniform(1.2, 2.4)  # tomato leaves hang over the trusses below them
             s = np.linspace(0, 1, 7)
             ang = rise - droop * s
             step = L / (len(s) - 1)
@@ -228,7 +228,7 @@ def generate_plant(params: dict, seed: int, origin=(0.6, 0.0), id_offset: int = 
                 for sd in sides:
                     lat = _unit(np.cross(np.array([0, 0, 1.0]), tangent))
                     dirn = _unit(tangent + sd * g.uniform(1.0, 2.0) * lat)
-                    length = size * g.uniform(0.06, 0.11) * (1.15 if q == npairs else 1.0)
+                    length = size * g.uniform(0.07, 0.13) * (1.15 if q == npairs else 1.0)
                     leaflets.append({
                         "base": [float(x) for x in at],
                         "direction": [float(x) for x in dirn],

@@ -71,7 +71,8 @@ def preview(out_png: str, preset: str = "default", seed: int = 0, plant: int = 0
     if views is not None:
         ov["views.heights"], ov["views.angles"] = int(views[0]), int(views[1])
     cfg = resolve_config(preset, ov)
-    cam_w, cam_h = 320, 240
+    cam_w = max(64, int(width) // 3)  # the wrist view inset: a third of the picture wide
+    cam_h = cam_w * 3 // 4
     run = PlantRun(cfg, seed, plant, cam_w, cam_h)
     sc = run.scene
     reached = {vp["index"] for vp, _ in run.reached}
