@@ -1,0 +1,601 @@
+//! Robust sphere fitting: RANSAC over 4-point minimal samples, then geometric least squares.
+//!
+//! A tomato seen by one RGB-D view is a cap of 10-50 % of a sphere, with sensor noise, mask
+//! bleed onto leaves, and the odd flying pixel. The centroid of such a cap lies about
+//! `r/2` in front of the true centre, so the centre comes from a sphere fit:
+//!
+//! 1. **RANSAC** (MSAC scoring, truncated squared residuals) over spheres through 4 random
+//!    points, radius restricted to the allowed range; every new best hypothesis is polished
+//!    by a least-squares fit on its inliers (local optimisation), which matters on small caps
+//!    where 4-point spheres are poorly conditioned.
+//! 2. **Refinement**: Levenberg-Marquardt on the geometric residuals `|p - c| - r` of the
+//!    inliers, re-selecting inliers until the set is stable. A radius leaving the allowed
+//!    range is pinned to the violated bound and only the centre is re-fitted.
+//!
+//! Refusals are errors, never a nonsense centre: fewer than 4 points, non-finite values,
+//! points on a plane or a line, or no sphere in range explaining `min_inlier_ratio` of them.
+
+use crate::error::{GeomError, Result};
+use nalgebra::{Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+/// Settings of [`fit_sphere`]. The defaults suit tomatoes (radius 15-50 mm) at wrist-camera
+/// range with a few millimetres of depth noise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SphereFitOptions {
+    /// Allowed radius range in metres.
+    pub min_radius: f64,
+    pub max_radius: f64,
+    /// A point is an inlier when `||p - c| - r|` is at most this (m).
+    pub inlier_threshold: f64,
+    /// RANSAC stops once `confidence` says an all-inlier sample was drawn, but never before
+    /// `min_iterations` nor after `max_iterations` samples.
+    pub min_iterations: usize,
+    pub max_iterations: usize,
+    pub confidence: f64,
+    /// The fit is refused when fewer than this fraction of the points are inliers.
+    pub min_inlier_ratio: f64,
+    /// Hypotheses are scored on a fixed random subset of at most this many points (speed);
+    /// the final refinement always uses every point.
+    pub max_score_points: usize,
+    /// Seed of the sampler: the same seed and points give the same fit, bit for bit.
+    pub seed: u64,
+    /// Where the points were seen from (the camera centre, same frame as the points). A depth
+    /// camera only sees the half of a sphere that faces it, so when this is given, points on
+    /// the far hemisphere of a candidate sphere are outliers whatever their residual. That
+    /// keeps clutter behind the fruit from being explained by the sphere's unseen back.
+    pub viewpoint: Option<[f64; 3]>,
+}
+
+impl Default for SphereFitOptions {
+    fn default() -> Self {
+        Self {
+            min_radius: 0.015,
+            max_radius: 0.05,
+            inlier_threshold: 0.003,
+            min_iterations: 64,
+            max_iterations: 1000,
+            confidence: 0.999,
+            min_inlier_ratio: 0.3,
+            max_score_points: 1000,
+            seed: 0,
+            viewpoint: None,
+        }
+    }
+}
+
+impl SphereFitOptions {
+    fn validate(&self) -> Result<()> {
+        let bad = |why: String| Err(GeomError::invalid("sphere fit options", why));
+        if !(self.min_radius.is_finite() && self.max_radius.is_finite() && self.min_radius > 0.0 && self.min_radius <= self.max_radius) {
+            return bad(format!("radius_range must satisfy 0 < min <= max, got ({}, {})", self.min_radius, self.max_radius));
+        }
+        if !(self.inlier_threshold.is_finite() && self.inlier_threshold > 0.0) {
+            return bad(format!("inlier_threshold must be > 0, got {}", self.inlier_threshold));
+        }
+        if !(self.min_inlier_ratio > 0.0 && self.min_inlier_ratio <= 1.0) {
+            return bad(format!("min_inlier_ratio must be in (0, 1], got {}", self.min_inlier_ratio));
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return bad(format!("confidence must be in (0, 1), got {}", self.confidence));
+        }
+        if self.max_iterations == 0 || self.min_iterations > self.max_iterations {
+            return bad(format!("need 0 < max_iterations and min_iterations <= max_iterations, got {} / {}", self.min_iterations, self.max_iterations));
+        }
+        if let Some(v) = self.viewpoint {
+            if v.iter().any(|x| !x.is_finite()) {
+                return bad(format!("viewpoint must be finite, got {v:?}"));
+            }
+        }
+        if self.max_score_points < 4 {
+            return bad(format!("max_score_points must be >= 4, got {}", self.max_score_points));
+        }
+        Ok(())
+    }
+}
+
+/// A fitted sphere.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SphereFit {
+    pub centre: [f64; 3],
+    pub radius: f64,
+    /// Fraction of all points within `inlier_threshold` of the final sphere.
+    pub inlier_ratio: f64,
+    pub num_inliers: usize,
+    /// Root mean square geometric residual over the inliers (m).
+    pub rmse: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Sphere {
+    c: Vector3<f64>,
+    r: f64,
+}
+
+/// Fits one sphere to `points` (metres). See the module documentation.
+///
+/// ```
+/// use minksort_geom::{fit_sphere, SphereFitOptions};
+/// // points on a 3 cm sphere around (0.1, 0.2, 0.5): a cap seen from -z
+/// let mut pts = Vec::new();
+/// for i in 0..20 {
+///     for j in 0..20 {
+///         let (t, p) = (0.05 * i as f64, 0.314 * j as f64);
+///         pts.push([0.1 + 0.03 * t.sin() * p.cos(), 0.2 + 0.03 * t.sin() * p.sin(), 0.5 - 0.03 * t.cos()]);
+///     }
+/// }
+/// let fit = fit_sphere(&pts, &SphereFitOptions::default()).unwrap();
+/// assert!((fit.centre[2] - 0.5).abs() < 1e-6 && (fit.radius - 0.03).abs() < 1e-6);
+/// ```
+pub fn fit_sphere(points: &[[f64; 3]], options: &SphereFitOptions) -> Result<SphereFit> {
+    options.validate()?;
+    let n = points.len();
+    if n < 4 {
+        return Err(GeomError::TooFewPoints(n));
+    }
+    if let Some((i, p)) = points.iter().enumerate().find(|(_, p)| p.iter().any(|v| !v.is_finite())) {
+        return Err(GeomError::invalid("points", format!("point {i} is not finite: {p:?}")));
+    }
+    check_spread(points)?;
+    let no_sphere = |why: String| GeomError::NoSphere { min_radius: options.min_radius, max_radius: options.max_radius, why };
+
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    // the scoring subset: a seeded partial Fisher-Yates shuffle, or all points
+    let subset: Vec<usize> = if n > options.max_score_points {
+        let mut idx: Vec<usize> = (0..n).collect();
+        for k in 0..options.max_score_points {
+            let j = rng.random_range(k..n);
+            idx.swap(k, j);
+        }
+        idx.truncate(options.max_score_points);
+        idx
+    } else {
+        (0..n).collect()
+    };
+    let m = subset.len();
+    let t = options.inlier_threshold;
+    let t2 = t * t;
+    let view = options.viewpoint.map(Vector3::from);
+    let is_inlier = |p: &[f64; 3], s: &Sphere| -> bool { residual(p, s).abs() <= t && faces(p, s, view.as_ref()) };
+    let cost_of = |s: &Sphere| -> (f64, usize) {
+        let mut cost = 0.0;
+        let mut inl = 0;
+        for &i in &subset {
+            let e = residual(&points[i], s);
+            let e2 = e * e;
+            if e2 <= t2 && faces(&points[i], s, view.as_ref()) {
+                cost += e2;
+                inl += 1;
+            } else {
+                cost += t2;
+            }
+        }
+        (cost, inl)
+    };
+    let in_range = |r: f64| r >= options.min_radius && r <= options.max_radius;
+
+    let mut best: Option<(Sphere, f64, usize)> = None;
+    let mut needed = options.max_iterations;
+    let mut iter = 0;
+    while iter < needed.max(options.min_iterations).min(options.max_iterations) {
+        iter += 1;
+        let mut pick = [0usize; 4];
+        for k in 0..4 {
+            loop {
+                let j = subset[rng.random_range(0..m)];
+                if !pick[..k].contains(&j) {
+                    pick[k] = j;
+                    break;
+                }
+            }
+        }
+        let Some(s) = sphere_through(&pick.map(|i| points[i])) else { continue };
+        if !in_range(s.r) {
+            continue;
+        }
+        let (cost, inl) = cost_of(&s);
+        if inl < 4 || best.as_ref().is_some_and(|b| cost >= b.1) {
+            continue;
+        }
+        // local optimisation: least squares on this hypothesis' inliers
+        let mut cand = (s, cost, inl);
+        let inliers: Vec<usize> = subset.iter().copied().filter(|&i| is_inlier(&points[i], &s)).collect();
+        if let Some(r) = refine_in_range(points, &inliers, s, options) {
+            let (c2, i2) = cost_of(&r);
+            if c2 < cost {
+                cand = (r, c2, i2);
+            }
+        }
+        let w = cand.2 as f64 / m as f64;
+        best = Some(cand);
+        let p_good = w.powi(4);
+        needed = if p_good >= 1.0 - 1e-12 {
+            0
+        } else {
+            let k = (1.0 - options.confidence).ln() / (1.0 - p_good).ln();
+            if k.is_finite() { k.ceil() as usize } else { options.max_iterations }
+        };
+    }
+    let Some((mut s, _, _)) = best else {
+        return Err(no_sphere(format!("no 4-point sample of {n} points gave a sphere in range with 4 or more inliers")));
+    };
+
+    // final refinement on all points, re-selecting inliers until stable; then once more with
+    // the threshold tightened to 2.5 robust sigmas of the inlier residuals (when the sensor is
+    // less noisy than the threshold assumes, clutter that happens to graze the sphere's shell
+    // is what the wide threshold lets in and what biases the centre)
+    let reselect = |mut s: Sphere, thr: f64| -> Sphere {
+        let mut inliers: Vec<usize> = Vec::new();
+        for _ in 0..6 {
+            let next: Vec<usize> =
+                (0..n).filter(|&i| residual(&points[i], &s).abs() <= thr && faces(&points[i], &s, view.as_ref())).collect();
+            if next.len() < 4 || next == inliers {
+                break;
+            }
+            inliers = next;
+            match refine_in_range(points, &inliers, s, options) {
+                Some(r) => s = r,
+                None => break,
+            }
+        }
+        s
+    };
+    s = reselect(s, t);
+    let mut abs_res: Vec<f64> = (0..n).filter(|&i| is_inlier(&points[i], &s)).map(|i| residual(&points[i], &s).abs()).collect();
+    if abs_res.len() >= 8 {
+        abs_res.sort_by(|a, b| a.total_cmp(b));
+        let sigma = 1.4826 * abs_res[abs_res.len() / 2];
+        let tight = (2.5 * sigma).clamp(0.25 * t, t);
+        if tight < t {
+            s = reselect(s, tight);
+        }
+    }
+    let inliers: Vec<usize> = (0..n).filter(|&i| is_inlier(&points[i], &s)).collect();
+    let ratio = inliers.len() as f64 / n as f64;
+    if inliers.len() < 4 || ratio < options.min_inlier_ratio {
+        return Err(no_sphere(format!(
+            "best sphere (radius {:.4} m) explains only {} of {} points ({:.0} % < {:.0} %)",
+            s.r, inliers.len(), n, 100.0 * ratio, 100.0 * options.min_inlier_ratio
+        )));
+    }
+    if !(s.c.iter().all(|v| v.is_finite()) && s.r.is_finite()) {
+        return Err(no_sphere("refinement diverged".into()));
+    }
+    let sse: f64 = inliers.iter().map(|&i| residual(&points[i], &s).powi(2)).sum();
+    Ok(SphereFit {
+        centre: [s.c.x, s.c.y, s.c.z],
+        radius: s.r,
+        inlier_ratio: ratio,
+        num_inliers: inliers.len(),
+        rmse: (sse / inliers.len() as f64).sqrt(),
+    })
+}
+
+/// Fits many clouds in parallel (rayon). Cloud `i` is fitted with seed `options.seed + i`
+/// (wrapping), so the result of each does not depend on the thread schedule.
+pub fn fit_spheres<P: AsRef<[[f64; 3]]> + Sync>(clouds: &[P], options: &SphereFitOptions) -> Vec<Result<SphereFit>> {
+    clouds
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let o = SphereFitOptions { seed: options.seed.wrapping_add(i as u64), ..*options };
+            fit_sphere(c.as_ref(), &o)
+        })
+        .collect()
+}
+
+/// Whether `p` lies on the hemisphere of `s` that faces the viewpoint (always true without one).
+#[inline]
+fn faces(p: &[f64; 3], s: &Sphere, view: Option<&Vector3<f64>>) -> bool {
+    match view {
+        None => true,
+        Some(v) => (Vector3::from(*p) - s.c).dot(&(v - s.c)) > 0.0,
+    }
+}
+
+#[inline]
+fn residual(p: &[f64; 3], s: &Sphere) -> f64 {
+    let d = Vector3::new(p[0] - s.c.x, p[1] - s.c.y, p[2] - s.c.z);
+    d.norm() - s.r
+}
+
+/// Refuses point sets that do not span 3D: the smallest spread direction must be a visible
+/// fraction of the largest (a cap of 10 % of a sphere has a depth/width ratio of about 0.17).
+fn check_spread(points: &[[f64; 3]]) -> Result<()> {
+    let n = points.len() as f64;
+    let mean = points.iter().fold(Vector3::zeros(), |a, p| a + Vector3::from(*p)) / n;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = Vector3::from(*p) - mean;
+        cov += d * d.transpose();
+    }
+    cov /= n;
+    let eig = SymmetricEigen::new(cov).eigenvalues;
+    let mut ev = [eig[0].max(0.0), eig[1].max(0.0), eig[2].max(0.0)];
+    ev.sort_by(|a, b| b.total_cmp(a));
+    let (l1, l2, l3) = (ev[0].sqrt(), ev[1].sqrt(), ev[2].sqrt());
+    if l1 <= 1e-9 {
+        return Err(GeomError::Degenerate("all points coincide".into()));
+    }
+    if l2 <= 1e-6 * l1 {
+        return Err(GeomError::Degenerate(format!("points are collinear (spreads {l1:.3e}, {l2:.3e}, {l3:.3e} m)")));
+    }
+    if l3 <= 1e-6 * l1 {
+        return Err(GeomError::Degenerate(format!("points are coplanar (spreads {l1:.3e}, {l2:.3e}, {l3:.3e} m)")));
+    }
+    Ok(())
+}
+
+/// The sphere through four points, or `None` when they are (nearly) coplanar.
+fn sphere_through(p: &[[f64; 3]; 4]) -> Option<Sphere> {
+    let p0 = Vector3::from(p[0]);
+    let q: [Vector3<f64>; 3] = [Vector3::from(p[1]) - p0, Vector3::from(p[2]) - p0, Vector3::from(p[3]) - p0];
+    // 2 q_i . c' = |q_i|^2, c = c' + p0
+    let a = Matrix3::from_rows(&[q[0].transpose() * 2.0, q[1].transpose() * 2.0, q[2].transpose() * 2.0]);
+    let scale = q[0].norm() * q[1].norm() * q[2].norm();
+    let det = a.determinant();
+    if scale <= 0.0 || det.abs() <= 1e-9 * 8.0 * scale {
+        return None;
+    }
+    let b = Vector3::new(q[0].norm_squared(), q[1].norm_squared(), q[2].norm_squared());
+    let c = a.lu().solve(&b)?;
+    let s = Sphere { c: c + p0, r: c.norm() };
+    (s.r.is_finite() && s.c.iter().all(|v| v.is_finite())).then_some(s)
+}
+
+/// Least squares on `idx`, keeping the radius inside the allowed range.
+fn refine_in_range(points: &[[f64; 3]], idx: &[usize], start: Sphere, o: &SphereFitOptions) -> Option<Sphere> {
+    let s = levenberg_marquardt(points, idx, start, None)?;
+    if s.r < o.min_radius {
+        levenberg_marquardt(points, idx, Sphere { r: o.min_radius, ..s }, Some(o.min_radius))
+    } else if s.r > o.max_radius {
+        levenberg_marquardt(points, idx, Sphere { r: o.max_radius, ..s }, Some(o.max_radius))
+    } else {
+        Some(s)
+    }
+}
+
+/// Levenberg-Marquardt on `sum (|p - c| - r)^2`; with `fixed_radius` only the centre moves.
+fn levenberg_marquardt(points: &[[f64; 3]], idx: &[usize], start: Sphere, fixed_radius: Option<f64>) -> Option<Sphere> {
+    if idx.len() < 4 {
+        return None;
+    }
+    let cost = |s: &Sphere| idx.iter().map(|&i| residual(&points[i], s).powi(2)).sum::<f64>();
+    let mut s = Sphere { r: fixed_radius.unwrap_or(start.r), ..start };
+    let mut f = cost(&s);
+    let mut lambda = 1e-3;
+    for _ in 0..100 {
+        // normal equations J^T J and J^T e (4 parameters; the 4th is unused when r is fixed)
+        let mut jtj = Matrix4::<f64>::zeros();
+        let mut jte = Vector4::<f64>::zeros();
+        for &i in idx {
+            let d = Vector3::new(points[i][0] - s.c.x, points[i][1] - s.c.y, points[i][2] - s.c.z);
+            let dn = d.norm();
+            if dn < 1e-12 {
+                continue;
+            }
+            let g = -d / dn;
+            let j = Vector4::new(g.x, g.y, g.z, if fixed_radius.is_some() { 0.0 } else { -1.0 });
+            let e = dn - s.r;
+            jtj += j * j.transpose();
+            jte += j * e;
+        }
+        if fixed_radius.is_some() {
+            jtj[(3, 3)] = 1.0;
+        }
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut a = jtj;
+            for k in 0..4 {
+                a[(k, k)] += lambda * jtj[(k, k)].max(1e-12);
+            }
+            let step = a.cholesky()?.solve(&(-jte));
+            let cand = Sphere {
+                c: s.c + Vector3::new(step[0], step[1], step[2]),
+                r: fixed_radius.unwrap_or(s.r + step[3]),
+            };
+            let fc = cost(&cand);
+            if fc.is_finite() && fc <= f {
+                let small = step.norm() < 1e-12 * (1.0 + s.c.norm());
+                let rel = (f - fc) <= 1e-15 * f.max(1e-300);
+                s = cand;
+                f = fc;
+                lambda = (lambda * 0.1).max(1e-12);
+                improved = true;
+                if small || rel {
+                    return Some(s);
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (s.r > 0.0).then_some(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Uniform points on the cap of `coverage` of a sphere's area, facing -z, plus Gaussian
+    /// noise and uniform outliers in the cap's surrounding box.
+    pub(crate) fn partial_sphere(
+        centre: [f64; 3], r: f64, coverage: f64, n: usize, noise: f64, outlier_frac: f64, seed: u64,
+    ) -> Vec<[f64; 3]> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let cos_max = 1.0 - 2.0 * coverage; // area fraction (1 - cos)/2
+        let n_out = (n as f64 * outlier_frac).round() as usize;
+        let mut pts = Vec::with_capacity(n);
+        let gauss = |rng: &mut ChaCha8Rng| {
+            let u1: f64 = rng.random_range(1e-12..1.0);
+            let u2: f64 = rng.random_range(0.0..1.0);
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        };
+        for _ in 0..n - n_out {
+            let ct: f64 = rng.random_range(cos_max..1.0);
+            let st = (1.0 - ct * ct).sqrt();
+            let ph: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let rr = r + noise * gauss(&mut rng);
+            pts.push([centre[0] + rr * st * ph.cos(), centre[1] + rr * st * ph.sin(), centre[2] - rr * ct]);
+        }
+        let st_max = (1.0 - cos_max * cos_max).max(0.0).sqrt();
+        let half = if cos_max < 0.0 { r } else { r * st_max };
+        for _ in 0..n_out {
+            pts.push([
+                centre[0] + rng.random_range(-half - r..half + r),
+                centre[1] + rng.random_range(-half - r..half + r),
+                centre[2] - r + rng.random_range(-r..2.0 * r),
+            ]);
+        }
+        pts
+    }
+
+    fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    }
+
+    #[test]
+    fn exact_sphere_through_four_points() {
+        let c = [0.1, -0.2, 0.7];
+        let r = 0.03;
+        let p = [
+            [c[0] + r, c[1], c[2]],
+            [c[0], c[1] + r, c[2]],
+            [c[0], c[1], c[2] - r],
+            [c[0] - r * 0.6, c[1], c[2] - r * 0.8],
+        ];
+        let s = sphere_through(&p).unwrap();
+        assert!((s.c - Vector3::from(c)).norm() < 1e-12 && (s.r - r).abs() < 1e-12);
+        let flat = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]];
+        assert!(sphere_through(&flat).is_none());
+    }
+
+    #[test]
+    fn partial_caps_with_noise_and_outliers() {
+        // the issue's acceptance case: 20 % coverage, 1 mm noise, 30 % outliers -> < 10 % of r.
+        // 600 points on 3-4.5 cm fruit; 1500 on 2 cm fruit (1 mm noise is 5 % of its radius,
+        // and a 2 cm tomato at wrist-camera range covers well over 1500 pixels).
+        let c = [0.3, -0.1, 0.6];
+        let camera = [0.3, -0.1, 0.1];
+        for (r, n, viewpoints) in [
+            (0.02, 1500, vec![Some(camera)]),
+            (0.03, 600, vec![None, Some(camera)]),
+            (0.045, 600, vec![None, Some(camera)]),
+        ] {
+            for viewpoint in viewpoints {
+                let mut errs = Vec::new();
+                for seed in 0..20 {
+                    let pts = partial_sphere(c, r, 0.2, n, 0.001, 0.3, seed);
+                    let fit = fit_sphere(&pts, &SphereFitOptions { seed, viewpoint, ..Default::default() }).unwrap();
+                    let err = dist(fit.centre, c);
+                    assert!(err < 0.1 * r, "seed {seed} r {r} view {viewpoint:?}: centre error {err}");
+                    assert!((fit.radius - r).abs() < 0.1 * r);
+                    assert!(fit.inlier_ratio > 0.55 && fit.inlier_ratio < 0.8, "{}", fit.inlier_ratio);
+                    assert!(fit.rmse < 0.002);
+                    errs.push(err / r);
+                }
+                errs.sort_by(|a, b| a.total_cmp(b));
+                assert!(errs[10] < 0.05, "median error {} of r = {r}", errs[10]);
+            }
+        }
+    }
+
+    #[test]
+    fn viewpoint_rejects_clutter_behind_the_fruit() {
+        // a cap plus a second cap of a sphere behind it seen through the gap: the far side
+        // of a sphere cannot be seen, so with the viewpoint those points are never inliers
+        let c = [0.0, 0.0, 0.5];
+        let mut pts = partial_sphere(c, 0.03, 0.25, 400, 0.0005, 0.0, 1);
+        // points on the back hemisphere of the true sphere (invisible from z = 0)
+        let back = partial_sphere([0.0, 0.0, 0.5], 0.03, 0.25, 200, 0.0005, 0.0, 2);
+        pts.extend(back.iter().map(|p| [p[0], p[1], 1.0 - p[2]]));
+        let with = fit_sphere(&pts, &SphereFitOptions { viewpoint: Some([0.0, 0.0, 0.0]), ..Default::default() }).unwrap();
+        let without = fit_sphere(&pts, &SphereFitOptions::default()).unwrap();
+        assert!(dist(with.centre, c) < 0.001);
+        assert!((with.inlier_ratio - 400.0 / 600.0).abs() < 0.02, "{}", with.inlier_ratio);
+        assert!(without.inlier_ratio > 0.95, "without a viewpoint the back points are explained");
+    }
+
+    #[test]
+    fn small_and_large_caps() {
+        for (cov, tol) in [(0.1, 0.15), (0.3, 0.05), (0.5, 0.03)] {
+            let r = 0.03;
+            let pts = partial_sphere([0.0, 0.0, 0.5], r, cov, 800, 0.0005, 0.1, 7);
+            let fit = fit_sphere(&pts, &SphereFitOptions::default()).unwrap();
+            assert!(dist(fit.centre, [0.0, 0.0, 0.5]) < tol * r, "coverage {cov}: {:?}", fit);
+        }
+    }
+
+    #[test]
+    fn noise_free_cap_is_exact_and_centroid_is_not() {
+        let pts = partial_sphere([0.0, 0.0, 0.5], 0.03, 0.3, 500, 0.0, 0.0, 1);
+        let fit = fit_sphere(&pts, &SphereFitOptions::default()).unwrap();
+        assert!(dist(fit.centre, [0.0, 0.0, 0.5]) < 1e-9);
+        let n = pts.len() as f64;
+        let centroid = pts.iter().fold([0.0; 3], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n, a[2] + p[2] / n]);
+        assert!(dist(centroid, [0.0, 0.0, 0.5]) > 0.02);
+    }
+
+    #[test]
+    fn same_seed_same_fit_and_batch_matches_single() {
+        let clouds: Vec<Vec<[f64; 3]>> = (0..6).map(|s| partial_sphere([0.0, 0.1 * s as f64, 0.5], 0.03, 0.2, 1500, 0.001, 0.3, s)).collect();
+        let o = SphereFitOptions { seed: 11, ..Default::default() };
+        let batch = fit_spheres(&clouds, &o);
+        for (i, c) in clouds.iter().enumerate() {
+            let single = fit_sphere(c, &SphereFitOptions { seed: 11 + i as u64, ..o }).unwrap();
+            assert_eq!(batch[i].as_ref().unwrap(), &single);
+            assert_eq!(fit_sphere(c, &SphereFitOptions { seed: 11 + i as u64, ..o }).unwrap(), single);
+        }
+    }
+
+    #[test]
+    fn radius_is_kept_in_range() {
+        // a 6 cm sphere with a 1.5-5 cm range: pinned to 5 cm or refused, never 6 cm
+        let pts = partial_sphere([0.0, 0.0, 0.5], 0.06, 0.3, 400, 0.0, 0.0, 3);
+        match fit_sphere(&pts, &SphereFitOptions::default()) {
+            Ok(f) => assert!(f.radius <= 0.05 + 1e-12),
+            Err(e) => assert!(matches!(e, GeomError::NoSphere { .. }), "{e}"),
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let o = SphereFitOptions::default();
+        assert_eq!(fit_sphere(&[[0.0; 3]; 3], &o), Err(GeomError::TooFewPoints(3)));
+        assert_eq!(fit_sphere(&[], &o), Err(GeomError::TooFewPoints(0)));
+        let mut pts = partial_sphere([0.0, 0.0, 0.5], 0.03, 0.3, 100, 0.0, 0.0, 1);
+        pts[5][1] = f64::NAN;
+        assert!(matches!(fit_sphere(&pts, &o), Err(GeomError::InvalidInput { .. })));
+        pts[5][1] = f64::INFINITY;
+        assert!(matches!(fit_sphere(&pts, &o), Err(GeomError::InvalidInput { .. })));
+        // coplanar and collinear
+        let plane: Vec<[f64; 3]> = (0..100).map(|i| [0.001 * (i % 10) as f64, 0.001 * (i / 10) as f64, 0.5]).collect();
+        assert!(matches!(fit_sphere(&plane, &o), Err(GeomError::Degenerate(_))));
+        let tilted: Vec<[f64; 3]> = plane.iter().map(|p| [p[0], p[1], 0.5 + 0.3 * p[0] - 0.7 * p[1]]).collect();
+        assert!(matches!(fit_sphere(&tilted, &o), Err(GeomError::Degenerate(_))));
+        let line: Vec<[f64; 3]> = (0..50).map(|i| [0.001 * i as f64, 0.002 * i as f64, 0.5]).collect();
+        assert!(matches!(fit_sphere(&line, &o), Err(GeomError::Degenerate(_))));
+        assert!(matches!(fit_sphere(&[[1.0, 2.0, 3.0]; 10], &o), Err(GeomError::Degenerate(_))));
+        // a 20 cm sphere: nothing in range explains it
+        let big = partial_sphere([0.0, 0.0, 0.5], 0.2, 0.4, 500, 0.0, 0.0, 2);
+        assert!(matches!(fit_sphere(&big, &o), Err(GeomError::NoSphere { .. })));
+        // uniform noise in a box: no sphere
+        let noise = partial_sphere([0.0, 0.0, 0.5], 0.03, 0.2, 300, 0.0, 1.0, 4);
+        assert!(matches!(fit_sphere(&noise, &o), Err(GeomError::NoSphere { .. })));
+        // bad options
+        for bad in [
+            SphereFitOptions { min_radius: 0.05, max_radius: 0.01, ..o },
+            SphereFitOptions { min_radius: -1.0, ..o },
+            SphereFitOptions { inlier_threshold: 0.0, ..o },
+            SphereFitOptions { min_inlier_ratio: 1.5, ..o },
+            SphereFitOptions { max_iterations: 0, ..o },
+        ] {
+            assert!(matches!(fit_sphere(&pts[..4], &bad), Err(GeomError::InvalidInput { .. })));
+        }
+    }
+}
