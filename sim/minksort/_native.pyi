@@ -15,4 +15,46 @@ __version__: str
 
 # ---- geom (crates/minksort-py/src/geom.rs) ---------------------------------------------------
 
+def cloud_from_depth(
+    mask: npt.NDArray[np.uint8], fx: float, fy: float, cx: float, cy: float,
+    t_world_camera: npt.NDArray[np.float64],
+    depth_m: Optional[npt.NDArray[np.float32]] = None,
+    depth_raw: Optional[npt.NDArray[np.uint16]] = None, depth_scale: float = 0.001,
+    rgb: Optional[npt.NDArray[np.uint8]] = None, edge_jump: float = 0.02,
+    cluster_gap: float = 0.02, min_depth: float = 0.0, max_depth: float = ...,
+) -> npt.NDArray[np.float32]:
+    """(N, 3) or (N, 6) float32 world XYZ(+RGB 0-1); exactly one of depth_m / depth_raw."""
+    ...
+
+def fit_sphere(
+    points: npt.NDArray[np.float64], min_radius: float = 0.015, max_radius: float = 0.05,
+    seed: int = 0, inlier_threshold: float = 0.003, max_iterations: int = 1000,
+    min_inlier_ratio: float = 0.3, viewpoint: Optional[Sequence[float]] = None,
+) -> dict[str, Any]:
+    """{"centre": (3,) float64, "radius", "inlier_ratio", "num_inliers", "rmse"}; ValueError."""
+    ...
+
+def fit_spheres(
+    clouds: Sequence[npt.NDArray[np.float64]], min_radius: float = 0.015,
+    max_radius: float = 0.05, seed: int = 0, inlier_threshold: float = 0.003,
+    max_iterations: int = 1000, min_inlier_ratio: float = 0.3,
+    viewpoint: Optional[Sequence[float]] = None,
+) -> list[dict[str, Any] | str]:
+    """Per cloud the fit dict or the error message; cloud i uses seed + i (rayon-parallel)."""
+    ...
+
+def voxel_downsample(
+    points: npt.NDArray[np.float32], voxel_size: float
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.uint32]]:
+    """(values (M, C), voxel indices (M, 3), counts (M,)), sorted by voxel index."""
+    ...
+
+def view_aligned_covariance(
+    centres: npt.NDArray[np.float64], camera_centre: npt.NDArray[np.float64],
+    sigma_along: float, sigma_across: float,
+) -> npt.NDArray[np.float64]:
+    """(M, 3, 3) covariances with sigma_along along each viewing ray."""
+    ...
+
+
 # ---- net (crates/minksort-py/src/net.rs) -----------------------------------------------------
