@@ -83,3 +83,29 @@ def scene_frame(n, spheres=None, cam_offset=0.0):
     fr = render_spheres(spheres, look_at_pose(cam, (0.6, 0.0, 1.0)))
     fr["frame"] = n
     return fr
+
+
+def write_sequence(seq_dir, num_frames=6, spheres=None):
+    """A complete format-v1 sequence of analytic frames (with gt.txt / gt_objects.json)."""
+    from minksort.dataset import SequenceWriter
+
+    spheres = spheres or default_scene()
+    fr = scene_frame(1, spheres)
+    K = fr["intrinsics"]
+    w = SequenceWriter(seq_dir, K, depth_scale=0.0001, source={"generator": "tests.synthetic_scene"})
+    gt, vis = [], []
+    for n in range(1, num_frames + 1):
+        fr = scene_frame(n, spheres)
+        w.write_frame(n, fr["rgb"], fr["depth"], fr["instances"], fr["T_world_camera"], fr["T_world_camera"])
+        for sid, c, r in spheres:
+            m = fr["instances"] == sid
+            if m.sum() == 0:
+                continue
+            rows, cols = np.nonzero(m)
+            gt.append([n, sid, cols.min(), rows.min(), cols.max() - cols.min() + 1,
+                       rows.max() - rows.min() + 1, 1, 1, 1, *c])
+            vis.append({"frame": n, "id": sid, "visible_pixels": int(m.sum()), "visible_fraction": 1.0})
+    objs = {"objects": [{"id": s, "centre": list(c), "radius": r, "ripeness": 1.0} for s, c, r in spheres],
+            "visibility": vis}
+    w.finish(np.array(gt, float), objs)
+    return K

@@ -1,0 +1,111 @@
+"""minksort.pipeline: frame orders, GT renumbering, tracking a detections file, `minksort track`."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from minksort import detector as D
+from minksort import pipeline as P
+from synthetic_scene import write_sequence
+
+COV = {"cov": np.eye(3) * 1e-4, "sigma_along": 0.01, "sigma_across": 0.005}
+
+
+def test_frame_order():
+    assert P.frame_order(5) == [1, 2, 3, 4, 5]
+    r = P.frame_order(100, "random", seed=1)
+    assert sorted(r) == list(range(1, 101)) and r != sorted(r)
+    assert r == P.frame_order(100, "random", seed=1) and r != P.frame_order(100, "random", seed=2)
+    s = P.frame_order(100, "sequential", seed=3, subset=80)
+    assert len(s) == 80 and s == sorted(s) and len(set(s)) == 80
+    rs = P.frame_order(100, "random", seed=3, subset=80)
+    assert sorted(rs) == s  # same subset, shuffled
+    assert P.frame_order([7, 3, 9]) == [7, 3, 9]
+    with pytest.raises(ValueError, match="order"):
+        P.frame_order(5, "backwards")
+    with pytest.raises(ValueError, match="subset"):
+        P.frame_order(5, subset=6)
+    with pytest.raises(ValueError, match="duplicates"):
+        P.frame_order([1, 1])
+
+
+def test_renumber_gt():
+    gt = np.array([[1, 5, 0, 0, 1, 1, 1, 1, 1, 0, 0, 0],
+                   [2, 5, 0, 0, 1, 1, 1, 1, 1, 0, 0, 0],
+                   [3, 6, 0, 0, 1, 1, 1, 1, 1, 0, 0, 0],
+                   [3, 5, 0, 0, 1, 1, 1, 1, 1, 0, 0, 0]], float)
+    out = P.renumber_gt(gt, [3, 1])
+    np.testing.assert_array_equal(out[:, :2], [[1, 5], [1, 6], [2, 5]])
+    with pytest.raises(ValueError):
+        P.renumber_gt(gt[:, :4], [1])
+
+
+def fake_dets(frames=6, objects=3, jitter=0.002, seed=0):
+    rng = np.random.default_rng(seed)
+    centres = np.array([[0.5, 0.1 * i, 1.0] for i in range(objects)])
+    rows = {k: [] for k in ("frame", "box", "score", "mean", "cov", "gt_id")}
+    for f in range(1, frames + 1):
+        for i in range(objects)[::(-1) ** f]:  # input order changes between frames
+            rows["frame"].append(f)
+            rows["box"].append([10 * i, 5, 8, 8])
+            rows["score"].append(0.9)
+            rows["mean"].append(centres[i] + jitter * rng.standard_normal(3))
+            rows["cov"].append(np.eye(3) * 1e-4)
+            rows["gt_id"].append(i + 1)
+    d = {k: np.asarray(v) for k, v in rows.items()}
+    d["clouds"] = [np.zeros((0, 6), np.float32)] * len(d["frame"])
+    return d
+
+
+def test_track_sequence_keeps_identities_in_any_order():
+    dets = fake_dets()
+    for order in (P.frame_order(6), P.frame_order(6, "random", seed=4)):
+        rows = P.track_sequence(dets, order)
+        assert rows.shape == (18, 13)
+        assert list(np.unique(rows[:, 0])) == [1, 2, 3, 4, 5, 6]
+        # every GT object keeps one tracker id
+        for k, f in enumerate(order, start=1):
+            sel = dets["frame"] == f
+            got = rows[rows[:, 0] == k]
+            # rows follow the detections of that frame in input order
+            np.testing.assert_array_equal(got[:, 2:6], dets["box"][sel])
+        ids_by_gt = {}
+        for r, g in zip(rows, np.concatenate([dets["gt_id"][dets["frame"] == f] for f in order])):
+            ids_by_gt.setdefault(int(g), set()).add(int(r[1]))
+        assert all(len(v) == 1 for v in ids_by_gt.values()) and len(ids_by_gt) == 3
+        assert np.all(rows[:, 7:10] == -1)
+    # a subset processes only those frames
+    rows = P.track_sequence(dets, [2, 5])
+    assert rows.shape == (6, 13) and set(rows[:, 0]) == {1, 2}
+
+
+def test_track_sequence_features_required_for_lambda():
+    with pytest.raises(ValueError, match="features"):
+        P.track_sequence(fake_dets(), [1, 2], appearance_weight=0.5)
+    with pytest.raises(ValueError, match="features"):
+        P.track_sequence(fake_dets(), [1], features=np.zeros((2, 4)))
+
+
+def test_track_cli_end_to_end(tmp_path):
+    seq = str(tmp_path / "seq")
+    write_sequence(seq, num_frames=5)
+    dets = D.detect_sequence(seq, "gt", threshold=0.0, cov_params=COV)
+    dpath = str(tmp_path / "d.npz")
+    D.save_detections(dpath, dets)
+    out, gt_out = str(tmp_path / "tracks.txt"), str(tmp_path / "gt.txt")
+    r = subprocess.run([sys.executable, "-m", "minksort", "track", "--dataset", seq, "--detections", dpath,
+                        "--order", "random", "--seed", "2", "--out", out, "--gt-out", gt_out],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    tracks = np.loadtxt(out, delimiter=",", ndmin=2)
+    gt = np.loadtxt(gt_out, delimiter=",", ndmin=2)
+    order = P.frame_order(5, "random", seed=2)
+    np.testing.assert_allclose(tracks, P.track_sequence(dets, order), atol=1e-4)
+    assert tracks.shape[1] == 13 and gt.shape[1] == 12
+    # exact detections of static fruit: one id per GT object
+    assert len(np.unique(tracks[:, 1])) == len(np.unique(dets["gt_id"]))
+    r = subprocess.run([sys.executable, "-m", "minksort", "track", "--dataset", seq, "--detections", dpath,
+                        "--appearance-weight", "0.5", "--out", out], capture_output=True, text=True)
+    assert r.returncode == 1 and "--features" in r.stderr
