@@ -40,6 +40,9 @@ pub struct SphereFitOptions {
     /// Hypotheses are scored on a fixed random subset of at most this many points (speed);
     /// the final refinement always uses every point.
     pub max_score_points: usize,
+    /// The final least-squares refinement uses at most this many points (an evenly strided
+    /// subset); inlier ratio and rmse are still reported over every point.
+    pub max_refine_points: usize,
     /// Seed of the sampler: the same seed and points give the same fit, bit for bit.
     pub seed: u64,
     /// Where the points were seen from (the camera centre, same frame as the points). A depth
@@ -55,11 +58,12 @@ impl Default for SphereFitOptions {
             min_radius: 0.015,
             max_radius: 0.05,
             inlier_threshold: 0.003,
-            min_iterations: 64,
+            min_iterations: 32,
             max_iterations: 1000,
             confidence: 0.999,
             min_inlier_ratio: 0.3,
-            max_score_points: 1000,
+            max_score_points: 600,
+            max_refine_points: 2000,
             seed: 0,
             viewpoint: None,
         }
@@ -89,6 +93,9 @@ impl SphereFitOptions {
                 return bad(format!("viewpoint must be finite, got {v:?}"));
             }
         }
+        if self.max_refine_points < 4 {
+            return bad(format!("max_refine_points must be >= 4, got {}", self.max_refine_points));
+        }
         if self.max_score_points < 4 {
             return bad(format!("max_score_points must be >= 4, got {}", self.max_score_points));
         }
@@ -107,6 +114,11 @@ pub struct SphereFit {
     /// Root mean square geometric residual over the inliers (m).
     pub rmse: f64,
 }
+
+/// LM iterations of the local optimisation inside RANSAC (a polish, not a solve) and of the
+/// final refinement (Gauss-Newton on spheres converges in a handful; the cap is a safeguard).
+const LOCAL_ITERATIONS: usize = 8;
+const FINAL_ITERATIONS: usize = 50;
 
 #[derive(Debug, Clone, Copy)]
 struct Sphere {
@@ -202,7 +214,7 @@ pub fn fit_sphere(points: &[[f64; 3]], options: &SphereFitOptions) -> Result<Sph
         // local optimisation: least squares on this hypothesis' inliers
         let mut cand = (s, cost, inl);
         let inliers: Vec<usize> = subset.iter().copied().filter(|&i| is_inlier(&points[i], &s)).collect();
-        if let Some(r) = refine_in_range(points, &inliers, s, options) {
+        if let Some(r) = refine_in_range(points, &inliers, s, options, LOCAL_ITERATIONS) {
             let (c2, i2) = cost_of(&r);
             if c2 < cost {
                 cand = (r, c2, i2);
@@ -226,16 +238,24 @@ pub fn fit_sphere(points: &[[f64; 3]], options: &SphereFitOptions) -> Result<Sph
     // the threshold tightened to 2.5 robust sigmas of the inlier residuals (when the sensor is
     // less noisy than the threshold assumes, clutter that happens to graze the sphere's shell
     // is what the wide threshold lets in and what biases the centre)
+    let refine_set: Vec<usize> = if n > options.max_refine_points {
+        (0..options.max_refine_points).map(|k| k * n / options.max_refine_points).collect()
+    } else {
+        (0..n).collect()
+    };
     let reselect = |mut s: Sphere, thr: f64| -> Sphere {
         let mut inliers: Vec<usize> = Vec::new();
         for _ in 0..6 {
-            let next: Vec<usize> =
-                (0..n).filter(|&i| residual(&points[i], &s).abs() <= thr && faces(&points[i], &s, view.as_ref())).collect();
+            let next: Vec<usize> = refine_set
+                .iter()
+                .copied()
+                .filter(|&i| residual(&points[i], &s).abs() <= thr && faces(&points[i], &s, view.as_ref()))
+                .collect();
             if next.len() < 4 || next == inliers {
                 break;
             }
             inliers = next;
-            match refine_in_range(points, &inliers, s, options) {
+            match refine_in_range(points, &inliers, s, options, FINAL_ITERATIONS) {
                 Some(r) => s = r,
                 None => break,
             }
@@ -243,7 +263,7 @@ pub fn fit_sphere(points: &[[f64; 3]], options: &SphereFitOptions) -> Result<Sph
         s
     };
     s = reselect(s, t);
-    let mut abs_res: Vec<f64> = (0..n).filter(|&i| is_inlier(&points[i], &s)).map(|i| residual(&points[i], &s).abs()).collect();
+    let mut abs_res: Vec<f64> = refine_set.iter().copied().filter(|&i| is_inlier(&points[i], &s)).map(|i| residual(&points[i], &s).abs()).collect();
     if abs_res.len() >= 8 {
         abs_res.sort_by(|a, b| a.total_cmp(b));
         let sigma = 1.4826 * abs_res[abs_res.len() / 2];
@@ -346,19 +366,19 @@ fn sphere_through(p: &[[f64; 3]; 4]) -> Option<Sphere> {
 }
 
 /// Least squares on `idx`, keeping the radius inside the allowed range.
-fn refine_in_range(points: &[[f64; 3]], idx: &[usize], start: Sphere, o: &SphereFitOptions) -> Option<Sphere> {
-    let s = levenberg_marquardt(points, idx, start, None)?;
+fn refine_in_range(points: &[[f64; 3]], idx: &[usize], start: Sphere, o: &SphereFitOptions, iters: usize) -> Option<Sphere> {
+    let s = levenberg_marquardt(points, idx, start, None, iters)?;
     if s.r < o.min_radius {
-        levenberg_marquardt(points, idx, Sphere { r: o.min_radius, ..s }, Some(o.min_radius))
+        levenberg_marquardt(points, idx, Sphere { r: o.min_radius, ..s }, Some(o.min_radius), iters)
     } else if s.r > o.max_radius {
-        levenberg_marquardt(points, idx, Sphere { r: o.max_radius, ..s }, Some(o.max_radius))
+        levenberg_marquardt(points, idx, Sphere { r: o.max_radius, ..s }, Some(o.max_radius), iters)
     } else {
         Some(s)
     }
 }
 
 /// Levenberg-Marquardt on `sum (|p - c| - r)^2`; with `fixed_radius` only the centre moves.
-fn levenberg_marquardt(points: &[[f64; 3]], idx: &[usize], start: Sphere, fixed_radius: Option<f64>) -> Option<Sphere> {
+fn levenberg_marquardt(points: &[[f64; 3]], idx: &[usize], start: Sphere, fixed_radius: Option<f64>, max_iter: usize) -> Option<Sphere> {
     if idx.len() < 4 {
         return None;
     }
@@ -366,7 +386,7 @@ fn levenberg_marquardt(points: &[[f64; 3]], idx: &[usize], start: Sphere, fixed_
     let mut s = Sphere { r: fixed_radius.unwrap_or(start.r), ..start };
     let mut f = cost(&s);
     let mut lambda = 1e-3;
-    for _ in 0..100 {
+    for _ in 0..max_iter {
         // normal equations J^T J and J^T e (4 parameters; the 4th is unused when r is fixed)
         let mut jtj = Matrix4::<f64>::zeros();
         let mut jte = Vector4::<f64>::zeros();
@@ -398,8 +418,8 @@ fn levenberg_marquardt(points: &[[f64; 3]], idx: &[usize], start: Sphere, fixed_
             };
             let fc = cost(&cand);
             if fc.is_finite() && fc <= f {
-                let small = step.norm() < 1e-12 * (1.0 + s.c.norm());
-                let rel = (f - fc) <= 1e-15 * f.max(1e-300);
+                let small = step.norm() < 1e-10; // 0.1 nm: far below any sensor's resolution
+                let rel = (f - fc) <= 1e-12 * f.max(1e-300);
                 s = cand;
                 f = fc;
                 lambda = (lambda * 0.1).max(1e-12);
