@@ -456,13 +456,14 @@ def load_detection_covariance(path: str = COVARIANCE_FILE) -> dict:
 
 def estimate_detection_covariance(
     seq_dirs: Sequence[str], seed: int = 0, out: Optional[str] = None, max_error: float = 0.05,
-    frames_per_sequence: Optional[int] = None,
+    frames_per_sequence: Optional[int] = None, detector: str = "paper", threshold: float = 0.5,
 ) -> dict:
     """Empirical detection covariance from sphere-fit errors against ground truth.
 
-    Runs the ``gt`` detector (exact masks: the fit error alone, not mask errors) on the given
-    sequences, which must be TRAINING plants, never test plants, and pairs each fitted centre
-    with that frame's true centre from gt.txt. Errors above ``max_error`` (failed fits) are
+    Runs ``detector`` (default: the ``paper`` simulated detector at ``threshold``, i.e. the
+    masks the tracker will see, bleed included) on the given sequences, which must be
+    TRAINING plants, never test plants, and pairs each true-positive detection's centre with
+    that frame's true centre from gt.txt (errors include pose, sway and mask errors). Errors above ``max_error`` (failed fits) are
     dropped before the covariance is taken. Returns (and with ``out`` stores, atomically) a
     dict with ``cov`` (3x3 world frame), ``sigma_along`` / ``sigma_across`` (RMS error along
     and across the viewing ray), ``median_error``, ``count`` and ``source``.
@@ -476,7 +477,9 @@ def estimate_detection_covariance(
         if gt is None:
             raise ValueError(f"{sd}: needs gt.txt to estimate the detection covariance")
         frames = list(range(1, r.num_frames + 1))[:frames_per_sequence]
-        dets = detect_sequence(sd, detector="gt", threshold=0.0, seed=seed, frames=frames, keep_clouds=False)
+        dets = detect_sequence(sd, detector=detector, threshold=threshold, seed=seed, frames=frames,
+                               keep_clouds=False, cov_params={"cov": np.eye(3), "sigma_along": 1.0,
+                                                              "sigma_across": 1.0})
         truth = {(int(f), int(i)): row[9:12] for f, i, row in zip(gt[:, 0], gt[:, 1], gt)}
         cams = {n: camera_centre(r.frame(n)["T_world_camera"]) for n in set(int(x) for x in dets["frame"])} if len(dets["frame"]) else {}
         for k in range(len(dets["frame"])):
@@ -503,12 +506,22 @@ def estimate_detection_covariance(
         "median_error": float(np.median(np.linalg.norm(E, axis=1))),
         "mean_error": E.mean(axis=0).tolist(),
         "count": int(len(E)),
-        "source": {"sequences": [os.path.abspath(s) for s in seq_dirs], "seed": int(seed),
-                   "detector": "gt", "max_error": max_error},
+        "source": {"sequences": [_provenance(s) for s in seq_dirs], "seed": int(seed),
+                   "detector": detector, "threshold": float(threshold), "max_error": max_error,
+                   "split": "training plants"},
     }
     if out is not None:
         _atomic_write_text(out, json.dumps({**res, "cov": cov.tolist()}, indent=1) + "\n")
     return res
+
+
+def _provenance(seq_dir: str) -> dict:
+    """Where a sequence came from, reproducibly (generator, preset, seed, plant), not its path."""
+    from .dataset import SequenceReader
+
+    src = SequenceReader(seq_dir).source
+    keep = {k: src[k] for k in ("generator", "preset", "seed", "plant_index", "plant_seed", "views") if k in src}
+    return keep or {"path": os.path.basename(os.path.normpath(seq_dir))}
 
 
 def _atomic_write_text(path: str, text: str) -> None:
