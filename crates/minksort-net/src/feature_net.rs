@@ -1,0 +1,526 @@
+//! [`FeatureNet`]: the network with its parameters, training ids and feature gate; embedding
+//! of clouds and training.
+
+use crate::augment::Augmentation;
+use crate::error::{invalid, Result};
+use crate::gate;
+use crate::loss::{centre_loss, cross_entropy, triplet_loss};
+use crate::model::{backward, forward, stack, Architecture, Mode, Params, Prepared};
+use crate::optim::{learning_rate, AdamW};
+use crate::rng::{shuffle, stream};
+use crate::voxel::{centroid, validate_cloud, POINT_CHANNELS};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Clouds embedded per forward pass.
+pub const EMBED_BATCH: usize = 64;
+
+/// Which loss trains the network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LossKind {
+    /// Softmax cross-entropy over the training ids.
+    Ce,
+    /// CE + centre loss on the normalised features.
+    CeCentre,
+    /// CE + batch-hard triplet loss on the normalised features (PK-sampled batches).
+    CeTriplet,
+}
+
+impl LossKind {
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "ce" => Ok(LossKind::Ce),
+            "ce+center" | "ce+centre" => Ok(LossKind::CeCentre),
+            "ce+triplet" => Ok(LossKind::CeTriplet),
+            _ => Err(invalid(format!("loss must be \"ce\", \"ce+center\" or \"ce+triplet\", got {s:?}"))),
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            LossKind::Ce => "ce",
+            LossKind::CeCentre => "ce+center",
+            LossKind::CeTriplet => "ce+triplet",
+        }
+    }
+}
+
+/// Training options.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub loss: LossKind,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub weight_decay: f64,
+    /// Warm-up length in epochs (linear from lr/10), then cosine decay to `lr * lr_floor`.
+    pub warmup_epochs: f64,
+    pub lr_floor: f64,
+    pub centre_weight: f64,
+    pub triplet_weight: f64,
+    pub triplet_margin: f64,
+    /// Samples per id in a triplet batch (P x K sampling).
+    pub triplet_k: usize,
+    pub augment: Augmentation,
+    /// Share of each id's clouds held out for validation when no validation set is given.
+    pub val_fraction: f64,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            loss: LossKind::Ce,
+            epochs: 40,
+            batch_size: 32,
+            lr: 2e-3,
+            weight_decay: 1e-4,
+            warmup_epochs: 1.0,
+            lr_floor: 0.02,
+            centre_weight: 0.5,
+            triplet_weight: 1.0,
+            triplet_margin: 0.3,
+            triplet_k: 4,
+            augment: Augmentation::default(),
+            val_fraction: 0.2,
+            seed: 0,
+        }
+    }
+}
+
+/// One epoch of the training curves.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochStats {
+    pub epoch: usize,
+    pub lr: f64,
+    pub train_loss: f64,
+    pub train_acc: f64,
+    /// Cross-entropy and top-1 on validation clouds whose id was trained (eval mode).
+    pub val_loss: Option<f64>,
+    pub val_acc: Option<f64>,
+}
+
+/// Clouds with labels and optional centres (`None` = each cloud's centroid).
+#[derive(Clone, Copy, Debug)]
+pub struct LabelledClouds<'a> {
+    pub clouds: &'a [&'a [f32]],
+    pub labels: &'a [i64],
+    pub centres: Option<&'a [[f32; 3]]>,
+}
+
+/// What `fit` returns besides the trained network.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct History {
+    pub epochs: Vec<EpochStats>,
+    /// Where tau came from: "validation" (given or held out) or "train" (no repeated id in
+    /// the validation clouds).
+    pub gate_source: String,
+    pub train_size: usize,
+    pub val_size: usize,
+}
+
+/// The MinkSORT appearance network.
+///
+/// ```
+/// use minksort_net::{Architecture, FeatureNet, LabelledClouds, TrainConfig};
+/// // two synthetic "tomatoes": a small red and a large orange ball of points
+/// fn ball(r: f32, rgb: [f32; 3], seed: u32) -> Vec<f32> {
+///     (0..300).flat_map(|i| {
+///         let (u, v) = (i as f32 * 0.618 + seed as f32, i as f32 * 0.37);
+///         let (t, p) = (u * 6.283 % 6.283, (v % 3.14) - 1.57);
+///         [r * p.cos() * t.cos(), r * p.cos() * t.sin(), r * p.sin(), rgb[0], rgb[1], rgb[2]]
+///     }).collect()
+/// }
+/// let arch = Architecture { widths: vec![8, 8, 8, 8, 8, 8], hidden: 8, voxel_size: 0.006, ..Default::default() };
+/// let mut net = FeatureNet::new(arch, 0).unwrap();
+/// let clouds: Vec<Vec<f32>> = (0..8).map(|i| if i % 2 == 0 { ball(0.02, [0.9, 0.1, 0.1], i) } else { ball(0.035, [0.9, 0.5, 0.1], i) }).collect();
+/// let refs: Vec<&[f32]> = clouds.iter().map(|c| c.as_slice()).collect();
+/// let labels = [1, 2, 1, 2, 1, 2, 1, 2];
+/// let cfg = TrainConfig { epochs: 2, batch_size: 4, ..Default::default() };
+/// let hist = net.fit(LabelledClouds { clouds: &refs, labels: &labels, centres: None }, None, &cfg, &mut |_| true).unwrap();
+/// assert_eq!(hist.epochs.len(), 2);
+/// let feats = net.embed(&refs, None).unwrap();          // (8 x 8), unit rows
+/// assert_eq!(feats.len(), 8 * net.feature_dim());
+/// assert!(net.feature_gate.is_some());
+/// ```
+#[derive(Clone, Debug)]
+pub struct FeatureNet {
+    pub arch: Architecture,
+    pub params: Params<f32>,
+    /// Training id of each class index, ascending.
+    pub classes: Vec<i64>,
+    /// tau: cosine-distance gate for the tracker (set by `fit` or a checkpoint).
+    pub feature_gate: Option<f64>,
+    pub seed: u64,
+    /// Free-form training metadata (config and curves), stored in checkpoints.
+    pub training: Option<serde_json::Value>,
+}
+
+/// Resolves the centre of cloud `i`.
+fn centre_of(points: &[f32], centres: Option<&[[f32; 3]]>, i: usize) -> Result<[f32; 3]> {
+    match centres {
+        Some(c) => {
+            let c = c[i];
+            if c.iter().any(|v| !v.is_finite()) {
+                return Err(invalid(format!("centre {i} is not finite: {c:?}")));
+            }
+            Ok(c)
+        }
+        None => Ok(centroid(points)),
+    }
+}
+
+fn check_set(set: &LabelledClouds<'_>, what: &str) -> Result<()> {
+    if set.clouds.len() != set.labels.len() {
+        return Err(invalid(format!("{what}: {} clouds but {} labels", set.clouds.len(), set.labels.len())));
+    }
+    if let Some(c) = set.centres {
+        if c.len() != set.clouds.len() {
+            return Err(invalid(format!("{what}: {} clouds but {} centres", set.clouds.len(), c.len())));
+        }
+    }
+    for (i, c) in set.clouds.iter().enumerate() {
+        validate_cloud(c, &format!("{what} cloud {i}"))?;
+    }
+    Ok(())
+}
+
+impl FeatureNet {
+    /// A freshly initialised network (no classifier until `fit`).
+    pub fn new(arch: Architecture, seed: u64) -> Result<Self> {
+        arch.validate()?;
+        let params = Params::init(&arch, 0, seed);
+        Ok(Self { arch, params, classes: vec![], feature_gate: None, seed, training: None })
+    }
+
+    pub fn feature_dim(&self) -> usize {
+        self.arch.feature_dim()
+    }
+
+    /// Voxelises and builds kernel maps of clouds in parallel (validation first, so a bad
+    /// cloud is reported by index before any work).
+    pub fn prepare(&self, clouds: &[&[f32]], centres: Option<&[[f32; 3]]>, what: &str) -> Result<Vec<Prepared>> {
+        if let Some(c) = centres {
+            if c.len() != clouds.len() {
+                return Err(invalid(format!("{} clouds but {} centres", clouds.len(), c.len())));
+            }
+        }
+        for (i, c) in clouds.iter().enumerate() {
+            validate_cloud(c, &format!("{what} {i}"))?;
+            centre_of(c, centres, i)?;
+        }
+        clouds
+            .par_iter()
+            .enumerate()
+            .map(|(i, c)| Prepared::new(c, centre_of(c, centres, i)?, &self.arch, &format!("{what} {i}")))
+            .collect()
+    }
+
+    /// Unit-norm features of prepared clouds, `(M x D)` row-major.
+    pub fn embed_prepared(&self, prepared: &[Prepared]) -> Vec<f32> {
+        let mut params = self.params.clone();
+        let mut out = Vec::with_capacity(prepared.len() * self.feature_dim());
+        for chunk in prepared.chunks(EMBED_BATCH) {
+            let (x0, geo) = stack::<f32>(chunk);
+            let f = forward(&self.arch, &mut params, &geo, x0, Mode::Eval, false);
+            out.extend_from_slice(&f.feat);
+        }
+        out
+    }
+
+    /// Unit-norm appearance features `(M x D)` of XYZRGB clouds (`centres`: the detections'
+    /// sphere centres; `None` centres each cloud on its centroid).
+    pub fn embed(&self, clouds: &[&[f32]], centres: Option<&[[f32; 3]]>) -> Result<Vec<f32>> {
+        let prepared = self.prepare(clouds, centres, "cloud")?;
+        Ok(self.embed_prepared(&prepared))
+    }
+
+    /// Class logits in evaluation mode plus the cross-entropy / top-1 on labelled clouds.
+    fn evaluate(&self, prepared: &[Prepared], classes: &[usize]) -> (f64, f64) {
+        let mut params = self.params.clone();
+        let (mut loss, mut correct) = (0.0, 0usize);
+        for (chunk, lab) in prepared.chunks(EMBED_BATCH).zip(classes.chunks(EMBED_BATCH)) {
+            let (x0, geo) = stack::<f32>(chunk);
+            let f = forward(&self.arch, &mut params, &geo, x0, Mode::Eval, true);
+            let (l, _, c) = cross_entropy(&f.logits, lab, params.num_classes);
+            loss += l as f64 * lab.len() as f64;
+            correct += c;
+        }
+        let n = classes.len().max(1) as f64;
+        (loss / n, correct as f64 / n)
+    }
+
+    /// Trains the network as ID classification on `train` (labels are arbitrary ids) and sets
+    /// `feature_gate`. Without `val`, a seeded share (`cfg.val_fraction`) of each id's clouds
+    /// (ids with at least 4 clouds, at least 2 held out) is held out. `progress` is called
+    /// after each epoch; returning false stops training early.
+    pub fn fit(
+        &mut self,
+        train: LabelledClouds<'_>,
+        val: Option<LabelledClouds<'_>>,
+        cfg: &TrainConfig,
+        progress: &mut dyn FnMut(&EpochStats) -> bool,
+    ) -> Result<History> {
+        check_set(&train, "train")?;
+        if let Some(v) = &val {
+            check_set(v, "validation")?;
+        }
+        if cfg.batch_size < 2 || cfg.epochs == 0 {
+            return Err(invalid("batch_size must be >= 2 and epochs >= 1"));
+        }
+        if !(cfg.lr > 0.0 && cfg.lr.is_finite()) || !(0.0..1.0).contains(&cfg.val_fraction) {
+            return Err(invalid("lr must be positive and val_fraction in [0, 1)"));
+        }
+        let mut classes: Vec<i64> = train.labels.to_vec();
+        classes.sort_unstable();
+        classes.dedup();
+        if classes.len() < 2 {
+            return Err(invalid(format!("training needs at least 2 distinct ids, got {}", classes.len())));
+        }
+        let class_of = |id: i64| classes.binary_search(&id).ok();
+
+        // ---- split -----------------------------------------------------------------------
+        let all_train: Vec<usize> = (0..train.clouds.len()).collect();
+        let (train_idx, held_idx): (Vec<usize>, Vec<usize>) = if val.is_some() || cfg.val_fraction == 0.0 {
+            (all_train, vec![])
+        } else {
+            let mut rng = stream(cfg.seed, 3);
+            let (mut tr, mut held) = (vec![], vec![]);
+            for &id in &classes {
+                let mut idx: Vec<usize> = (0..train.labels.len()).filter(|&i| train.labels[i] == id).collect();
+                shuffle(&mut rng, &mut idx);
+                let n_hold = if idx.len() >= 4 { ((idx.len() as f64 * cfg.val_fraction).round() as usize).max(2) } else { 0 };
+                held.extend_from_slice(&idx[..n_hold]);
+                tr.extend_from_slice(&idx[n_hold..]);
+            }
+            tr.sort_unstable();
+            held.sort_unstable();
+            (tr, held)
+        };
+        // validation clouds: (points, id, centre)
+        let val_items: Vec<(&[f32], i64, [f32; 3])> = match &val {
+            Some(v) => (0..v.clouds.len())
+                .map(|i| Ok((v.clouds[i], v.labels[i], centre_of(v.clouds[i], v.centres, i)?)))
+                .collect::<Result<_>>()?,
+            None => held_idx
+                .iter()
+                .map(|&i| Ok((train.clouds[i], train.labels[i], centre_of(train.clouds[i], train.centres, i)?)))
+                .collect::<Result<_>>()?,
+        };
+        let train_items: Vec<(&[f32], usize, [f32; 3])> = train_idx
+            .iter()
+            .map(|&i| Ok((train.clouds[i], class_of(train.labels[i]).unwrap(), centre_of(train.clouds[i], train.centres, i)?)))
+            .collect::<Result<_>>()?;
+
+        // ---- kernel maps valid for the whole run ------------------------------------------
+        // Validation clouds are never augmented: voxels and maps are built once and reused
+        // every epoch. Training clouds are re-voxelised each step when augmentation is on
+        // (their coordinates change); without augmentation they are cached too.
+        let arch = self.arch.clone();
+        let val_prepared: Vec<Prepared> = val_items
+            .par_iter()
+            .enumerate()
+            .map(|(i, (c, _, ctr))| Prepared::new(c, *ctr, &arch, &format!("validation cloud {i}")))
+            .collect::<Result<_>>()?;
+        let val_known: Vec<(usize, usize)> =
+            val_items.iter().enumerate().filter_map(|(i, v)| class_of(v.1).map(|c| (i, c))).collect();
+        let val_known_prep: Vec<Prepared> = val_known.iter().map(|&(i, _)| val_prepared[i].clone()).collect();
+        let val_known_cls: Vec<usize> = val_known.iter().map(|&(_, c)| c).collect();
+        let augment = !cfg.augment.is_none();
+        let cached_train: Option<Vec<Prepared>> = if augment {
+            None
+        } else {
+            Some(
+                train_items
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, (c, _, ctr))| Prepared::new(c, *ctr, &arch, &format!("train cloud {i}")))
+                    .collect::<Result<_>>()?,
+            )
+        };
+
+        // ---- parameters and optimiser ----------------------------------------------------
+        self.params.init_classifier(&arch, classes.len(), self.seed);
+        let sizes: Vec<usize> = self.params.trainable_mut().iter().map(|(t, _)| t.len()).collect();
+        let decay: Vec<bool> = self.params.trainable_mut().iter().map(|(_, d)| *d).collect();
+        let mut opt = AdamW::new(&sizes, cfg.weight_decay);
+        let n_train = train_items.len();
+        let steps_per_epoch = n_train.div_ceil(cfg.batch_size).max(1);
+        let total_steps = steps_per_epoch * cfg.epochs;
+        let warmup = (cfg.warmup_epochs * steps_per_epoch as f64).round() as usize;
+        let by_class: Vec<Vec<usize>> =
+            (0..classes.len()).map(|c| (0..n_train).filter(|&i| train_items[i].1 == c).collect()).collect();
+
+        let mut history = Vec::with_capacity(cfg.epochs);
+        let mut step = 0usize;
+        for epoch in 0..cfg.epochs {
+            let mut rng = stream(cfg.seed, 1000 + epoch as u64);
+            let batches = make_batches(cfg, &by_class, n_train, steps_per_epoch, &mut rng);
+            let (mut loss_sum, mut correct, mut seen) = (0.0f64, 0usize, 0usize);
+            let mut lr = cfg.lr;
+            for (bi, batch) in batches.iter().enumerate() {
+                lr = learning_rate(cfg.lr, step, total_steps, warmup, cfg.lr_floor);
+                let prepared: Vec<Prepared> = match &cached_train {
+                    Some(c) => batch.iter().map(|&i| c[i].clone()).collect(),
+                    None => batch
+                        .par_iter()
+                        .map(|&i| {
+                            // one stream per (epoch, batch, sample): independent of threads
+                            let mut r = stream(cfg.seed ^ 0xA5A5, ((epoch as u64) << 40) | ((bi as u64) << 20) | i as u64);
+                            let (c, _, ctr) = train_items[i];
+                            let centred: Vec<f32> = c
+                                .chunks_exact(POINT_CHANNELS)
+                                .flat_map(|p| [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2], p[3], p[4], p[5]])
+                                .collect();
+                            let aug = cfg.augment.apply(&centred, &mut r);
+                            Prepared::new(&aug, [0.0; 3], &arch, &format!("train cloud {i}"))
+                        })
+                        .collect::<Result<_>>()?,
+                };
+                let labels: Vec<usize> = batch.iter().map(|&i| train_items[i].1).collect();
+                let (l, c) = self.train_step(&prepared, &labels, cfg, &mut opt, &decay, lr);
+                loss_sum += l * labels.len() as f64;
+                correct += c;
+                seen += labels.len();
+                step += 1;
+            }
+            let (val_loss, val_acc) = if val_known_prep.is_empty() {
+                (None, None)
+            } else {
+                let (l, a) = self.evaluate(&val_known_prep, &val_known_cls);
+                (Some(l), Some(a))
+            };
+            let stats = EpochStats {
+                epoch: epoch + 1,
+                lr,
+                train_loss: loss_sum / seen.max(1) as f64,
+                train_acc: correct as f64 / seen.max(1) as f64,
+                val_loss,
+                val_acc,
+            };
+            history.push(stats.clone());
+            if !progress(&stats) {
+                break;
+            }
+        }
+
+        // ---- feature gate ------------------------------------------------------------------
+        self.classes = classes;
+        let val_labels: Vec<i64> = val_items.iter().map(|v| v.1).collect();
+        let mut gate_source = "validation".to_string();
+        let d = self.feature_dim();
+        let mut tau = gate::feature_gate(&self.embed_prepared(&val_prepared), &val_labels, d);
+        if tau.is_none() {
+            gate_source = "train".into();
+            let prep: Vec<Prepared> = match cached_train {
+                Some(c) => c,
+                None => train_items
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, (c, _, ctr))| Prepared::new(c, *ctr, &arch, &format!("train cloud {i}")))
+                    .collect::<Result<_>>()?,
+            };
+            let labels: Vec<i64> = train_items.iter().map(|t| self.classes[t.1]).collect();
+            tau = gate::feature_gate(&self.embed_prepared(&prep), &labels, d);
+        }
+        self.feature_gate = tau;
+        let hist = History { epochs: history, gate_source, train_size: n_train, val_size: val_items.len() };
+        self.training = Some(serde_json::json!({
+            "config": cfg,
+            "history": hist,
+        }));
+        Ok(hist)
+    }
+
+    /// One optimisation step on a prepared batch; returns (mean loss, #correct top-1).
+    pub fn train_step(
+        &mut self,
+        prepared: &[Prepared],
+        labels: &[usize],
+        cfg: &TrainConfig,
+        opt: &mut AdamW,
+        decay: &[bool],
+        lr: f64,
+    ) -> (f64, usize) {
+        let (loss, grads, correct) = loss_and_gradients(&self.arch, &mut self.params, prepared, labels, cfg);
+        let mut g = grads;
+        let gref: Vec<&Vec<f32>> = g.trainable_mut().into_iter().map(|(t, _)| &*t).collect();
+        let mut ps: Vec<&mut Vec<f32>> = self.params.trainable_mut().into_iter().map(|(t, _)| t).collect();
+        opt.step(&mut ps, &gref, decay, lr);
+        (loss, correct)
+    }
+}
+
+/// Training-mode forward + backward of the configured loss on one batch.
+/// Returns (total loss, gradients, #correct top-1).
+pub fn loss_and_gradients<F: crate::Float>(
+    arch: &Architecture,
+    params: &mut Params<F>,
+    prepared: &[Prepared],
+    labels: &[usize],
+    cfg: &TrainConfig,
+) -> (f64, Params<F>, usize) {
+    let (x0, geo) = stack::<F>(prepared);
+    let fwd = forward(arch, params, &geo, x0, Mode::Train, true);
+    let (ce, dlogits, correct) = cross_entropy(&fwd.logits, labels, params.num_classes);
+    let mut total = ce.to_f64();
+    let d = arch.feature_dim();
+    let mut dfeat: Option<Vec<F>> = None;
+    let mut dcentres: Option<Vec<F>> = None;
+    match cfg.loss {
+        LossKind::Ce => {}
+        LossKind::CeCentre => {
+            let w = F::from_f64(cfg.centre_weight);
+            let (l, df, dc) = centre_loss(&fwd.feat, labels, &params.centres, d);
+            total += cfg.centre_weight * l.to_f64();
+            dfeat = Some(df.into_iter().map(|v| v * w).collect());
+            dcentres = Some(dc.into_iter().map(|v| v * w).collect());
+        }
+        LossKind::CeTriplet => {
+            let w = F::from_f64(cfg.triplet_weight);
+            let (l, df, _) = triplet_loss(&fwd.feat, labels, d, F::from_f64(cfg.triplet_margin));
+            total += cfg.triplet_weight * l.to_f64();
+            dfeat = Some(df.into_iter().map(|v| v * w).collect());
+        }
+    }
+    let mut g = backward(arch, params, &geo, &fwd, Some(&dlogits), dfeat.as_deref());
+    if let Some(dc) = dcentres {
+        g.centres = dc;
+    }
+    (total, g, correct)
+}
+
+/// An epoch's batches of training rows: a shuffled pass (CE, centre) or P x K id sampling
+/// (triplet: every batch holds K clouds of each of P ids, so each anchor has positives).
+fn make_batches(
+    cfg: &TrainConfig,
+    by_class: &[Vec<usize>],
+    n: usize,
+    steps: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<Vec<usize>> {
+    if cfg.loss != LossKind::CeTriplet {
+        let mut order: Vec<usize> = (0..n).collect();
+        shuffle(rng, &mut order);
+        return order.chunks(cfg.batch_size).map(|c| c.to_vec()).collect();
+    }
+    let k = cfg.triplet_k.max(2);
+    let p = (cfg.batch_size / k).max(2);
+    let eligible: Vec<usize> = (0..by_class.len()).filter(|&c| by_class[c].len() >= 2).collect();
+    let pool: Vec<usize> = if eligible.len() >= 2 { eligible } else { (0..by_class.len()).collect() };
+    (0..steps)
+        .map(|_| {
+            let mut ids = pool.clone();
+            shuffle(rng, &mut ids);
+            ids.truncate(p);
+            let mut batch = Vec::with_capacity(p * k);
+            for c in ids {
+                let mut rows = by_class[c].clone();
+                shuffle(rng, &mut rows);
+                for j in 0..k.min(rows.len()) {
+                    batch.push(rows[j]);
+                }
+            }
+            batch
+        })
+        .collect()
+}

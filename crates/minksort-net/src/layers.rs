@@ -1,0 +1,321 @@
+//! Dense layers of the network: batch norm, ReLU, global pooling, linear, L2 normalisation.
+//! Each has an explicit forward (returning what its backward needs) and backward.
+
+use crate::float::{gemm, Float, Trans};
+use rayon::prelude::*;
+
+const ROWS_PER_TASK: usize = 1024;
+
+/// Batch norm over rows (voxels or samples) per channel, as `torch.nn.BatchNorm1d` /
+/// MinkowskiEngine's `MinkowskiBatchNorm`: biased batch variance in training, running
+/// statistics (unbiased variance, momentum 0.1) at evaluation.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchNorm {
+    pub channels: usize,
+    pub eps: f64,
+    pub momentum: f64,
+}
+
+/// What the training-mode backward needs.
+pub struct BatchNormCache<F> {
+    pub xhat: Vec<F>,
+    pub inv_std: Vec<F>,
+}
+
+impl BatchNorm {
+    pub fn new(channels: usize) -> Self {
+        Self { channels, eps: 1e-5, momentum: 0.1 }
+    }
+
+    /// Per-channel sums of `x` and `x^2` in f64, summed chunk by chunk in a fixed order.
+    fn moments<F: Float>(&self, x: &[F]) -> (Vec<f64>, Vec<f64>) {
+        let c = self.channels;
+        let parts: Vec<(Vec<f64>, Vec<f64>)> = x
+            .par_chunks(ROWS_PER_TASK * c)
+            .map(|ch| {
+                let mut s = vec![0.0; c];
+                let mut q = vec![0.0; c];
+                for row in ch.chunks_exact(c) {
+                    for j in 0..c {
+                        let v = row[j].to_f64();
+                        s[j] += v;
+                        q[j] += v * v;
+                    }
+                }
+                (s, q)
+            })
+            .collect();
+        let mut s = vec![0.0; c];
+        let mut q = vec![0.0; c];
+        for (ps, pq) in parts {
+            for j in 0..c {
+                s[j] += ps[j];
+                q[j] += pq[j];
+            }
+        }
+        (s, q)
+    }
+
+    /// Training forward: normalises with the batch statistics and updates the running ones.
+    pub fn forward_train<F: Float>(
+        &self,
+        x: &[F],
+        gamma: &[F],
+        beta: &[F],
+        running_mean: &mut [F],
+        running_var: &mut [F],
+    ) -> (Vec<F>, BatchNormCache<F>) {
+        let c = self.channels;
+        let n = x.len() / c;
+        let (s, q) = self.moments(x);
+        let mean: Vec<f64> = s.iter().map(|v| v / n as f64).collect();
+        let var: Vec<f64> = q.iter().zip(&mean).map(|(q, m)| (q / n as f64 - m * m).max(0.0)).collect();
+        // One more exact pass for the variance would cost a full read; the E[x^2]-E[x]^2 form
+        // in f64 is accurate for activations of order 1 at these batch sizes.
+        let inv_std: Vec<F> = var.iter().map(|v| F::from_f64(1.0 / (v + self.eps).sqrt())).collect();
+        let meanf: Vec<F> = mean.iter().map(|&m| F::from_f64(m)).collect();
+        let mom = self.momentum;
+        let unbias = if n > 1 { n as f64 / (n as f64 - 1.0) } else { 1.0 };
+        for j in 0..c {
+            running_mean[j] = F::from_f64((1.0 - mom) * running_mean[j].to_f64() + mom * mean[j]);
+            running_var[j] = F::from_f64((1.0 - mom) * running_var[j].to_f64() + mom * var[j] * unbias);
+        }
+        let mut xhat = vec![F::ZERO; x.len()];
+        let mut y = vec![F::ZERO; x.len()];
+        xhat.par_chunks_mut(ROWS_PER_TASK * c)
+            .zip(y.par_chunks_mut(ROWS_PER_TASK * c))
+            .zip(x.par_chunks(ROWS_PER_TASK * c))
+            .for_each(|((xh, yy), xx)| {
+                for ((xr, hr), yr) in xx.chunks_exact(c).zip(xh.chunks_exact_mut(c)).zip(yy.chunks_exact_mut(c)) {
+                    for j in 0..c {
+                        let h = (xr[j] - meanf[j]) * inv_std[j];
+                        hr[j] = h;
+                        yr[j] = gamma[j] * h + beta[j];
+                    }
+                }
+            });
+        (y, BatchNormCache { xhat, inv_std })
+    }
+
+    /// Evaluation forward with the running statistics.
+    pub fn forward_eval<F: Float>(&self, x: &[F], gamma: &[F], beta: &[F], running_mean: &[F], running_var: &[F]) -> Vec<F> {
+        let c = self.channels;
+        let scale: Vec<F> =
+            (0..c).map(|j| gamma[j] * F::from_f64(1.0 / (running_var[j].to_f64() + self.eps).sqrt())).collect();
+        let shift: Vec<F> = (0..c).map(|j| beta[j] - running_mean[j] * scale[j]).collect();
+        let mut y = x.to_vec();
+        y.par_chunks_mut(ROWS_PER_TASK * c).for_each(|ch| {
+            for r in ch.chunks_exact_mut(c) {
+                for j in 0..c {
+                    r[j] = r[j] * scale[j] + shift[j];
+                }
+            }
+        });
+        y
+    }
+
+    /// Training backward: returns (dx, dgamma, dbeta).
+    pub fn backward<F: Float>(&self, dy: &[F], gamma: &[F], cache: &BatchNormCache<F>) -> (Vec<F>, Vec<F>, Vec<F>) {
+        let c = self.channels;
+        let n = dy.len() / c;
+        let parts: Vec<(Vec<f64>, Vec<f64>)> = dy
+            .par_chunks(ROWS_PER_TASK * c)
+            .zip(cache.xhat.par_chunks(ROWS_PER_TASK * c))
+            .map(|(d, h)| {
+                let mut sb = vec![0.0; c];
+                let mut sg = vec![0.0; c];
+                for (dr, hr) in d.chunks_exact(c).zip(h.chunks_exact(c)) {
+                    for j in 0..c {
+                        sb[j] += dr[j].to_f64();
+                        sg[j] += (dr[j] * hr[j]).to_f64();
+                    }
+                }
+                (sb, sg)
+            })
+            .collect();
+        let mut dbeta = vec![0.0f64; c];
+        let mut dgamma = vec![0.0f64; c];
+        for (sb, sg) in parts {
+            for j in 0..c {
+                dbeta[j] += sb[j];
+                dgamma[j] += sg[j];
+            }
+        }
+        let nf = n as f64;
+        let k1: Vec<F> = (0..c).map(|j| gamma[j] * cache.inv_std[j]).collect();
+        let mb: Vec<F> = dbeta.iter().map(|v| F::from_f64(v / nf)).collect();
+        let mg: Vec<F> = dgamma.iter().map(|v| F::from_f64(v / nf)).collect();
+        let mut dx = vec![F::ZERO; dy.len()];
+        dx.par_chunks_mut(ROWS_PER_TASK * c)
+            .zip(dy.par_chunks(ROWS_PER_TASK * c))
+            .zip(cache.xhat.par_chunks(ROWS_PER_TASK * c))
+            .for_each(|((dxc, dyc), hc)| {
+                for ((o, d), h) in dxc.chunks_exact_mut(c).zip(dyc.chunks_exact(c)).zip(hc.chunks_exact(c)) {
+                    for j in 0..c {
+                        o[j] = k1[j] * (d[j] - mb[j] - h[j] * mg[j]);
+                    }
+                }
+            });
+        (dx, dgamma.into_iter().map(F::from_f64).collect(), dbeta.into_iter().map(F::from_f64).collect())
+    }
+}
+
+/// In-place ReLU.
+pub fn relu_forward<F: Float>(x: &mut [F]) {
+    x.par_chunks_mut(ROWS_PER_TASK * 8).for_each(|ch| {
+        for v in ch {
+            if *v < F::ZERO {
+                *v = F::ZERO;
+            }
+        }
+    });
+}
+
+/// ReLU backward from its output `y`: the gradient passes where `y > 0`.
+pub fn relu_backward<F: Float>(dy: &mut [F], y: &[F]) {
+    dy.par_chunks_mut(ROWS_PER_TASK * 8).zip(y.par_chunks(ROWS_PER_TASK * 8)).for_each(|(d, yy)| {
+        for (g, v) in d.iter_mut().zip(yy) {
+            if *v <= F::ZERO {
+                *g = F::ZERO;
+            }
+        }
+    });
+}
+
+/// Global pooling over each cloud's rows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pooling {
+    Average,
+    Max,
+}
+
+impl Pooling {
+    pub fn name(self) -> &'static str {
+        match self {
+            Pooling::Average => "avg",
+            Pooling::Max => "max",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "avg" | "average" | "mean" => Some(Pooling::Average),
+            "max" => Some(Pooling::Max),
+            _ => None,
+        }
+    }
+
+    /// `(B x c)` pooled rows and, for max pooling, the winning row per entry.
+    pub fn forward<F: Float>(self, x: &[F], c: usize, offsets: &[usize]) -> (Vec<F>, Vec<u32>) {
+        let b = offsets.len() - 1;
+        let mut out = vec![F::ZERO; b * c];
+        let mut arg = vec![0u32; if self == Pooling::Max { b * c } else { 0 }];
+        for i in 0..b {
+            let (r0, r1) = (offsets[i], offsets[i + 1]);
+            let o = &mut out[i * c..(i + 1) * c];
+            match self {
+                Pooling::Average => {
+                    for r in r0..r1 {
+                        for j in 0..c {
+                            o[j] += x[r * c + j];
+                        }
+                    }
+                    let inv = F::ONE / F::from_f64((r1 - r0).max(1) as f64);
+                    for v in o.iter_mut() {
+                        *v *= inv;
+                    }
+                }
+                Pooling::Max => {
+                    let a = &mut arg[i * c..(i + 1) * c];
+                    for j in 0..c {
+                        o[j] = x[r0 * c + j];
+                        a[j] = r0 as u32;
+                    }
+                    for r in r0 + 1..r1 {
+                        for j in 0..c {
+                            if x[r * c + j] > o[j] {
+                                o[j] = x[r * c + j];
+                                a[j] = r as u32;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        (out, arg)
+    }
+
+    pub fn backward<F: Float>(self, dp: &[F], c: usize, offsets: &[usize], arg: &[u32]) -> Vec<F> {
+        let b = offsets.len() - 1;
+        let mut dx = vec![F::ZERO; offsets[b] * c];
+        for i in 0..b {
+            let (r0, r1) = (offsets[i], offsets[i + 1]);
+            match self {
+                Pooling::Average => {
+                    let inv = F::ONE / F::from_f64((r1 - r0).max(1) as f64);
+                    for r in r0..r1 {
+                        for j in 0..c {
+                            dx[r * c + j] = dp[i * c + j] * inv;
+                        }
+                    }
+                }
+                Pooling::Max => {
+                    for j in 0..c {
+                        dx[arg[i * c + j] as usize * c + j] += dp[i * c + j];
+                    }
+                }
+            }
+        }
+        dx
+    }
+}
+
+/// `y = x W + b`, `W` stored `in x out`.
+pub fn linear_forward<F: Float>(x: &[F], w: &[F], b: &[F], n_in: usize, n_out: usize) -> Vec<F> {
+    let rows = x.len() / n_in;
+    let mut y: Vec<F> = (0..rows).flat_map(|_| b.iter().copied()).collect();
+    gemm(Trans::None, rows, n_in, n_out, x, w, F::ONE, &mut y);
+    y
+}
+
+/// Returns (dx, dW, db).
+pub fn linear_backward<F: Float>(x: &[F], w: &[F], dy: &[F], n_in: usize, n_out: usize) -> (Vec<F>, Vec<F>, Vec<F>) {
+    let rows = x.len() / n_in;
+    let mut dx = vec![F::ZERO; rows * n_in];
+    gemm(Trans::B, rows, n_out, n_in, dy, w, F::ZERO, &mut dx);
+    let mut dw = vec![F::ZERO; n_in * n_out];
+    gemm(Trans::A, n_in, rows, n_out, x, dy, F::ZERO, &mut dw);
+    let mut db = vec![F::ZERO; n_out];
+    for r in dy.chunks_exact(n_out) {
+        for (a, v) in db.iter_mut().zip(r) {
+            *a += *v;
+        }
+    }
+    (dx, dw, db)
+}
+
+/// Row-wise L2 normalisation; returns (normalised rows, norms).
+pub fn l2_normalize_forward<F: Float>(x: &[F], c: usize) -> (Vec<F>, Vec<F>) {
+    let eps = F::from_f64(1e-12);
+    let mut y = x.to_vec();
+    let mut norms = Vec::with_capacity(x.len() / c);
+    for r in y.chunks_exact_mut(c) {
+        let n = r.iter().map(|v| *v * *v).sum::<F>().sqrt().max(eps);
+        for v in r.iter_mut() {
+            *v /= n;
+        }
+        norms.push(n);
+    }
+    (y, norms)
+}
+
+/// `dx = (dy - y (y . dy)) / |x|`.
+pub fn l2_normalize_backward<F: Float>(y: &[F], norms: &[F], dy: &[F], c: usize) -> Vec<F> {
+    let mut dx = vec![F::ZERO; y.len()];
+    for (i, ((o, yr), dr)) in dx.chunks_exact_mut(c).zip(y.chunks_exact(c)).zip(dy.chunks_exact(c)).enumerate() {
+        let dot: F = yr.iter().zip(dr).map(|(a, b)| *a * *b).sum();
+        for j in 0..c {
+            o[j] = (dr[j] - yr[j] * dot) / norms[i];
+        }
+    }
+    dx
+}

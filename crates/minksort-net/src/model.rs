@@ -1,0 +1,368 @@
+//! The MinkSORT feature network (the paper's Figure 4): six 3x3x3 sparse convolutions with
+//! batch norm and ReLU, global pooling, and two fully connected layers classifying training
+//! ids. At inference the pooled vector, L2-normalised, is the appearance feature.
+
+use crate::conv::SparseConv;
+use crate::error::{invalid, Result};
+use crate::float::Float;
+use crate::kernel_map::{BatchGeometry, CloudGeometry, KERNEL_VOLUME};
+use crate::layers::{
+    l2_normalize_backward, l2_normalize_forward, linear_backward, linear_forward, relu_backward, relu_forward,
+    BatchNorm, BatchNormCache, Pooling,
+};
+use crate::rng::{normal, stream, uniform_in};
+use crate::voxel::{voxelize, VoxelCloud, POINT_CHANNELS};
+use serde::{Deserialize, Serialize};
+
+/// The shape of the network and of its input; stored in every checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Architecture {
+    /// Output channels of the sparse convolutions (the last is the feature dimension).
+    pub widths: Vec<usize>,
+    /// Stride (1 or 2) of each convolution.
+    pub strides: Vec<u8>,
+    /// Width of the first fully connected layer.
+    pub hidden: usize,
+    /// "avg" or "max".
+    pub pooling: String,
+    /// Edge of an input voxel, metres.
+    pub voxel_size: f32,
+    /// Positions enter as (point - centre) / coord_scale.
+    pub coord_scale: f32,
+}
+
+impl Default for Architecture {
+    /// Paper-like: six convolutions 32-32-64-64-128-128, every second one of stride 2,
+    /// 3 mm voxels (a 2-4 cm tomato spans 15-25 voxels), 128-d features.
+    fn default() -> Self {
+        Self {
+            widths: vec![32, 32, 64, 64, 128, 128],
+            strides: vec![1, 2, 1, 2, 1, 2],
+            hidden: 128,
+            pooling: "avg".into(),
+            voxel_size: 0.003,
+            coord_scale: 0.05,
+        }
+    }
+}
+
+impl Architecture {
+    pub fn validate(&self) -> Result<()> {
+        if self.widths.is_empty() || self.widths.len() != self.strides.len() {
+            return Err(invalid(format!(
+                "architecture: widths ({}) and strides ({}) must be non-empty and of equal length",
+                self.widths.len(),
+                self.strides.len()
+            )));
+        }
+        if self.widths.iter().any(|&w| w == 0) || self.hidden == 0 {
+            return Err(invalid("architecture: widths and hidden must be positive"));
+        }
+        if self.strides.iter().any(|&s| s != 1 && s != 2) {
+            return Err(invalid(format!("architecture: strides must be 1 or 2, got {:?}", self.strides)));
+        }
+        if self.pooling_kind().is_none() {
+            return Err(invalid(format!("architecture: pooling must be \"avg\" or \"max\", got {:?}", self.pooling)));
+        }
+        if !(self.voxel_size > 0.0 && self.voxel_size.is_finite()) || !(self.coord_scale > 0.0 && self.coord_scale.is_finite()) {
+            return Err(invalid("architecture: voxel_size and coord_scale must be positive and finite"));
+        }
+        Ok(())
+    }
+    pub fn pooling_kind(&self) -> Option<Pooling> {
+        Pooling::parse(&self.pooling)
+    }
+    pub fn feature_dim(&self) -> usize {
+        *self.widths.last().unwrap()
+    }
+    pub fn conv_layers(&self) -> Vec<SparseConv> {
+        let mut cin = POINT_CHANNELS;
+        self.widths
+            .iter()
+            .map(|&w| {
+                let l = SparseConv { cin, cout: w };
+                cin = w;
+                l
+            })
+            .collect()
+    }
+}
+
+/// Parameters (and batch-norm running statistics) of the network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Params<F> {
+    /// Per conv: `27 x cin x cout`.
+    pub conv: Vec<Vec<F>>,
+    pub bn_gamma: Vec<Vec<F>>,
+    pub bn_beta: Vec<Vec<F>>,
+    pub bn_mean: Vec<Vec<F>>,
+    pub bn_var: Vec<Vec<F>>,
+    /// `D x hidden`, `hidden`, `hidden x classes`, `classes`.
+    pub fc1_w: Vec<F>,
+    pub fc1_b: Vec<F>,
+    pub fc2_w: Vec<F>,
+    pub fc2_b: Vec<F>,
+    /// Centre-loss centres, `classes x D`.
+    pub centres: Vec<F>,
+    pub num_classes: usize,
+}
+
+impl<F: Float> Params<F> {
+    /// He-initialised convolutions (fan-in of the 27 offsets), unit batch norm, PyTorch-like
+    /// uniform linear layers; the classifier is sized `num_classes` (may be 0 before fit).
+    pub fn init(arch: &Architecture, num_classes: usize, seed: u64) -> Self {
+        let mut rng = stream(seed, 1);
+        let conv = arch
+            .conv_layers()
+            .iter()
+            .map(|l| {
+                let std = (2.0 / (KERNEL_VOLUME * l.cin) as f64).sqrt();
+                (0..KERNEL_VOLUME * l.cin * l.cout).map(|_| F::from_f64(std * normal(&mut rng))).collect()
+            })
+            .collect();
+        let ones = |c: usize| vec![F::ONE; c];
+        let zeros = |c: usize| vec![F::ZERO; c];
+        let mut p = Params {
+            conv,
+            bn_gamma: arch.widths.iter().map(|&c| ones(c)).collect(),
+            bn_beta: arch.widths.iter().map(|&c| zeros(c)).collect(),
+            bn_mean: arch.widths.iter().map(|&c| zeros(c)).collect(),
+            bn_var: arch.widths.iter().map(|&c| ones(c)).collect(),
+            fc1_w: vec![],
+            fc1_b: vec![],
+            fc2_w: vec![],
+            fc2_b: vec![],
+            centres: vec![],
+            num_classes: 0,
+        };
+        p.init_classifier(arch, num_classes, seed);
+        p
+    }
+
+    /// (Re)creates the two fully connected layers and the centres for `num_classes` ids.
+    pub fn init_classifier(&mut self, arch: &Architecture, num_classes: usize, seed: u64) {
+        let mut rng = stream(seed, 2);
+        let d = arch.feature_dim();
+        let h = arch.hidden;
+        let mut unif = |n: usize, fan_in: usize| -> Vec<F> {
+            let b = 1.0 / (fan_in as f64).sqrt();
+            (0..n).map(|_| F::from_f64(uniform_in(&mut rng, -b, b))).collect()
+        };
+        self.fc1_w = unif(d * h, d);
+        self.fc1_b = unif(h, d);
+        self.fc2_w = unif(h * num_classes, h);
+        self.fc2_b = unif(num_classes, h);
+        self.centres = vec![F::ZERO; num_classes * d];
+        self.num_classes = num_classes;
+    }
+
+    /// The same parameters in another float type (f32 <-> f64 for gradient checks).
+    pub fn cast<G: Float>(&self) -> Params<G> {
+        let c = |v: &Vec<F>| v.iter().map(|x| G::from_f64(x.to_f64())).collect::<Vec<G>>();
+        let cc = |v: &Vec<Vec<F>>| v.iter().map(c).collect::<Vec<_>>();
+        Params {
+            conv: cc(&self.conv),
+            bn_gamma: cc(&self.bn_gamma),
+            bn_beta: cc(&self.bn_beta),
+            bn_mean: cc(&self.bn_mean),
+            bn_var: cc(&self.bn_var),
+            fc1_w: c(&self.fc1_w),
+            fc1_b: c(&self.fc1_b),
+            fc2_w: c(&self.fc2_w),
+            fc2_b: c(&self.fc2_b),
+            centres: c(&self.centres),
+            num_classes: self.num_classes,
+        }
+    }
+
+    /// Trainable tensors in a fixed order, with whether each gets weight decay.
+    pub fn trainable_mut(&mut self) -> Vec<(&mut Vec<F>, bool)> {
+        let mut v: Vec<(&mut Vec<F>, bool)> = Vec::new();
+        for w in self.conv.iter_mut() {
+            v.push((w, true));
+        }
+        for g in self.bn_gamma.iter_mut() {
+            v.push((g, false));
+        }
+        for b in self.bn_beta.iter_mut() {
+            v.push((b, false));
+        }
+        v.push((&mut self.fc1_w, true));
+        v.push((&mut self.fc1_b, false));
+        v.push((&mut self.fc2_w, true));
+        v.push((&mut self.fc2_b, false));
+        v.push((&mut self.centres, false));
+        v
+    }
+
+    /// A zero gradient of the same shapes.
+    pub fn zeros_like(&self) -> Params<F> {
+        let z = |v: &Vec<F>| vec![F::ZERO; v.len()];
+        let zz = |v: &Vec<Vec<F>>| v.iter().map(z).collect::<Vec<_>>();
+        Params {
+            conv: zz(&self.conv),
+            bn_gamma: zz(&self.bn_gamma),
+            bn_beta: zz(&self.bn_beta),
+            bn_mean: vec![],
+            bn_var: vec![],
+            fc1_w: z(&self.fc1_w),
+            fc1_b: z(&self.fc1_b),
+            fc2_w: z(&self.fc2_w),
+            fc2_b: z(&self.fc2_b),
+            centres: z(&self.centres),
+            num_classes: self.num_classes,
+        }
+    }
+}
+
+/// Batch norm with batch statistics (training) or running statistics (evaluation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Train,
+    Eval,
+}
+
+/// Activations kept for the backward pass.
+pub struct Forward<F> {
+    pub x0: Vec<F>,
+    /// Post-ReLU output of each conv block.
+    pub outs: Vec<Vec<F>>,
+    pub bn: Vec<BatchNormCache<F>>,
+    pub pooled: Vec<F>,
+    pub pool_arg: Vec<u32>,
+    /// L2-normalised pooled features (the embedding) and the norms.
+    pub feat: Vec<F>,
+    pub norms: Vec<F>,
+    /// Post-ReLU hidden layer and logits (empty when the classifier was not run).
+    pub hidden: Vec<F>,
+    pub logits: Vec<F>,
+}
+
+/// One cloud ready for the network: voxels and their kernel maps.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    pub vox: VoxelCloud,
+    pub geo: CloudGeometry,
+}
+
+impl Prepared {
+    pub fn new(points: &[f32], centre: [f32; 3], arch: &Architecture, what: &str) -> Result<Self> {
+        let vox = voxelize(points, centre, arch.voxel_size, arch.coord_scale, what)?;
+        let geo = CloudGeometry::build(&vox.coords, &arch.strides);
+        Ok(Prepared { vox, geo })
+    }
+}
+
+/// Stacks prepared clouds into one input: features `(N0 x 6)` and the batch geometry.
+pub fn stack<'a, F: Float>(items: impl IntoIterator<Item = &'a Prepared>) -> (Vec<F>, BatchGeometry) {
+    let items: Vec<&Prepared> = items.into_iter().collect();
+    let x0 = items.iter().flat_map(|p| p.vox.feats.iter().map(|&v| F::from_f64(v as f64))).collect();
+    let geos: Vec<&CloudGeometry> = items.iter().map(|p| &p.geo).collect();
+    (x0, BatchGeometry::concat(&geos))
+}
+
+/// Forward pass. `classify` also runs the fully connected layers.
+pub fn forward<F: Float>(
+    arch: &Architecture,
+    p: &mut Params<F>,
+    geo: &BatchGeometry,
+    x0: Vec<F>,
+    mode: Mode,
+    classify: bool,
+) -> Forward<F> {
+    let layers = arch.conv_layers();
+    let mut outs: Vec<Vec<F>> = Vec::with_capacity(layers.len());
+    let mut bns = Vec::with_capacity(layers.len());
+    for (i, l) in layers.iter().enumerate() {
+        let input = if i == 0 { &x0 } else { &outs[i - 1] };
+        let z = l.forward(input, &p.conv[i], &geo.maps[i].forward);
+        let bn = BatchNorm::new(l.cout);
+        let mut y = match mode {
+            Mode::Train => {
+                let (y, cache) = bn.forward_train(&z, &p.bn_gamma[i], &p.bn_beta[i], &mut p.bn_mean[i], &mut p.bn_var[i]);
+                bns.push(cache);
+                y
+            }
+            Mode::Eval => bn.forward_eval(&z, &p.bn_gamma[i], &p.bn_beta[i], &p.bn_mean[i], &p.bn_var[i]),
+        };
+        relu_forward(&mut y);
+        outs.push(y);
+    }
+    let d = arch.feature_dim();
+    let pool = arch.pooling_kind().expect("validated architecture");
+    let (pooled, pool_arg) = pool.forward(outs.last().unwrap(), d, geo.level_offsets.last().unwrap());
+    let (feat, norms) = l2_normalize_forward(&pooled, d);
+    let (mut hidden, mut logits) = (Vec::new(), Vec::new());
+    if classify && p.num_classes > 0 {
+        hidden = linear_forward(&pooled, &p.fc1_w, &p.fc1_b, d, arch.hidden);
+        relu_forward(&mut hidden);
+        logits = linear_forward(&hidden, &p.fc2_w, &p.fc2_b, arch.hidden, p.num_classes);
+    }
+    Forward { x0, outs, bn: bns, pooled, pool_arg, feat, norms, hidden, logits }
+}
+
+/// Backward pass of a training-mode forward, given the loss gradients with respect to the
+/// logits and/or the normalised features (and the centres' own gradient, if any).
+pub fn backward<F: Float>(
+    arch: &Architecture,
+    p: &Params<F>,
+    geo: &BatchGeometry,
+    fwd: &Forward<F>,
+    dlogits: Option<&[F]>,
+    dfeat: Option<&[F]>,
+) -> Params<F> {
+    let mut g = p.zeros_like();
+    let d = arch.feature_dim();
+    let b = fwd.pooled.len() / d;
+    let mut dpooled = vec![F::ZERO; b * d];
+    if let Some(dl) = dlogits {
+        let (mut dh, dw2, db2) = linear_backward(&fwd.hidden, &p.fc2_w, dl, arch.hidden, p.num_classes);
+        g.fc2_w = dw2;
+        g.fc2_b = db2;
+        relu_backward(&mut dh, &fwd.hidden);
+        let (dp, dw1, db1) = linear_backward(&fwd.pooled, &p.fc1_w, &dh, d, arch.hidden);
+        g.fc1_w = dw1;
+        g.fc1_b = db1;
+        for (a, v) in dpooled.iter_mut().zip(dp) {
+            *a += v;
+        }
+    }
+    if let Some(df) = dfeat {
+        let dp = l2_normalize_backward(&fwd.feat, &fwd.norms, df, d);
+        for (a, v) in dpooled.iter_mut().zip(dp) {
+            *a += v;
+        }
+    }
+    let pool = arch.pooling_kind().expect("validated architecture");
+    let layers = arch.conv_layers();
+    let mut dy = pool.backward(&dpooled, d, geo.level_offsets.last().unwrap(), &fwd.pool_arg);
+    for i in (0..layers.len()).rev() {
+        let l = &layers[i];
+        relu_backward(&mut dy, &fwd.outs[i]);
+        let (dz, dgamma, dbeta) = BatchNorm::new(l.cout).backward(&dy, &p.bn_gamma[i], &fwd.bn[i]);
+        g.bn_gamma[i] = dgamma;
+        g.bn_beta[i] = dbeta;
+        let input = if i == 0 { &fwd.x0 } else { &fwd.outs[i - 1] };
+        g.conv[i] = l.backward_weight(input, &dz, &geo.maps[i].forward);
+        if i > 0 {
+            dy = l.backward_input(&dz, &p.conv[i], &geo.maps[i].transposed);
+        }
+    }
+    g
+}
+
+/// Multiply-accumulates of one forward pass over `geo` (convolutions and linear layers).
+pub fn forward_macs(arch: &Architecture, geo: &BatchGeometry, num_classes: usize) -> u64 {
+    let layers = arch.conv_layers();
+    let b = geo.level_offsets[0].len() as u64 - 1;
+    let conv: u64 = layers.iter().zip(&geo.maps).map(|(l, m)| m.forward.macs(l.cin, l.cout)).sum();
+    conv + b * (arch.feature_dim() * arch.hidden + arch.hidden * num_classes) as u64
+}
+
+/// Checks that a list of class indices is usable with `n` classes.
+pub fn check_labels(labels: &[usize], n: usize) -> Result<()> {
+    if let Some(l) = labels.iter().find(|&&l| l >= n) {
+        return Err(invalid(format!("label index {l} out of range for {n} classes")));
+    }
+    Ok(())
+}
