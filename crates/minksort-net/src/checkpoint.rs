@@ -10,8 +10,8 @@ use crate::error::{NetError, Result};
 use crate::feature_net::FeatureNet;
 use crate::kernel_map::KERNEL_VOLUME;
 use crate::model::{Architecture, Params};
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
-use std::collections::HashMap;
+use safetensors::tensor::{Dtype, SafeTensors};
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 /// Value of the `format` metadata key.
@@ -62,18 +62,25 @@ fn tensors_of(p: &Params<f32>) -> Vec<(String, &Vec<f32>)> {
 
 impl FeatureNet {
     /// Serialises the network to safetensors bytes.
+    ///
+    /// The header is written here rather than by `safetensors::serialize` because that
+    /// function emits `__metadata__` in hash-map order, and the same seed must give the same
+    /// bytes. Layout as the format requires: u64 little-endian header length, the JSON header
+    /// (space-padded to a multiple of 8), then the tensors back to back in name order.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let shapes = expected_shapes(&self.arch, self.params.num_classes);
-        let data: Vec<(String, Vec<u8>, Vec<usize>)> = tensors_of(&self.params)
-            .into_iter()
-            .zip(shapes)
-            .map(|((n, v), (_, s))| (n, bytes(v), s))
-            .collect();
-        let views: Vec<(String, TensorView<'_>)> = data
-            .iter()
-            .map(|(n, b, s)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).expect("shape matches data")))
-            .collect();
-        let mut meta = HashMap::new();
+        let mut tensors: Vec<(String, &Vec<f32>, Vec<usize>)> = Vec::new();
+        for ((n, v), (_, s)) in tensors_of(&self.params).into_iter().zip(shapes) {
+            if v.len() != s.iter().product::<usize>() {
+                return Err(NetError::InvalidInput(format!(
+                    "cannot save: tensor {n} has {} values but the architecture needs shape {s:?}",
+                    v.len()
+                )));
+            }
+            tensors.push((n, v, s));
+        }
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut meta = BTreeMap::new();
         meta.insert("format".to_string(), FORMAT.to_string());
         meta.insert("architecture".to_string(), serde_json::to_string(&self.arch).unwrap());
         meta.insert("voxel_size".to_string(), self.arch.voxel_size.to_string());
@@ -87,8 +94,28 @@ impl FeatureNet {
         if let Some(t) = &self.training {
             meta.insert("training".to_string(), t.to_string());
         }
-        safetensors::serialize(views, Some(meta))
-            .map_err(|e| NetError::InvalidInput(format!("cannot serialise checkpoint: {e}")))
+        let mut header = serde_json::Map::new();
+        header.insert("__metadata__".into(), serde_json::to_value(&meta).unwrap());
+        let mut offset = 0usize;
+        for (n, v, s) in &tensors {
+            let len = v.len() * 4;
+            header.insert(
+                n.clone(),
+                serde_json::json!({"dtype": "F32", "shape": s, "data_offsets": [offset, offset + len]}),
+            );
+            offset += len;
+        }
+        let mut hbytes = serde_json::to_vec(&serde_json::Value::Object(header)).unwrap();
+        while hbytes.len() % 8 != 0 {
+            hbytes.push(b' ');
+        }
+        let mut buf = Vec::with_capacity(8 + hbytes.len() + offset);
+        buf.extend_from_slice(&(hbytes.len() as u64).to_le_bytes());
+        buf.extend_from_slice(&hbytes);
+        for (_, v, _) in &tensors {
+            buf.extend(bytes(v));
+        }
+        Ok(buf)
     }
 
     /// Writes a checkpoint atomically.

@@ -40,6 +40,7 @@ pub mod loss;
 pub mod model;
 pub mod optim;
 pub mod rng;
+pub mod synthetic;
 pub mod voxel;
 
 pub use augment::Augmentation;

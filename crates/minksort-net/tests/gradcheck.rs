@@ -1,0 +1,239 @@
+//! Gradient checks in f64: every layer's and every loss's analytic backward against central
+//! finite differences, and the whole network end to end.
+
+use minksort_net::conv::SparseConv;
+use minksort_net::coords::Coord;
+use minksort_net::feature_net::loss_and_gradients;
+use minksort_net::kernel_map::{build_rulebook, downsample, KERNEL_VOLUME};
+use minksort_net::layers::*;
+use minksort_net::loss::*;
+use minksort_net::model::{Params, Prepared};
+use minksort_net::rng::{normal, stream, uniform};
+use minksort_net::{Architecture, LossKind, TrainConfig};
+
+const H: f64 = 1e-6;
+
+fn randn(n: usize, seed: u64) -> Vec<f64> {
+    let mut r = stream(seed, 77);
+    (0..n).map(|_| normal(&mut r)).collect()
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Central differences of scalar `f` at `x`, checked against `analytic`, entry by entry.
+fn check(name: &str, x: &[f64], analytic: &[f64], f: &mut dyn FnMut(&[f64]) -> f64, tol: f64) {
+    assert_eq!(x.len(), analytic.len(), "{name}: gradient length");
+    let mut xp = x.to_vec();
+    let mut worst = 0.0f64;
+    for i in 0..x.len() {
+        xp[i] = x[i] + H;
+        let fp = f(&xp);
+        xp[i] = x[i] - H;
+        let fm = f(&xp);
+        xp[i] = x[i];
+        let num = (fp - fm) / (2.0 * H);
+        let err = (num - analytic[i]).abs() / (1.0 + num.abs().max(analytic[i].abs()));
+        worst = worst.max(err);
+        assert!(err < tol, "{name}[{i}]: numeric {num} vs analytic {}", analytic[i]);
+    }
+    assert!(analytic.iter().any(|v| v.abs() > 1e-8), "{name}: gradient identically zero, test is vacuous");
+    eprintln!("{name}: worst relative error {worst:.2e}");
+}
+
+fn random_coords(n: usize, extent: i32, seed: u64) -> Vec<Coord> {
+    let mut r = stream(seed, 5);
+    let mut v: Vec<Coord> = Vec::new();
+    while v.len() < n {
+        let c = [0, 1, 2].map(|_| (uniform(&mut r) * extent as f64) as i32 - extent / 2);
+        if !v.contains(&c) {
+            v.push(c);
+        }
+    }
+    v
+}
+
+#[test]
+fn sparse_conv_gradients_stride_1_and_2() {
+    for (stride, s_in) in [(1u8, 1i32), (2, 1), (1, 2), (2, 2)] {
+        let inputs: Vec<Coord> = random_coords(40, 6, stride as u64 * 10 + s_in as u64)
+            .into_iter()
+            .map(|c| c.map(|v| v * s_in))
+            .collect();
+        let outputs = if stride == 2 { downsample(&inputs, s_in) } else { inputs.clone() };
+        let fwd = build_rulebook(&inputs, &outputs, s_in);
+        let tr = fwd.transposed();
+        let (cin, cout) = (3, 4);
+        let conv = SparseConv { cin, cout };
+        let x = randn(inputs.len() * cin, 1);
+        let w = randn(KERNEL_VOLUME * cin * cout, 2);
+        let r = randn(outputs.len() * cout, 3);
+        let dx = conv.backward_input(&r, &w, &tr);
+        let dw = conv.backward_weight(&x, &r, &fwd);
+        let name = format!("conv stride {stride} at tensor stride {s_in}");
+        check(&format!("{name} dx"), &x, &dx, &mut |xx| dot(&conv.forward(xx, &w, &fwd), &r), 1e-6);
+        check(&format!("{name} dw"), &w, &dw, &mut |ww| dot(&conv.forward(&x, ww, &fwd), &r), 1e-6);
+    }
+}
+
+#[test]
+fn batch_norm_gradients() {
+    let (n, c) = (13, 3);
+    let bn = BatchNorm::new(c);
+    let x = randn(n * c, 4);
+    let gamma = vec![0.5, 1.5, -1.0];
+    let beta = vec![0.1, -0.2, 0.3];
+    let r = randn(n * c, 5);
+    let f = |x: &[f64], g: &[f64], b: &[f64]| {
+        let (y, _) = bn.forward_train(x, g, b, &mut vec![0.0; c], &mut vec![1.0; c]);
+        dot(&y, &r)
+    };
+    let (_, cache) = bn.forward_train(&x, &gamma, &beta, &mut vec![0.0; c], &mut vec![1.0; c]);
+    let (dx, dg, db) = bn.backward(&r, &gamma, &cache);
+    check("bn dx", &x, &dx, &mut |xx| f(xx, &gamma, &beta), 1e-6);
+    check("bn dgamma", &gamma, &dg, &mut |g| f(&x, g, &beta), 1e-6);
+    check("bn dbeta", &beta, &db, &mut |b| f(&x, &gamma, b), 1e-6);
+}
+
+#[test]
+fn batch_norm_eval_uses_running_statistics() {
+    let bn = BatchNorm::new(1);
+    let y = bn.forward_eval(&[3.0f64, 5.0], &[2.0], &[1.0], &[1.0], &[4.0 - 1e-5]);
+    assert!((y[0] - 3.0).abs() < 1e-9 && (y[1] - 5.0).abs() < 1e-9, "{y:?}");
+    // training updates the running statistics with momentum 0.1 and the unbiased variance
+    let (mut m, mut v) = (vec![0.0f64], vec![1.0f64]);
+    bn.forward_train(&[1.0f64, 3.0], &[1.0], &[0.0], &mut m, &mut v);
+    assert!((m[0] - 0.2).abs() < 1e-12 && (v[0] - (0.9 + 0.1 * 2.0)).abs() < 1e-12);
+}
+
+#[test]
+fn relu_gradient() {
+    // inputs kept away from the kink
+    let x: Vec<f64> = randn(20, 6).into_iter().map(|v| if v.abs() < 0.1 { v + 0.3 } else { v }).collect();
+    let r = randn(20, 7);
+    let f = |x: &[f64]| {
+        let mut y = x.to_vec();
+        relu_forward(&mut y);
+        dot(&y, &r)
+    };
+    let mut y = x.clone();
+    relu_forward(&mut y);
+    let mut d = r.clone();
+    relu_backward(&mut d, &y);
+    check("relu", &x, &d, &mut |xx| f(xx), 1e-6);
+}
+
+#[test]
+fn pooling_gradients() {
+    let c = 3;
+    let offsets = vec![0, 4, 5, 9];
+    let x = randn(9 * c, 8);
+    let r = randn(3 * c, 9);
+    for pool in [Pooling::Average, Pooling::Max] {
+        let (_, arg) = pool.forward(&x, c, &offsets);
+        let dx = pool.backward(&r, c, &offsets, &arg);
+        check(&format!("{} pool", pool.name()), &x, &dx, &mut |xx| dot(&pool.forward(xx, c, &offsets).0, &r), 1e-6);
+    }
+}
+
+#[test]
+fn linear_and_l2_gradients() {
+    let (n, i, o) = (5, 4, 3);
+    let x = randn(n * i, 10);
+    let w = randn(i * o, 11);
+    let b = randn(o, 12);
+    let r = randn(n * o, 13);
+    let (dx, dw, db) = linear_backward(&x, &w, &r, i, o);
+    check("linear dx", &x, &dx, &mut |xx| dot(&linear_forward(xx, &w, &b, i, o), &r), 1e-6);
+    check("linear dw", &w, &dw, &mut |ww| dot(&linear_forward(&x, ww, &b, i, o), &r), 1e-6);
+    check("linear db", &b, &db, &mut |bb| dot(&linear_forward(&x, &w, bb, i, o), &r), 1e-6);
+    let r2 = randn(n * i, 14);
+    let (y, norms) = l2_normalize_forward(&x, i);
+    let d = l2_normalize_backward(&y, &norms, &r2, i);
+    check("l2 normalise", &x, &d, &mut |xx| dot(&l2_normalize_forward(xx, i).0, &r2), 1e-6);
+}
+
+#[test]
+fn loss_gradients() {
+    let (b, c, d) = (6, 4, 5);
+    let labels = vec![0, 1, 2, 0, 1, 3];
+    let logits = randn(b * c, 15);
+    let (_, dl, _) = cross_entropy(&logits, &labels, c);
+    check("cross-entropy", &logits, &dl, &mut |z| cross_entropy(z, &labels, c).0, 1e-6);
+
+    let feats = randn(b * d, 16);
+    let centres = randn(c * d, 17);
+    let (_, df, dc) = centre_loss(&feats, &labels, &centres, d);
+    check("centre dfeat", &feats, &df, &mut |f| centre_loss(f, &labels, &centres, d).0, 1e-6);
+    check("centre dcentres", &centres, &dc, &mut |cc| centre_loss(&feats, &labels, cc, d).0, 1e-6);
+
+    // margin large enough that every anchor's hinge is active
+    let (_, dt, used) = triplet_loss(&feats, &labels, d, 5.0);
+    assert_eq!(used, 4, "anchors with a positive: labels 0 and 1 (two each)");
+    check("triplet", &feats, &dt, &mut |f| triplet_loss(f, &labels, d, 5.0).0, 1e-5);
+}
+
+fn tiny_clouds() -> Vec<Prepared> {
+    let arch = tiny_arch();
+    (0..4)
+        .map(|k| {
+            let r = 0.012 + 0.004 * k as f32;
+            let pts: Vec<f32> = (0..120)
+                .flat_map(|i| {
+                    let (t, z) = (i as f32 * 2.4, i as f32 / 60.0 - 1.0);
+                    let s = (1.0 - z * z).sqrt();
+                    [r * s * t.cos(), r * s * t.sin(), r * z, 0.5 + 0.1 * k as f32, 0.3, 0.2]
+                })
+                .collect();
+            Prepared::new(&pts, [0.0; 3], &arch, "c").unwrap()
+        })
+        .collect()
+}
+
+fn tiny_arch() -> Architecture {
+    Architecture { widths: vec![3, 4, 3, 4, 3, 4], hidden: 5, voxel_size: 0.005, ..Default::default() }
+}
+
+#[test]
+fn whole_network_gradients_for_each_loss() {
+    let prepared = tiny_clouds();
+    let labels = vec![0, 1, 0, 1];
+    for (loss, pooling) in [(LossKind::Ce, "avg"), (LossKind::CeCentre, "max"), (LossKind::CeTriplet, "avg")] {
+        let arch = Architecture { pooling: pooling.into(), ..tiny_arch() };
+        let mut p: Params<f64> = Params::init(&arch, 2, 3);
+        // non-zero centres so the centre loss has a gradient in every coordinate
+        p.centres = randn(p.centres.len(), 18).into_iter().map(|v| 0.3 * v).collect();
+        let cfg = TrainConfig { loss, centre_weight: 0.7, triplet_margin: 2.0, ..Default::default() };
+        let (_, g, _) = loss_and_gradients(&arch, &mut p, &prepared, &labels, &cfg);
+        let mut g = g;
+        let grads: Vec<Vec<f64>> = g.trainable_mut().into_iter().map(|(t, _)| t.clone()).collect();
+        let n_t = grads.len();
+        for ti in 0..n_t {
+            let mut base = p.clone();
+            let x: Vec<f64> = base.trainable_mut()[ti].0.clone();
+            // a few entries per tensor keep the test fast
+            let picks: Vec<usize> = (0..x.len()).step_by((x.len() / 6).max(1)).collect();
+            let f = |xx: &[f64]| {
+                let mut q = base.clone();
+                *q.trainable_mut()[ti].0 = xx.to_vec();
+                loss_and_gradients(&arch, &mut q, &prepared, &labels, &cfg).0
+            };
+            let mut worst = 0.0f64;
+            for &i in &picks {
+                let mut xp = x.clone();
+                xp[i] += H;
+                let fp = f(&xp);
+                xp[i] -= 2.0 * H;
+                let fm = f(&xp);
+                let num = (fp - fm) / (2.0 * H);
+                let err = (num - grads[ti][i]).abs() / (1.0 + num.abs());
+                worst = worst.max(err);
+                assert!(err < 1e-5, "{loss:?}/{pooling}: tensor {ti}[{i}] numeric {num} vs analytic {}", grads[ti][i]);
+            }
+            let _ = &mut base;
+            eprintln!("{loss:?}/{pooling} tensor {ti}: worst {worst:.1e}");
+        }
+        assert!(grads[0].iter().any(|v| v.abs() > 1e-9), "first conv gets a gradient");
+    }
+}
