@@ -1,0 +1,104 @@
+//! Feature-network benchmarks at the default widths: one training step at batch 32 (with and
+//! without re-voxelising augmented clouds), embedding (voxelisation + kernel maps included),
+//! kernel-map construction alone, and the machine's GEMM peak for the GFLOP/s comparison.
+//!
+//! `cargo bench -p minksort-net --bench net`; prints the MAC count of the benchmark batch.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use minksort_net::feature_net::{loss_and_gradients, TrainConfig};
+use minksort_net::float::{gemm, Trans};
+use minksort_net::model::{forward_macs, stack, Params, Prepared};
+use minksort_net::optim::AdamW;
+use minksort_net::synthetic::{tomato_cloud, TomatoLook};
+use minksort_net::{Architecture, Augmentation, FeatureNet};
+use rayon::prelude::*;
+use std::hint::black_box;
+use std::time::Duration;
+
+/// Points per synthetic cloud: a 2-4 cm tomato at 0.4-0.6 m fills a few thousand pixels.
+const POINTS: usize = 2000;
+
+fn clouds(n: usize) -> Vec<Vec<f32>> {
+    (0..n as u64).map(|i| tomato_cloud(TomatoLook::of_id(i % 16), [0.4, 0.1, 1.0], POINTS, i)).collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let arch = Architecture::default();
+    let net = FeatureNet::new(arch.clone(), 0).unwrap();
+    let data = clouds(64);
+    let refs: Vec<&[f32]> = data.iter().map(|v| v.as_slice()).collect();
+    let prepared: Vec<Prepared> = net.prepare(&refs[..32], None, "cloud").unwrap();
+    let labels: Vec<usize> = (0..32).map(|i| i % 16).collect();
+    let (_, geo) = stack::<f32>(&prepared);
+    let macs = forward_macs(&arch, &geo, 16);
+    let voxels: usize = geo.level_sizes[0];
+    eprintln!(
+        "batch 32: {voxels} input voxels ({:.0}/cloud), levels {:?}, forward {:.3} GMAC, training step ~{:.3} GMAC (fwd + 2x bwd)",
+        voxels as f64 / 32.0,
+        geo.level_sizes,
+        macs as f64 / 1e9,
+        3.0 * macs as f64 / 1e9
+    );
+
+    let mut g = c.benchmark_group("net");
+    g.sample_size(10).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(8));
+
+    let cfg = TrainConfig::default();
+    let mut params: Params<f32> = Params::init(&arch, 16, 0);
+    let sizes: Vec<usize> = params.trainable_mut().iter().map(|(t, _)| t.len()).collect();
+    let decay: Vec<bool> = params.trainable_mut().iter().map(|(_, d)| *d).collect();
+    let mut opt = AdamW::new(&sizes, 1e-4);
+    g.bench_function("train_step_b32_cached_maps", |b| {
+        b.iter(|| {
+            let (l, mut grads, _) = loss_and_gradients(&arch, &mut params, &prepared, &labels, &cfg);
+            let gr: Vec<&Vec<f32>> = grads.trainable_mut().into_iter().map(|(t, _)| &*t).collect();
+            let mut ps: Vec<&mut Vec<f32>> = params.trainable_mut().into_iter().map(|(t, _)| t).collect();
+            opt.step(&mut ps, &gr, &decay, 1e-3);
+            black_box(l)
+        })
+    });
+    let aug = Augmentation::default();
+    g.bench_function("train_step_b32_augmented", |b| {
+        let mut it = 0u64;
+        b.iter(|| {
+            it += 1;
+            let prep: Vec<Prepared> = refs[..32]
+                .par_iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    let mut r = minksort_net::rng::stream(it, i as u64);
+                    let ctr = minksort_net::voxel::centroid(c);
+                    let centred: Vec<f32> =
+                        c.chunks_exact(6).flat_map(|p| [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2], p[3], p[4], p[5]]).collect();
+                    Prepared::new(&aug.apply(&centred, &mut r), [0.0; 3], &arch, "c").unwrap()
+                })
+                .collect();
+            let (l, mut grads, _) = loss_and_gradients(&arch, &mut params, &prep, &labels, &cfg);
+            let gr: Vec<&Vec<f32>> = grads.trainable_mut().into_iter().map(|(t, _)| &*t).collect();
+            let mut ps: Vec<&mut Vec<f32>> = params.trainable_mut().into_iter().map(|(t, _)| t).collect();
+            opt.step(&mut ps, &gr, &decay, 1e-3);
+            black_box(l)
+        })
+    });
+    g.bench_function("embed_64_clouds_incl_maps", |b| b.iter(|| black_box(net.embed(&refs, None).unwrap())));
+    g.bench_function("prepare_64_clouds_voxels_and_maps", |b| b.iter(|| black_box(net.prepare(&refs, None, "c").unwrap())));
+
+    // GEMM peak: 2 threads each running a 256^3 sgemm (the machine has 2 cores)
+    let n = 256;
+    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
+    let bm: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
+    let threads = rayon::current_num_threads();
+    g.bench_function(format!("sgemm_256_x{threads}_threads"), |b| {
+        b.iter(|| {
+            (0..threads).into_par_iter().for_each(|_| {
+                let mut cm = vec![0.0f32; n * n];
+                gemm(Trans::None, n, n, n, &a, &bm, 0.0, &mut cm);
+                black_box(&cm);
+            })
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
