@@ -405,11 +405,11 @@ class Experiment:
         return clouds, dense.astype(np.int64), np.asarray(centres, float).reshape(-1, 3)
 
     def train(self) -> None:
-        from .features import FeatureNet
-
         todo = [l for l in self.cfg.losses if not self.model_path(l).exists()]
 
         def run():
+            from .features import FeatureNet
+
             clouds, labels, centres = self.training_set()
             if len(clouds) == 0:
                 raise ValueError("no ground-truth detections on the training plants")
@@ -431,12 +431,12 @@ class Experiment:
         return base.with_name(base.name.replace(".npz", f".{loss.replace('+', '_')}.npy"))
 
     def embed(self, plant_dirs: list[Path], detectors: Iterable[str]) -> None:
-        from .features import FeatureNet
-
         jobs = [(d, det, loss) for d in plant_dirs for det in detectors for loss in self.cfg.losses]
         todo = [j for j in jobs if not self.features_path(*j).exists()]
 
         def run():
+            from .features import FeatureNet
+
             nets = {}
             for d, det, loss in _progress(todo, desc="embed") if self.progress else todo:
                 if loss not in nets:
@@ -516,6 +516,23 @@ class Experiment:
                 result["visibility_bins"] = bins
         return result
 
+    def run_configs(self, jobs: list[dict], desc: str) -> list[dict]:
+        """``run_config(**job)`` for every job, in order; across ``workers`` processes.
+
+        Jobs are independent (each reads its inputs from disk), so results do not depend on
+        the number of workers.
+        """
+        if self.workers == 1 or len(jobs) < 2:
+            it = _progress(jobs, desc=desc) if self.progress else jobs
+            return [self.run_config(**job) for job in it]
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=self.workers) as pool:
+            futures = [pool.submit(_run_config_job, self.cfg, self.out, self.seed, job)
+                       for job in jobs]
+            it = _progress(futures, desc=desc) if self.progress else futures
+            return [f.result() for f in it]
+
     def run(self) -> dict:
         """Every stage; returns the results dict (also written to results.json)."""
         cfg = self.cfg
@@ -549,14 +566,14 @@ class Experiment:
         thr = cfg.main_threshold
 
         def sweep(dirs, name):
-            rows = []
             combos = [(loss, lam, order, s) for loss in cfg.losses for lam in cfg.lambdas
                       for order in cfg.orders for s in subsets]
-            for loss, lam, order, s in (_progress(combos, desc=name) if self.progress else combos):
-                r = self.run_config(dirs, "paper", loss, lam, order, s, thr, gates=gates)
-                rows.append({"loss": loss, "lambda": lam, "order": order, "subset": s,
-                             "metrics": r["combined"]})
-            return rows
+            res = self.run_configs(
+                [dict(plant_dirs=dirs, detector="paper", loss=loss, lam=lam, order=order,
+                      subset=s, threshold=thr, gates=gates) for loss, lam, order, s in combos],
+                name)
+            return [{"loss": loss, "lambda": lam, "order": order, "subset": s,
+                     "metrics": r["combined"]} for (loss, lam, order, s), r in zip(combos, res)]
 
         # 5. lambda selection on the training plants (never on test plants)
         results["lambda_sweep_train"] = self._stage_result(
@@ -570,34 +587,33 @@ class Experiment:
         # 6. the main tables: models x orders x thresholds x subsets on the test plants
         models = [None] + list(cfg.losses)
 
+        def lam_of(m):
+            return 0.0 if m is None else chosen[m]
+
         def main_runs():
-            rows = []
             combos = [(m, order, t, s) for m in models for order in cfg.orders
                       for t in cfg.thresholds for s in subsets]
-            for m, order, t, s in (_progress(combos, desc="track+eval") if self.progress
-                                   else combos):
-                lam = 0.0 if m is None else chosen[m]
-                r = self.run_config(test_dirs, "paper", m, lam, order, s, t, gates=gates)
-                rows.append({"model": model_name(m), "loss": m, "lambda": lam, "order": order,
-                             "threshold": t, "subset": s, "metrics": r["combined"]})
-            return rows
+            res = self.run_configs(
+                [dict(plant_dirs=test_dirs, detector="paper", loss=m, lam=lam_of(m),
+                      order=order, subset=s, threshold=t, gates=gates)
+                 for m, order, t, s in combos], "track+eval")
+            return [{"model": model_name(m), "loss": m, "lambda": lam_of(m), "order": order,
+                     "threshold": t, "subset": s, "metrics": r["combined"]}
+                    for (m, order, t, s), r in zip(combos, res)]
 
         results["runs"] = self._stage_result("track+eval", main_runs)
 
         if cfg.gt_experiment:
             def gt_runs():
-                rows = []
                 combos = [(m, order, rec, s) for m in models for order in cfg.orders
                           for rec in cfg.gt_recalls for s in subsets]
-                for m, order, rec, s in (_progress(combos, desc="gt masks") if self.progress
-                                         else combos):
-                    lam = 0.0 if m is None else chosen[m]
-                    r = self.run_config(test_dirs, "gt", m, lam, order, s, None,
-                                        keep_recall=rec, gates=gates)
-                    rows.append({"model": model_name(m), "loss": m, "lambda": lam,
-                                 "order": order, "recall": rec, "subset": s,
-                                 "metrics": r["combined"]})
-                return rows
+                res = self.run_configs(
+                    [dict(plant_dirs=test_dirs, detector="gt", loss=m, lam=lam_of(m),
+                          order=order, subset=s, threshold=None, keep_recall=rec, gates=gates)
+                     for m, order, rec, s in combos], "gt masks")
+                return [{"model": model_name(m), "loss": m, "lambda": lam_of(m),
+                         "order": order, "recall": rec, "subset": s, "metrics": r["combined"]}
+                        for (m, order, rec, s), r in zip(combos, res)]
 
             results["gt_runs"] = self._stage_result("gt-masks", gt_runs)
 
@@ -605,21 +621,21 @@ class Experiment:
             def occl_runs():
                 from .dataset import SequenceReader
 
-                rows = []
                 occl_models = [None] + list(cfg.losses[:1])
                 combos = [(dens, m, order, s) for dens in densities for m in occl_models
                           for order in cfg.orders for s in subsets]
-                for dens, m, order, s in (_progress(combos, desc="occlusion") if self.progress
-                                          else combos):
-                    lam = 0.0 if m is None else chosen[m]
-                    r = self.run_config(occl_dirs[dens], "paper", m, lam, order, s, thr,
-                                        gt_ignore_bins=list(cfg.visibility_bins), gates=gates)
-                    vis = [mean_visible_fraction(SequenceReader(d)) for d in occl_dirs[dens]]
-                    rows.append({"leaf_density": dens, "mean_visible_fraction": float(np.mean(vis)),
-                                 "model": model_name(m), "loss": m, "lambda": lam, "order": order,
-                                 "subset": s, "metrics": r["combined"],
-                                 "visibility_bins": r["visibility_bins"]})
-                return rows
+                res = self.run_configs(
+                    [dict(plant_dirs=occl_dirs[dens], detector="paper", loss=m, lam=lam_of(m),
+                          order=order, subset=s, threshold=thr,
+                          gt_ignore_bins=list(cfg.visibility_bins), gates=gates)
+                     for dens, m, order, s in combos], "occlusion")
+                vis = {dens: float(np.mean([mean_visible_fraction(SequenceReader(d))
+                                            for d in occl_dirs[dens]])) for dens in densities}
+                return [{"leaf_density": dens, "mean_visible_fraction": vis[dens],
+                         "model": model_name(m), "loss": m, "lambda": lam_of(m), "order": order,
+                         "subset": s, "metrics": r["combined"],
+                         "visibility_bins": r["visibility_bins"]}
+                        for (dens, m, order, s), r in zip(combos, res)]
 
             results["occlusion_runs"] = self._stage_result("occlusion", occl_runs)
 
@@ -649,6 +665,12 @@ class Experiment:
 # --------------------------------------------------------------------------------------------
 # aggregation
 # --------------------------------------------------------------------------------------------
+
+
+def _run_config_job(cfg: ExperimentConfig, out: Path, seed: int, job: dict) -> dict:
+    """Worker-process entry of :meth:`Experiment.run_configs`."""
+    exp = Experiment(cfg, out, seed=seed, workers=1, progress=False, log=lambda _: None)
+    return exp.run_config(**job)
 
 
 def choose_lambdas(sweep_rows: list[dict], losses: Sequence[str],
