@@ -300,7 +300,7 @@ class Experiment:
     def _stage(self, name: str, done: bool, fn: Callable[[], Any], detail: str = ""):
         t0 = time.perf_counter()
         if done:
-            self.stages.record(name, "skipped (resumed)", 0.0, detail)
+            self.stages.record(name, "skipped (outputs present)", 0.0, detail)
             return None
         self.log(f"[{name}] {detail}".rstrip())
         result = fn()

@@ -199,6 +199,8 @@ def plot_lambda_sweep(results: dict, fig_dir: Path) -> list[Path]:
     if key not in results["summary"]:
         return []
     entries = results["summary"][key]
+    if not entries:
+        return []
     orders = results["config"]["orders"]
     base = {e["order"]: e for e in results["summary"]["main"]
             if e["model"] == BASELINE and e["threshold"] == results["config"]["main_threshold"]}

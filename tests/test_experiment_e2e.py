@@ -1,0 +1,90 @@
+"""The experiment end to end on a tiny scene (CI), its resume, and the regression benchmark.
+
+The regression benchmark is the `tiny` preset at seed 0: a small seeded synthetic benchmark
+whose ground truth is exact. Its HOTA, AssA and IDSW for 3D-SORT and MinkSORT (CE), per order,
+are recorded in tests/regression/experiment_tiny.json. The test fails, naming the metric, when a
+change makes one of them worse than the tolerance stated in that file. Updating the file is a
+deliberate act: run with MINKSORT_UPDATE_REGRESSION=1 and give the reason in the commit.
+"""
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from minksort.experiment import Experiment, get_preset
+
+BASELINE_FILE = Path(__file__).parent / "regression" / "experiment_tiny.json"
+TRACKED = ("HOTA", "AssA", "IDSW")
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("exp-tiny")
+    exp = Experiment(get_preset("tiny"), out, seed=0, progress=False, log=lambda _: None)
+    results = exp.run()
+    return out, results
+
+
+def _table(results):
+    thr = results["config"]["main_threshold"]
+    table = {}
+    for e in results["summary"]["main"]:
+        if e["threshold"] == thr:
+            table.setdefault(e["model"], {})[e["order"]] = {m: e[m] for m in TRACKED}
+    return table
+
+
+def test_outputs_exist(tiny_run):
+    out, results = tiny_run
+    for name in ("results.md", "results.json", "config.json", "stages.json"):
+        assert (out / name).is_file(), name
+    figs = {p.name for p in (out / "figures").iterdir()}
+    assert {"fig5_training_curves.png", "fig6_lambda_sweep.png",
+            "test_frame_tracks.png"} <= figs
+    md = (out / "results.md").read_text()
+    assert "| 3D-SORT |" in md and "MinkSORT (CE)" in md and "*paper*" in md
+    saved = json.loads((out / "results.json").read_text())
+    assert len(saved["runs"]) == 2 * 2 * 1 * 2  # models x orders x thresholds x subsets
+    assert set(saved["chosen_lambda"]) == {"ce"}
+
+
+def test_resume_skips_finished_stages(tiny_run):
+    out, results = tiny_run
+    exp = Experiment(get_preset("tiny"), out, seed=0, progress=False, log=lambda _: None)
+    again = exp.run()
+    stages = json.loads((out / "stages.json").read_text())["stages"]
+    assert stages and all(s["status"].startswith("skipped") for s in stages), stages
+    assert _table(again) == _table(results)
+
+
+def test_resume_refuses_other_configuration(tiny_run):
+    out, _ = tiny_run
+    with pytest.raises(ValueError, match="another configuration"):
+        Experiment(get_preset("tiny"), out, seed=1, progress=False).run()
+
+
+def test_regression_benchmark(tiny_run):
+    _, results = tiny_run
+    table = _table(results)
+    if os.environ.get("MINKSORT_UPDATE_REGRESSION") == "1":
+        BASELINE_FILE.write_text(json.dumps({
+            "preset": "tiny", "seed": 0,
+            "tolerance": {"HOTA": 1.0, "AssA": 1.0, "IDSW": 1},
+            "tolerance_note": "HOTA/AssA may fall by at most this many points, IDSW may rise "
+                              "by at most this many switches",
+            "metrics": table}, indent=1) + "\n")
+    baseline = json.loads(BASELINE_FILE.read_text())
+    tol = baseline["tolerance"]
+    worse = []
+    for model, orders in baseline["metrics"].items():
+        for order, ms in orders.items():
+            now = table[model][order]
+            for m, ref in ms.items():
+                if m == "IDSW":
+                    if now[m] > ref + tol[m]:
+                        worse.append(f"{model} {order} {m}: {now[m]:g} > {ref:g} + {tol[m]}")
+                elif now[m] < ref - tol[m]:
+                    worse.append(f"{model} {order} {m}: {now[m]:.3f} < {ref:.3f} - {tol[m]}")
+    assert not worse, "regression benchmark got worse: " + "; ".join(worse)
