@@ -190,7 +190,7 @@ def best_time(fn, repeats):
 def main(argv: Optional[list] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="only the identical-ids check, small scenes")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--frames", type=int, default=100)
     args = ap.parse_args(argv)
     import minksort
@@ -203,14 +203,17 @@ def main(argv: Optional[list] = None) -> int:
     scene = make_scene(seed=42, objects=100, detections=30, frames=args.frames, dim=128)
     ours, ref = run(minksort.Tracker(**cfg), scene), run(ReferenceTracker(**cfg), scene)
     assert all(np.array_equal(a, b) for a, b in zip(ours, ref)), "benchmark scene: ids differ"
-    t_ref = best_time(lambda: run(ReferenceTracker(**cfg), scene), args.repeats)
-    t_rs = best_time(lambda: run(minksort.Tracker(**cfg), scene), max(args.repeats, 5))
+    # interleaved, best of many: the machine is shared, and the minimum is the least disturbed run
+    t_ref, t_rs = float("inf"), float("inf")
+    for _ in range(args.repeats):
+        t_ref = min(t_ref, best_time(lambda: run(ReferenceTracker(**cfg), scene), 1))
+        t_rs = min(t_rs, best_time(lambda: run(minksort.Tracker(**cfg), scene), 5))
     created = int(max(a.max() for a in ours))
     print(f"scene: 100 objects, 30 detections/frame, 128-d features, gallery 50, {args.frames} frames "
           f"(lambda 0.5, feature gate 0.5); {created} objects created")
     print(f"NumPy+SciPy reference: {t_ref * 1e3:9.2f} ms  ({t_ref / args.frames * 1e3:.3f} ms/frame)")
     print(f"minksort.Tracker:      {t_rs * 1e3:9.2f} ms  ({t_rs / args.frames * 1e3:.3f} ms/frame)")
-    print(f"speed-up: {t_ref / t_rs:.1f}x (best of {args.repeats} / {max(args.repeats, 5)} runs)")
+    print(f"speed-up: {t_ref / t_rs:.1f}x (best of {args.repeats} / {5 * args.repeats} interleaved runs)")
     return 0
 
 

@@ -10,9 +10,12 @@
 //! gate exactly that way, by rescaling a matrix that held a big constant).
 //!
 //! Solver: the shortest-augmenting-path method (Jonker-Volgenant family, as described by
-//! Crouse, 2016) on each connected component of the allowed-pair graph. Gating leaves most
-//! pairs forbidden, so components are tiny and the whole solve is close to linear in the
-//! number of allowed pairs. Rows or columns without any allowed pair never enter a solve.
+//! Crouse, 2016) on the sparse graph of allowed pairs. Every row gets a private "unmatched"
+//! column of lexicographic cost `(1, 0)`; then every row can always be assigned, a forbidden
+//! pair never needs to exist at all, and minimising `(unmatched rows, cost)` is exactly
+//! "most matches, then least cost". Each augmentation is a Dijkstra search (with dual
+//! potentials keeping reduced costs non-negative) that only touches the allowed pairs it
+//! reaches; gating leaves few, so the solve is close to linear in their number.
 
 use std::cmp::Ordering;
 use std::ops::{Add, Sub};
@@ -87,86 +90,178 @@ impl MaskedCosts {
 /// assert_eq!(solve(&m), vec![(0, 1), (1, 0)]);
 /// ```
 pub fn solve(m: &MaskedCosts) -> Vec<(usize, usize)> {
-    let mut pairs = Vec::new();
-    for component in connected_components(m) {
-        solve_component(m, &component, &mut pairs);
+    let mut edges = Vec::new();
+    for r in 0..m.rows {
+        for c in 0..m.cols {
+            if m.allowed[r * m.cols + c] {
+                edges.push((r, c, m.cost[r * m.cols + c]));
+            }
+        }
     }
+    solve_edges(m.rows, m.cols, &edges)
+}
+
+/// [`solve`] on a sparse problem: the allowed pairs as `(row, col, cost)` edges, every other
+/// pair forbidden. Edges with a non-finite cost are ignored; if a pair is listed twice, the
+/// cheaper edge counts. Returns the matched pairs sorted by row.
+///
+/// # Panics
+/// If an edge's row or column is out of range.
+pub fn solve_edges(rows: usize, cols: usize, edges: &[(usize, usize, f64)]) -> Vec<(usize, usize)> {
+    for &(r, c, _) in edges {
+        assert!(r < rows && c < cols, "edge ({r}, {c}) outside a {rows} x {cols} problem");
+    }
+    // Augment from the side with fewer linked nodes: one Dijkstra search per such row.
+    let count_linked = |n: usize, side: &dyn Fn(&(usize, usize, f64)) -> usize| {
+        let mut seen = vec![false; n];
+        edges.iter().filter(|e| e.2.is_finite()).for_each(|e| seen[side(e)] = true);
+        seen.iter().filter(|&&x| x).count()
+    };
+    let transposed = count_linked(cols, &|e| e.1) < count_linked(rows, &|e| e.0);
+    let (nr, nc) = if transposed { (cols, rows) } else { (rows, cols) };
+    let graph = Graph::new(nr, nc, edges.iter().filter(|e| e.2.is_finite()).map(|&(r, c, v)| {
+        if transposed {
+            (c, r, v)
+        } else {
+            (r, c, v)
+        }
+    }));
+    let col_of_row = sparse_shortest_augmenting_path(&graph);
+    let mut pairs: Vec<(usize, usize)> = col_of_row
+        .iter()
+        .enumerate()
+        .filter(|&(_, &c)| c < nc) // a column >= nc is the row's "unmatched" column
+        .map(|(r, &c)| if transposed { (c, r) } else { (r, c) })
+        .collect();
     pairs.sort_unstable();
     pairs
 }
 
-/// Rows and columns linked (directly or through others) by allowed pairs.
-struct Component {
-    rows: Vec<usize>,
-    cols: Vec<usize>,
+/// Adjacency lists (compressed rows) of the allowed pairs, duplicates merged to the cheapest.
+struct Graph {
+    rows: usize,
+    cols: usize,
+    start: Vec<usize>,
+    col: Vec<usize>,
+    cost: Vec<f64>,
 }
 
-/// Union-find over `rows + cols` nodes; isolated rows/columns are left out.
-fn connected_components(m: &MaskedCosts) -> Vec<Component> {
-    let n = m.rows + m.cols;
-    let mut parent: Vec<usize> = (0..n).collect();
-    fn find(parent: &mut [usize], mut x: usize) -> usize {
-        while parent[x] != x {
-            parent[x] = parent[parent[x]];
-            x = parent[x];
+impl Graph {
+    fn new(rows: usize, cols: usize, edges: impl Iterator<Item = (usize, usize, f64)>) -> Self {
+        let mut list: Vec<(usize, usize, f64)> = edges.collect();
+        // by row, then column, then cost: duplicates become adjacent, the cheapest first
+        list.sort_unstable_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)).then(a.2.total_cmp(&b.2)));
+        list.dedup_by(|later, first| (later.0, later.1) == (first.0, first.1));
+        let mut start = vec![0usize; rows + 1];
+        for &(r, _, _) in &list {
+            start[r + 1] += 1;
         }
-        x
-    }
-    let mut linked = vec![false; n];
-    for r in 0..m.rows {
-        for c in 0..m.cols {
-            if m.allowed[r * m.cols + c] {
-                linked[r] = true;
-                linked[m.rows + c] = true;
-                let (a, b) = (find(&mut parent, r), find(&mut parent, m.rows + c));
-                if a != b {
-                    parent[a.max(b)] = a.min(b);
-                }
-            }
+        for r in 0..rows {
+            start[r + 1] += start[r];
         }
+        let col = list.iter().map(|e| e.1).collect();
+        let cost = list.iter().map(|e| e.2).collect();
+        Self { rows, cols, start, col, cost }
     }
-    // Group by root, in order of first appearance so the result never depends on hashing.
-    let mut slot = vec![usize::MAX; n];
-    let mut components: Vec<Component> = Vec::new();
-    for x in 0..n {
-        if !linked[x] {
+}
+
+/// Min-cost assignment of every row to a real column (allowed pair) or to its own
+/// "unmatched" column `cols + row` at cost `(1, 0)`; returns the column of each row.
+fn sparse_shortest_augmenting_path(g: &Graph) -> Vec<usize> {
+    const NONE: usize = usize::MAX;
+    let (nr, nc) = (g.rows, g.cols + g.rows);
+    let mut u = vec![LexCost::ZERO; nr];
+    let mut v = vec![LexCost::ZERO; nc];
+    let mut col_of_row = vec![NONE; nr];
+    let mut row_of_col = vec![NONE; nc];
+    let mut shortest = vec![LexCost::INFINITY; nc];
+    let mut path = vec![NONE; nc];
+    let mut col_done = vec![false; nc];
+    // per search: columns reached (in order reached) and rows scanned
+    let mut reached: Vec<usize> = Vec::new();
+    let mut rows_scanned: Vec<usize> = Vec::new();
+
+    for start in 0..nr {
+        if g.start[start] == g.start[start + 1] {
+            col_of_row[start] = g.cols + start; // no allowed pair: unmatched, nothing to search
+            row_of_col[g.cols + start] = start;
             continue;
         }
-        let root = find(&mut parent, x);
-        if slot[root] == usize::MAX {
-            slot[root] = components.len();
-            components.push(Component { rows: Vec::new(), cols: Vec::new() });
-        }
-        let comp = &mut components[slot[root]];
-        if x < m.rows {
-            comp.rows.push(x);
-        } else {
-            comp.cols.push(x - m.rows);
-        }
-    }
-    components
-}
+        let mut i = start;
+        let mut min_val = LexCost::ZERO;
+        let sink = loop {
+            rows_scanned.push(i);
+            // relax the row's allowed pairs and its own "unmatched" column
+            let edges = (g.start[i]..g.start[i + 1]).map(|k| (g.col[k], LexCost::allowed(g.cost[k])));
+            for (j, c) in edges.chain(std::iter::once((g.cols + i, LexCost::FORBIDDEN))) {
+                if col_done[j] {
+                    continue;
+                }
+                let reduced = min_val + c - u[i] - v[j];
+                if reduced < shortest[j] {
+                    if shortest[j] == LexCost::INFINITY {
+                        reached.push(j);
+                    }
+                    shortest[j] = reduced;
+                    path[j] = i;
+                }
+            }
+            // the closest column not yet done; on ties a free one (ends the search sooner),
+            // then the first reached
+            let mut best = NONE;
+            for &j in &reached {
+                if col_done[j] {
+                    continue;
+                }
+                if best == NONE
+                    || shortest[j] < shortest[best]
+                    || (shortest[j] == shortest[best] && row_of_col[j] == NONE && row_of_col[best] != NONE)
+                {
+                    best = j;
+                }
+            }
+            // the start row's own "unmatched" column is always reached, so `best` exists
+            min_val = shortest[best];
+            col_done[best] = true;
+            if row_of_col[best] == NONE {
+                break best;
+            }
+            i = row_of_col[best];
+        };
 
-fn solve_component(m: &MaskedCosts, comp: &Component, out: &mut Vec<(usize, usize)>) {
-    // The solver wants rows <= cols; transpose the component if needed.
-    let transposed = comp.rows.len() > comp.cols.len();
-    let (outer, inner) = if transposed { (&comp.cols, &comp.rows) } else { (&comp.rows, &comp.cols) };
-    let (nr, nc) = (outer.len(), inner.len());
-    let mut cost = Vec::with_capacity(nr * nc);
-    for &a in outer {
-        for &b in inner {
-            let (r, c) = if transposed { (b, a) } else { (a, b) };
-            let k = r * m.cols + c;
-            cost.push(if m.allowed[k] { LexCost::allowed(m.cost[k]) } else { LexCost::FORBIDDEN });
+        // dual update: reduced costs stay non-negative, those on the search tree zero
+        u[start] = u[start] + min_val;
+        for &r in &rows_scanned {
+            if r != start {
+                u[r] = u[r] + min_val - shortest[col_of_row[r]];
+            }
         }
-    }
-    let col_of_row = shortest_augmenting_path(nr, nc, &cost);
-    for (i, &j) in col_of_row.iter().enumerate() {
-        if cost[i * nc + j].forbidden == 0 {
-            let (r, c) = if transposed { (inner[j], outer[i]) } else { (outer[i], inner[j]) };
-            out.push((r, c));
+        for &j in &reached {
+            if col_done[j] {
+                v[j] = v[j] - (min_val - shortest[j]);
+            }
         }
+        // flip the alternating path ending at `sink`
+        let mut j = sink;
+        loop {
+            let r = path[j];
+            row_of_col[j] = r;
+            let previous = std::mem::replace(&mut col_of_row[r], j);
+            if r == start {
+                break;
+            }
+            j = previous;
+        }
+        // reset only what this search touched
+        for &j in &reached {
+            shortest[j] = LexCost::INFINITY;
+            path[j] = NONE;
+            col_done[j] = false;
+        }
+        reached.clear();
+        rows_scanned.clear();
     }
+    col_of_row
 }
 
 /// A cost compared lexicographically: first the number of forbidden pairs, then the real
@@ -210,90 +305,6 @@ impl PartialOrd for LexCost {
             ord => Some(ord),
         }
     }
-}
-
-/// Rectangular min-cost assignment, `nr <= nc`, every row assigned (all costs finite).
-/// Returns the column of each row.
-///
-/// For each row in turn: a Dijkstra search over reduced costs `c(i, j) - u(i) - v(j)` (kept
-/// non-negative by the dual potentials `u`, `v`) finds the cheapest alternating path to a
-/// free column; the duals are then adjusted and the path flipped.
-fn shortest_augmenting_path(nr: usize, nc: usize, cost: &[LexCost]) -> Vec<usize> {
-    debug_assert!(nr <= nc);
-    const NONE: usize = usize::MAX;
-    let mut u = vec![LexCost::ZERO; nr];
-    let mut v = vec![LexCost::ZERO; nc];
-    let mut col_of_row = vec![NONE; nr];
-    let mut row_of_col = vec![NONE; nc];
-    let mut shortest = vec![LexCost::INFINITY; nc];
-    let mut path = vec![NONE; nc];
-    let mut row_seen = vec![false; nr];
-    let mut col_seen = vec![false; nc];
-    let mut remaining: Vec<usize> = Vec::with_capacity(nc);
-
-    for start in 0..nr {
-        shortest.fill(LexCost::INFINITY);
-        path.fill(NONE);
-        row_seen.fill(false);
-        col_seen.fill(false);
-        remaining.clear();
-        // reversed so that, among equal candidates, lower column indices are tried first
-        remaining.extend((0..nc).rev());
-
-        let mut i = start;
-        let mut min_val = LexCost::ZERO;
-        let sink = loop {
-            row_seen[i] = true;
-            let mut best_k = NONE;
-            let mut lowest = LexCost::INFINITY;
-            for (k, &j) in remaining.iter().enumerate() {
-                let reduced = min_val + cost[i * nc + j] - u[i] - v[j];
-                if reduced < shortest[j] {
-                    path[j] = i;
-                    shortest[j] = reduced;
-                }
-                // prefer a free column on ties: it ends the search sooner
-                if shortest[j] < lowest || (shortest[j] == lowest && row_of_col[j] == NONE) {
-                    lowest = shortest[j];
-                    best_k = k;
-                }
-            }
-            // Every cost is finite, so some column is always reachable.
-            debug_assert!(best_k != NONE);
-            min_val = lowest;
-            let j = remaining.swap_remove(best_k);
-            col_seen[j] = true;
-            if row_of_col[j] == NONE {
-                break j;
-            }
-            i = row_of_col[j];
-        };
-
-        // dual update keeps reduced costs non-negative and those on the tree at zero
-        u[start] = u[start] + min_val;
-        for r in 0..nr {
-            if row_seen[r] && r != start {
-                u[r] = u[r] + min_val - shortest[col_of_row[r]];
-            }
-        }
-        for c in 0..nc {
-            if col_seen[c] {
-                v[c] = v[c] - (min_val - shortest[c]);
-            }
-        }
-        // flip the alternating path ending at `sink`
-        let mut j = sink;
-        loop {
-            let r = path[j];
-            row_of_col[j] = r;
-            let previous = std::mem::replace(&mut col_of_row[r], j);
-            if r == start {
-                break;
-            }
-            j = previous;
-        }
-    }
-    col_of_row
 }
 
 #[cfg(test)]
@@ -390,6 +401,15 @@ mod tests {
         assert!(solve(&MaskedCosts::all_forbidden(3, 3)).is_empty());
         let m = MaskedCosts::from_parts(1, 2, vec![f64::NAN, 1.0], vec![true, false]);
         assert!(solve(&m).is_empty(), "NaN cost must count as forbidden");
+    }
+
+    #[test]
+    fn sparse_edges_duplicates_and_bad_costs() {
+        // duplicate pair: the cheaper edge counts; NaN edges are ignored
+        let edges = [(0, 0, 5.0), (0, 0, 1.0), (1, 0, 2.0), (1, 1, f64::NAN)];
+        assert_eq!(solve_edges(2, 2, &edges), vec![(0, 0)]);
+        assert_eq!(solve_edges(3, 4, &[]), vec![]);
+        assert_eq!(solve_edges(3, 4, &[(2, 3, 0.0)]), vec![(2, 3)]);
     }
 
     #[test]

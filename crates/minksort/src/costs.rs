@@ -10,7 +10,6 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::assignment::MaskedCosts;
 use crate::kalman::{spd_inverse, squared_mahalanobis};
 use crate::tracker::{CovarianceMode, TrackerConfig};
 use crate::world_model::TrackedObject;
@@ -46,7 +45,8 @@ pub struct AssociationStats {
     pub matched: usize,
 }
 
-/// Builds the masked cost matrix, objects as rows and detections as columns.
+/// The allowed pairs with their costs, `(object, detection, cost)`: the sparse cost matrix
+/// with objects as rows and detections as columns, every pair not listed forbidden.
 pub(crate) fn gated_costs(
     objects: &[TrackedObject],
     detections: &[PreparedDetection],
@@ -54,38 +54,53 @@ pub(crate) fn gated_costs(
     feature_dim: usize,
     config: &TrackerConfig,
     stats: &mut AssociationStats,
-) -> MaskedCosts {
+) -> Vec<(usize, usize, f64)> {
     let (rows, cols) = (objects.len(), detections.len());
-    let mut costs = MaskedCosts::all_forbidden(rows, cols);
+    let mut edges = Vec::new();
     stats.pairs = rows * cols;
     let lambda = config.appearance_weight;
     let use_features = lambda > 0.0;
+    let innovation = config.covariance == CovarianceMode::Innovation;
+    // Cheap exact pre-check: the gate ellipsoid d^T M^-1 d <= g lies within
+    // |d_k| <= sqrt(g M_kk) on each axis, so a pair outside that box fails the gate. With the
+    // detections sorted by x, each object only looks at those inside its x-slab (a binary
+    // search), then checks y and z; most pairs are never touched.
+    let mut order: Vec<usize> = (0..cols).collect();
+    order.sort_by(|&a, &b| detections[a].mean.x.total_cmp(&detections[b].mean.x));
+    let sorted_x: Vec<f64> = order.iter().map(|&j| detections[j].mean.x).collect();
+    let spread = |j: usize, k: usize| if innovation { detections[j].cov[(k, k)] } else { 0.0 };
+    let max_spread_x = (0..cols).map(|j| spread(j, 0)).fold(0.0, f64::max);
+    // widened by 1e-9 so that rounding can never reject a pair the full test keeps
+    let box_gate = config.position_gate * (1.0 + 1e-9);
+    let mut candidates = Vec::with_capacity(cols);
     for (i, object) in objects.iter().enumerate() {
-        // Track-covariance mode: one inverse per object, shared by all its pairs.
-        let track_inverse = match config.covariance {
-            CovarianceMode::Track => spd_inverse(&object.cov),
-            CovarianceMode::Innovation => None,
-        };
-        for (j, det) in detections.iter().enumerate() {
-            let diff = det.mean - object.mean;
-            // Cheap exact pre-check: the gate ellipsoid d^T M^-1 d <= g lies within
-            // |d_k| <= sqrt(g M_kk) on each axis, so a pair outside that box fails the gate.
-            // (Widened by 1e-9 so that rounding can never reject a pair the full test keeps.)
-            let outside_box = (0..3).any(|k| {
-                let spread = match config.covariance {
-                    CovarianceMode::Track => object.cov[(k, k)],
-                    CovarianceMode::Innovation => object.cov[(k, k)] + det.cov[(k, k)],
-                };
-                diff[k] * diff[k] > config.position_gate * spread * (1.0 + 1e-9)
-            });
-            if outside_box {
-                continue;
+        let (m, p) = (&object.mean, &object.cov);
+        let half_x = (box_gate * (p[(0, 0)] + max_spread_x)).sqrt() * (1.0 + 1e-9);
+        let lo = sorted_x.partition_point(|&x| x < m.x - half_x);
+        let hi = sorted_x.partition_point(|&x| x <= m.x + half_x);
+        candidates.clear();
+        for &j in &order[lo..hi] {
+            let d = &detections[j].mean;
+            let (ex, ey, ez) = (d.x - m.x, d.y - m.y, d.z - m.z);
+            if ex * ex <= box_gate * (p[(0, 0)] + spread(j, 0))
+                && ey * ey <= box_gate * (p[(1, 1)] + spread(j, 1))
+                && ez * ez <= box_gate * (p[(2, 2)] + spread(j, 2))
+            {
+                candidates.push(j);
             }
-            let position_cost = match config.covariance {
-                CovarianceMode::Track => track_inverse.map(|inv| squared_mahalanobis(&diff, &inv)),
-                CovarianceMode::Innovation => {
-                    spd_inverse(&(object.cov + det.cov)).map(|inv| squared_mahalanobis(&diff, &inv))
-                }
+        }
+        if candidates.is_empty() {
+            continue;
+        }
+        // Track-covariance mode: one inverse per object, shared by all its pairs.
+        let track_inverse = if innovation { None } else { spd_inverse(&object.cov) };
+        for &j in &candidates {
+            let det = &detections[j];
+            let diff = det.mean - object.mean;
+            let position_cost = if innovation {
+                spd_inverse(&(object.cov + det.cov)).map(|inv| squared_mahalanobis(&diff, &inv))
+            } else {
+                track_inverse.map(|inv| squared_mahalanobis(&diff, &inv))
             };
             // `!(c <= gate)` also rejects NaN
             let Some(position_cost) = position_cost.filter(|c| *c <= config.position_gate) else {
@@ -111,9 +126,9 @@ pub(crate) fn gated_costs(
             } else {
                 position_cost
             };
-            costs.allow(i, j, cost);
+            edges.push((i, j, cost));
             stats.allowed += 1;
         }
     }
-    costs
+    edges
 }

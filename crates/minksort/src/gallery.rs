@@ -85,7 +85,7 @@ fn max_dot(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
     {
         if std::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX, checked just above.
-            return unsafe { rows.chunks_exact(dim).map(|g| simd::dot_avx(g, f)).fold(f32::NEG_INFINITY, f32::max) };
+            return unsafe { simd::max_dot_avx(rows, dim, f) };
         }
         // SSE2 is part of x86-64
         rows.chunks_exact(dim).map(|g| simd::dot_sse2(g, f)).fold(f32::NEG_INFINITY, f32::max)
@@ -152,6 +152,17 @@ mod simd {
     use super::{finish, LANES};
     use std::arch::x86_64::*;
 
+    /// Widths 2 and 1 of the pairwise reduction: `(x0 + x2) + (x1 + x3)`.
+    #[inline(always)]
+    fn reduce4(x: __m128) -> f32 {
+        // SAFETY: SSE2 is always available on x86-64.
+        unsafe {
+            let w2 = _mm_add_ps(x, _mm_movehl_ps(x, x));
+            let w1 = _mm_add_ss(w2, _mm_shuffle_ps::<1>(w2, w2));
+            _mm_cvtss_f32(w1)
+        }
+    }
+
     /// [`super::dot_portable`] with eight 4-lane SSE2 accumulators (lanes 4q..4q+4 in `acc[q]`).
     pub fn dot_sse2(a: &[f32], b: &[f32]) -> f32 {
         let n = a.len().min(b.len());
@@ -167,6 +178,12 @@ mod simd {
                     *lane = _mm_add_ps(*lane, prod);
                 }
             }
+            if blocks * LANES == n {
+                // the pairwise reduction of `finish`, as vector adds (widths 16, 8, 4, 2, 1)
+                let w16 = [_mm_add_ps(acc[0], acc[4]), _mm_add_ps(acc[1], acc[5]), _mm_add_ps(acc[2], acc[6]), _mm_add_ps(acc[3], acc[7])];
+                let w8 = [_mm_add_ps(w16[0], w16[2]), _mm_add_ps(w16[1], w16[3])];
+                return reduce4(_mm_add_ps(w8[0], w8[1]));
+            }
             let mut lanes = [0.0f32; LANES];
             for (q, lane) in acc.iter().enumerate() {
                 _mm_storeu_ps(lanes.as_mut_ptr().add(4 * q), *lane);
@@ -175,11 +192,26 @@ mod simd {
         }
     }
 
+    /// The loop over gallery rows inside the AVX function, so that `dot_avx` inlines.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[target_feature(enable = "avx")]
+    pub unsafe fn max_dot_avx(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
+        let mut best = f32::NEG_INFINITY;
+        for g in rows.chunks_exact(dim) {
+            // SAFETY: same target features as this function.
+            best = best.max(unsafe { dot_avx(g, f) });
+        }
+        best
+    }
+
     /// [`super::dot_portable`] with four 8-lane AVX accumulators (lanes 8q..8q+8 in `acc[q]`).
     ///
     /// # Safety
     /// The CPU must support AVX.
     #[target_feature(enable = "avx")]
+    #[inline]
     pub unsafe fn dot_avx(a: &[f32], b: &[f32]) -> f32 {
         let n = a.len().min(b.len());
         let blocks = n / LANES;
@@ -192,6 +224,13 @@ mod simd {
                     let prod = _mm256_mul_ps(_mm256_loadu_ps(pa.add(8 * q)), _mm256_loadu_ps(pb.add(8 * q)));
                     *lane = _mm256_add_ps(*lane, prod);
                 }
+            }
+            if blocks * LANES == n {
+                // the pairwise reduction of `finish`, as vector adds (widths 16, 8, 4, 2, 1)
+                let w16 = [_mm256_add_ps(acc[0], acc[2]), _mm256_add_ps(acc[1], acc[3])];
+                let w8 = _mm256_add_ps(w16[0], w16[1]);
+                let w4 = _mm_add_ps(_mm256_castps256_ps128(w8), _mm256_extractf128_ps::<1>(w8));
+                return reduce4(w4);
             }
             let mut lanes = [0.0f32; LANES];
             for (q, lane) in acc.iter().enumerate() {

@@ -171,8 +171,8 @@ impl Tracker {
 
         // 3. Gate, cost, assign.
         let mut stats = AssociationStats::default();
-        let costs = gated_costs(&self.objects, &prepared, &features, feature_dim, &self.config, &mut stats);
-        let matches = assignment::solve(&costs);
+        let edges = gated_costs(&self.objects, &prepared, &features, feature_dim, &self.config, &mut stats);
+        let matches = assignment::solve_edges(self.objects.len(), prepared.len(), &edges);
         stats.matched = matches.len();
 
         // 4. Update matched objects.
@@ -276,11 +276,13 @@ impl Tracker {
                         }
                         _ => dim = Some(f.len()),
                     }
-                    if !f.iter().all(|v| v.is_finite()) {
+                    // One pass: squares of finite f32 values cannot overflow f64, so the sum
+                    // is finite exactly when every value is.
+                    let norm = sum_of_squares(f).sqrt();
+                    if !norm.is_finite() {
                         return Err(TrackerError::NonFinite { field: "features", index });
                     }
-                    let norm = f.iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>().sqrt();
-                    if !(norm > 0.0 && norm.is_finite()) {
+                    if norm == 0.0 {
                         return Err(TrackerError::ZeroFeature { index });
                     }
                     features.extend(f.iter().map(|&v| (v as f64 / norm) as f32));
@@ -299,6 +301,23 @@ impl Tracker {
         let step_dim = if rows > 0 { dim } else { None };
         Ok((prepared, features, step_dim))
     }
+}
+
+/// `sum v^2` in float64 with eight interleaved partial sums (a fixed order, and eight
+/// independent add chains instead of one long one).
+fn sum_of_squares(f: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let chunks = f.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for k in 0..8 {
+            acc[k] += c[k] as f64 * c[k] as f64;
+        }
+    }
+    for (k, &v) in tail.iter().enumerate() {
+        acc[k] += v as f64 * v as f64;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
 
 /// Finite, symmetric (to rounding) and positive definite; returns the symmetrised matrix.
