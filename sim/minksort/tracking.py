@@ -23,89 +23,10 @@ __all__ = ["Tracker", "write_mot", "write_mot_gt", "mot_rows", "CHI2_95_3DOF"]
 CHI2_95_3DOF = 7.8147
 
 
-class Tracker(_native.Tracker):
-    """The MinkSORT / 3D-SORT tracker: a world model of static objects (tomatoes).
-
-    Parameters
-    ----------
-    appearance_weight:
-        ``lambda`` in ``C = (1 - lambda) C_pos + lambda C_feat``, in ``[0, 1]``. At 0 the
-        features play no part (the paper's 3D-SORT baseline).
-    position_gate:
-        Pairs whose squared Mahalanobis distance exceeds this are never matched
-        (chi-square 0.95 quantile, 3 dof).
-    feature_gate:
-        Pairs whose minimum cosine distance to the object's gallery exceeds this are never
-        matched (used only when ``appearance_weight > 0``). ``None``: no feature gate.
-    process_noise:
-        ``q``: each step adds ``q * I`` to every object's covariance (static Kalman filter).
-    covariance:
-        ``"track"`` (the paper: Mahalanobis with the object's covariance ``P``) or
-        ``"innovation"`` (with ``P + R``).
-    gallery_budget:
-        Keep only the newest K features per object; ``None`` keeps all (the paper).
-    max_age:
-        Forget an object after this many consecutive steps without a detection; ``None``
-        keeps objects forever (the paper).
-
-    Gates are hard masks: a gated pair is never assigned, whatever ``appearance_weight`` is.
-    Among assignments over allowed pairs, the one with the most matches and, among those,
-    the least total cost is taken. A pair whose object has no stored feature (or whose
-    detection has none) gets ``C_feat = 1`` and is not feature-gated.
-
-    Invalid arguments raise ``ValueError`` naming the field.
-    """
-
-    def step(
-        self,
-        means: Any,
-        covs: Any,
-        boxes: Optional[Any] = None,
-        features: Optional[Any] = None,
-        scores: Optional[Any] = None,
-    ) -> np.ndarray:
-        """Processes one frame of detections and returns the object id of each.
-
-        Parameters
-        ----------
-        means: (N, 3) float64, world-frame centres in metres.
-        covs: (N, 3, 3) float64, symmetric positive-definite covariances of ``means``.
-        boxes: optional (N, 4) ``left, top, width, height`` in pixels (kept as each object's
-            last box).
-        features: optional (N, D) float32 or float64 appearance features (normalised to unit
-            length on entry; D is fixed by the first features given).
-        scores: optional (N,) detector scores (kept as each object's last score).
-
-        Returns
-        -------
-        (N,) int64 array: the id of the object each detection was assigned to (new objects
-        get new ids, 1, 2, 3, ... in creation order), in input order.
-
-        Each step predicts every object, gates and costs every pair (position first; gallery
-        distances only for the pairs the position gate allows), assigns, updates the matched
-        objects (Joseph-form Kalman update, gallery, box) and creates new objects from the
-        unmatched detections in input order. Zero detections is a valid frame.
-
-        Raises ``ValueError`` (naming the field) for wrong shapes, NaN/inf, non-symmetric or
-        non-positive-definite covariances, zero features, or a feature dimension that differs
-        from earlier frames; the tracker is then exactly as before the call.
-        """
-        return super().step(means, covs, boxes, features, scores)
-
-    def objects(self) -> dict:
-        """The world model, objects in creation order, as a dict of arrays.
-
-        Keys: ``"id"`` (K,) int64, ``"mean"`` (K, 3), ``"cov"`` (K, 3, 3), ``"box"`` (K, 4)
-        (NaN if no box was ever given), ``"hits"`` (K,) int64 detections assigned, and also
-        ``"score"`` (K,) last score (NaN if none), ``"time_since_update"`` (K,) int64 steps
-        since last detected, ``"gallery_size"`` (K,) int64.
-        """
-        return super().objects()
-
-    def last_stats(self) -> dict:
-        """Counts from the latest step: ``pairs``, ``position_allowed``,
-        ``feature_distances`` (gallery distances computed), ``allowed``, ``matched``."""
-        return super().last_stats()
+#: The MinkSORT / 3D-SORT tracker (Rust, ``minksort._native.Tracker``; see its docstring).
+#: Used directly rather than wrapped: a Python method layer would add a measurable share of
+#: a step's time.
+Tracker = _native.Tracker
 
 
 TRACKER_COLUMNS = 13

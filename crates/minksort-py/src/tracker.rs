@@ -51,8 +51,40 @@ fn check_shape(field: &str, shape: &[usize], n: Option<usize>, trailing: &[usize
     Ok(shape[0])
 }
 
-/// The MinkSORT tracker (see ``minksort.Tracker`` for the documentation).
-#[pyclass(name = "Tracker", module = "minksort._native", subclass)]
+/// The MinkSORT / 3D-SORT tracker: a world model of static objects (tomatoes).
+///
+/// Tracker(appearance_weight=0.0, position_gate=7.8147, feature_gate=None,
+///         process_noise=1e-3, covariance="track", gallery_budget=None, max_age=None)
+///
+/// Parameters
+/// ----------
+/// appearance_weight:
+///     ``lambda`` in ``C = (1 - lambda) C_pos + lambda C_feat``, in ``[0, 1]``. At 0 the
+///     features play no part (the paper's 3D-SORT baseline).
+/// position_gate:
+///     Pairs whose squared Mahalanobis distance exceeds this are never matched
+///     (chi-square 0.95 quantile, 3 dof).
+/// feature_gate:
+///     Pairs whose minimum cosine distance to the object's gallery exceeds this are never
+///     matched (used only when ``appearance_weight > 0``). ``None``: no feature gate.
+/// process_noise:
+///     ``q``: each step adds ``q * I`` to every object's covariance (static Kalman filter).
+/// covariance:
+///     ``"track"`` (the paper: Mahalanobis with the object's covariance ``P``) or
+///     ``"innovation"`` (with ``P + R``).
+/// gallery_budget:
+///     Keep only the newest K features per object; ``None`` keeps all (the paper).
+/// max_age:
+///     Forget an object after more than this many consecutive steps without a detection;
+///     ``None`` keeps objects forever (the paper).
+///
+/// Gates are hard masks: a gated pair is never assigned, whatever ``appearance_weight`` is.
+/// Among assignments over allowed pairs, the one with the most matches and, among those, the
+/// least total cost is taken. A pair whose object has no stored feature (or whose detection
+/// has none) gets ``C_feat = 1`` and is not feature-gated.
+///
+/// Invalid arguments raise ``ValueError`` naming the field.
+#[pyclass(name = "Tracker", module = "minksort", subclass)]
 pub struct PyTracker {
     inner: Tracker,
 }
@@ -102,7 +134,31 @@ impl PyTracker {
         Ok(Self { inner: Tracker::new(config).map_err(value_error)? })
     }
 
-    /// One frame of detections -> the object id of each detection (int64, input order).
+    /// Processes one frame of detections and returns the object id of each.
+    ///
+    /// Parameters
+    /// ----------
+    /// means: (N, 3) float64, world-frame centres in metres.
+    /// covs: (N, 3, 3) float64, symmetric positive-definite covariances of ``means``.
+    /// boxes: optional (N, 4) ``left, top, width, height`` in pixels (kept as each object's
+    ///     last box).
+    /// features: optional (N, D) float32 or float64 appearance features (normalised to unit
+    ///     length on entry; D is fixed by the first features given).
+    /// scores: optional (N,) detector scores (kept as each object's last score).
+    ///
+    /// Returns
+    /// -------
+    /// (N,) int64 array: the id of the object each detection was assigned to (new objects get
+    /// new ids, 1, 2, 3, ... in creation order), in input order.
+    ///
+    /// Each step predicts every object, gates and costs every pair (position first; gallery
+    /// distances only for the pairs the position gate allows), assigns, updates the matched
+    /// objects (Joseph-form Kalman update, gallery, box) and creates new objects from the
+    /// unmatched detections in input order. Zero detections is a valid frame.
+    ///
+    /// Raises ``ValueError`` (naming the field) for wrong shapes, NaN/inf, non-symmetric or
+    /// non-positive-definite covariances, zero features, or a feature dimension that differs
+    /// from earlier frames; the tracker is then exactly as before the call.
     #[pyo3(signature = (means, covs, boxes=None, features=None, scores=None))]
     fn step<'py>(
         &mut self,
@@ -158,7 +214,12 @@ impl PyTracker {
         Ok(PyArray1::from_vec(py, ids.into_iter().map(|id| id as i64).collect()))
     }
 
-    /// The world model as a dict of arrays (see ``minksort.Tracker.objects``).
+    /// The world model, objects in creation order, as a dict of arrays.
+    ///
+    /// Keys: ``"id"`` (K,) int64, ``"mean"`` (K, 3), ``"cov"`` (K, 3, 3), ``"box"`` (K, 4)
+    /// (NaN if no box was ever given), ``"hits"`` (K,) int64 detections assigned, and also
+    /// ``"score"`` (K,) last score (NaN if none), ``"time_since_update"`` (K,) int64 steps
+    /// since last detected, ``"gallery_size"`` (K,) int64.
     fn objects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let objects = self.inner.objects();
         let k = objects.len();
@@ -197,6 +258,7 @@ impl PyTracker {
         self.inner.objects().len()
     }
 
+    /// ``lambda``, the weight of the appearance cost.
     #[getter]
     fn appearance_weight(&self) -> f64 {
         self.inner.config().appearance_weight
@@ -241,7 +303,8 @@ impl PyTracker {
         self.inner.feature_dim()
     }
 
-    /// Counts from the latest step: pairs, position_allowed, feature_distances, allowed, matched.
+    /// Counts from the latest step: ``pairs``, ``position_allowed``, ``feature_distances``
+    /// (gallery distances computed), ``allowed`` (by both gates), ``matched``.
     fn last_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.last_stats();
         let out = PyDict::new(py);

@@ -3,14 +3,14 @@
 /// The feature vectors seen for one object, newest `budget` kept (all if no budget).
 ///
 /// Stored contiguously (`len * dim` floats) so that the distance to a new feature is one
-/// pass over memory. With a budget the storage is a ring allocated whole at the first push
-/// (so pushes never reallocate, also after a clone): the oldest vector is overwritten.
+/// pass over memory. With a budget, once full, the storage is a ring: the oldest vector is
+/// overwritten.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeatureGallery {
     dim: usize,
     budget: Option<usize>,
     data: Vec<f32>,
-    /// Number of stored features (`data` may be longer: the ring's unused slots).
+    /// Number of stored features.
     count: usize,
     /// Slot the next feature goes into once the ring is full.
     next: usize,
@@ -42,21 +42,12 @@ impl FeatureGallery {
         debug_assert_eq!(feature.len(), self.dim);
         let dim = self.dim;
         match self.budget {
-            Some(budget) => {
-                if self.data.is_empty() {
-                    self.data = vec![0.0; budget * dim];
-                }
-                let slot = if self.count < budget {
-                    self.count += 1;
-                    self.count - 1
-                } else {
-                    let slot = self.next;
-                    self.next = (self.next + 1) % budget;
-                    slot
-                };
+            Some(budget) if self.count >= budget => {
+                let slot = self.next;
+                self.next = (self.next + 1) % budget;
                 self.data[slot * dim..(slot + 1) * dim].copy_from_slice(feature);
             }
-            None => {
+            _ => {
                 self.data.extend_from_slice(feature);
                 self.count += 1;
             }
