@@ -73,6 +73,10 @@ pub(crate) fn gated_costs(
     // widened by 1e-9 so that rounding can never reject a pair the full test keeps
     let box_gate = config.position_gate * (1.0 + 1e-9);
     let mut candidates = Vec::with_capacity(cols);
+    let mut passed: Vec<(usize, f64)> = Vec::with_capacity(cols);
+    let mut with_feature: Vec<usize> = Vec::with_capacity(cols);
+    let mut distances: Vec<f64> = Vec::with_capacity(cols);
+    let mut feature_rows: Vec<&[f32]> = Vec::with_capacity(cols);
     for (i, object) in objects.iter().enumerate() {
         let (m, p) = (&object.mean, &object.cov);
         let half_x = (box_gate * (p[(0, 0)] + max_spread_x)).sqrt() * (1.0 + 1e-9);
@@ -94,6 +98,7 @@ pub(crate) fn gated_costs(
         }
         // Track-covariance mode: one inverse per object, shared by all its pairs.
         let track_inverse = if innovation { None } else { spd_inverse(&object.cov) };
+        passed.clear();
         for &j in &candidates {
             let det = &detections[j];
             let diff = det.mean - object.mean;
@@ -103,30 +108,37 @@ pub(crate) fn gated_costs(
                 track_inverse.map(|inv| squared_mahalanobis(&diff, &inv))
             };
             // `!(c <= gate)` also rejects NaN
-            let Some(position_cost) = position_cost.filter(|c| *c <= config.position_gate) else {
-                continue;
+            if let Some(c) = position_cost.filter(|c| *c <= config.position_gate) {
+                passed.push((j, c));
+            }
+        }
+        stats.position_allowed += passed.len();
+        if !use_features {
+            edges.extend(passed.iter().map(|&(j, c)| (i, j, c)));
+            stats.allowed += passed.len();
+            continue;
+        }
+        // Gallery distances for all this object's remaining pairs in one pass over its
+        // gallery: with many objects the galleries do not fit in cache, and reading each
+        // once per object instead of once per pair is what keeps the step fast.
+        with_feature.clear();
+        with_feature.extend(passed.iter().filter_map(|&(j, _)| detections[j].feature_row));
+        distances.clear();
+        if !object.gallery.is_empty() && !with_feature.is_empty() {
+            feature_rows.clear();
+            feature_rows.extend(with_feature.iter().map(|&row| &features[row * feature_dim..(row + 1) * feature_dim]));
+            object.gallery.min_cosine_distances(&feature_rows, &mut distances);
+            stats.feature_distances += feature_rows.len();
+        }
+        let mut next_distance = distances.iter();
+        for &(j, position_cost) in passed.iter() {
+            let distance = if detections[j].feature_row.is_some() { next_distance.next().copied() } else { None };
+            let feature_cost = match distance {
+                Some(d) if config.feature_gate.is_some_and(|tau| !(d <= tau)) => continue,
+                Some(d) => d,
+                None => MISSING_FEATURE_DISTANCE,
             };
-            stats.position_allowed += 1;
-            let cost = if use_features {
-                let distance = det.feature_row.and_then(|row| {
-                    let f = &features[row * feature_dim..(row + 1) * feature_dim];
-                    object.gallery.min_cosine_distance(f)
-                });
-                let feature_cost = match distance {
-                    Some(d) => {
-                        stats.feature_distances += 1;
-                        if config.feature_gate.is_some_and(|tau| !(d <= tau)) {
-                            continue;
-                        }
-                        d
-                    }
-                    None => MISSING_FEATURE_DISTANCE,
-                };
-                (1.0 - lambda) * position_cost + lambda * feature_cost
-            } else {
-                position_cost
-            };
-            edges.push((i, j, cost));
+            edges.push((i, j, (1.0 - lambda) * position_cost + lambda * feature_cost));
             stats.allowed += 1;
         }
     }

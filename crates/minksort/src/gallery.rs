@@ -47,7 +47,16 @@ impl FeatureGallery {
                 self.next = (self.next + 1) % budget;
                 self.data[slot * dim..(slot + 1) * dim].copy_from_slice(feature);
             }
-            _ => {
+            Some(budget) => {
+                if self.data.capacity() == 0 {
+                    // room for the whole budget once, so the gallery never moves as it fills
+                    // (reserved, not written: untouched pages cost nothing)
+                    self.data.reserve_exact(budget * dim);
+                }
+                self.data.extend_from_slice(feature);
+                self.count += 1;
+            }
+            None => {
                 self.data.extend_from_slice(feature);
                 self.count += 1;
             }
@@ -66,6 +75,49 @@ impl FeatureGallery {
             return None;
         }
         Some(1.0 - max_dot(&self.data[..self.count * self.dim], self.dim, feature) as f64)
+    }
+
+    /// [`min_cosine_distance`](Self::min_cosine_distance) for several features at once,
+    /// appended to `out` in order (nothing if the gallery is empty). One pass over the
+    /// gallery: each stored row is read once for all the features.
+    pub fn min_cosine_distances(&self, features: &[&[f32]], out: &mut Vec<f64>) {
+        if self.is_empty() {
+            return;
+        }
+        let rows = &self.data[..self.count * self.dim];
+        if features.len() == 1 {
+            out.push(1.0 - max_dot(rows, self.dim, features[0]) as f64);
+            return;
+        }
+        // a few features at a time (no allocation), each batch one pass over the gallery
+        for batch in features.chunks(8) {
+            let mut best = [f32::NEG_INFINITY; 8];
+            max_dots(rows, self.dim, batch, &mut best[..batch.len()]);
+            out.extend(best[..batch.len()].iter().map(|&b| 1.0 - b as f64));
+        }
+    }
+}
+
+/// `best[q] = max_k rows_k . features[q]`, rows outermost so each is read from memory once.
+fn max_dots(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            unsafe { simd::max_dots_avx(rows, dim, features, best) };
+            return;
+        }
+        for g in rows.chunks_exact(dim) {
+            for (b, f) in best.iter_mut().zip(features) {
+                *b = b.max(simd::dot_sse2(g, f));
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for g in rows.chunks_exact(dim) {
+        for (b, f) in best.iter_mut().zip(features) {
+            *b = b.max(dot_portable(g, f));
+        }
     }
 }
 
@@ -197,6 +249,20 @@ mod simd {
         best
     }
 
+    /// [`super::max_dots`] with AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[target_feature(enable = "avx")]
+    pub unsafe fn max_dots_avx(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
+        for g in rows.chunks_exact(dim) {
+            for (b, f) in best.iter_mut().zip(features) {
+                // SAFETY: same target features as this function.
+                *b = b.max(unsafe { dot_avx(g, f) });
+            }
+        }
+    }
+
     /// [`super::dot_portable`] with four 8-lane AVX accumulators (lanes 8q..8q+8 in `acc[q]`).
     ///
     /// # Safety
@@ -258,6 +324,24 @@ mod tests {
         g.push(&[0.6, 0.8, 0.0]);
         let d = g.min_cosine_distance(&[1.0, 0.0, 0.0]).unwrap();
         assert!((d - 0.4).abs() < 1e-6, "{d}");
+    }
+
+    #[test]
+    fn batched_distances_equal_one_at_a_time() {
+        let mut g = FeatureGallery::new(40, Some(3));
+        for k in 0..5 {
+            let row: Vec<f32> = (0..40).map(|i| ((i * 31 + k * 7) % 17) as f32 - 8.0).collect();
+            g.push(&row);
+        }
+        let feats: Vec<Vec<f32>> = (0..11).map(|k| (0..40).map(|i| ((i * 13 + k) % 11) as f32 - 5.0).collect()).collect();
+        let refs: Vec<&[f32]> = feats.iter().map(|f| f.as_slice()).collect();
+        let mut out = Vec::new();
+        g.min_cosine_distances(&refs, &mut out);
+        let one: Vec<f64> = refs.iter().map(|f| g.min_cosine_distance(f).unwrap()).collect();
+        assert_eq!(out, one);
+        let mut empty = Vec::new();
+        FeatureGallery::new(40, None).min_cosine_distances(&refs, &mut empty);
+        assert!(empty.is_empty());
     }
 
     #[test]
