@@ -150,8 +150,11 @@ impl Graph {
     fn new(rows: usize, cols: usize, edges: impl Iterator<Item = (usize, usize, f64)>) -> Self {
         let mut list: Vec<(usize, usize, f64)> = edges.collect();
         // by row, then column, then cost: duplicates become adjacent, the cheapest first
-        list.sort_unstable_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)).then(a.2.total_cmp(&b.2)));
-        list.dedup_by(|later, first| (later.0, later.1) == (first.0, first.1));
+        // (the tracker hands its edges over strictly sorted, so this is usually one check)
+        if !list.windows(2).all(|w| (w[0].0, w[0].1) < (w[1].0, w[1].1)) {
+            list.sort_unstable_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)).then(a.2.total_cmp(&b.2)));
+            list.dedup_by(|later, first| (later.0, later.1) == (first.0, first.1));
+        }
         let mut start = vec![0usize; rows + 1];
         for &(r, _, _) in &list {
             start[r + 1] += 1;
@@ -350,6 +353,17 @@ mod tests {
         }
         let (n, best) = brute_force(m);
         prop_assert_eq!(pairs.len(), n, "not a maximum matching");
+        // the same problem handed over as unsorted edges (the solver's sorting path)
+        let mut edges: Vec<(usize, usize, f64)> = (0..m.rows)
+            .flat_map(|r| (0..m.cols).map(move |c| (r, c)))
+            .filter(|&(r, c)| m.is_allowed(r, c))
+            .map(|(r, c)| (r, c, m.cost(r, c)))
+            .collect();
+        edges.reverse();
+        let unsorted = solve_edges(m.rows, m.cols, &edges);
+        let unsorted_total: f64 = unsorted.iter().map(|&(r, c)| m.cost(r, c)).sum();
+        prop_assert_eq!(unsorted.len(), n);
+        prop_assert!((unsorted_total - best).abs() <= 1e-9 * (1.0 + best.abs()));
         prop_assert!((total - best).abs() <= 1e-9 * (1.0 + best.abs()), "cost {} vs optimum {}", total, best);
         Ok(())
     }

@@ -96,6 +96,8 @@ pub(crate) fn gated_costs(
         if candidates.is_empty() {
             continue;
         }
+        // detection order, so the edges reach the solver sorted (it then skips its sort)
+        candidates.sort_unstable();
         // Track-covariance mode: one inverse per object, shared by all its pairs.
         let track_inverse = if innovation { None } else { spd_inverse(&object.cov) };
         passed.clear();
