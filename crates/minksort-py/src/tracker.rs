@@ -40,7 +40,7 @@ fn check_shape(field: &str, shape: &[usize], n: Option<usize>, trailing: &[usize
     }
     let ok = shape.len() == 1 + trailing.len()
         && shape[1..] == *trailing
-        && n.is_none_or(|n| shape[0] == n);
+        && n.map_or(true, |n| shape[0] == n);
     if !ok {
         return Err(PyValueError::new_err(format!(
             "{field}: expected shape {}, got {:?}",
@@ -184,7 +184,8 @@ impl PyTracker {
         let features = features.as_ref().map(flat);
         let mut dim = 0;
         if let Some((_, shape)) = &features {
-            if !(shape.len() == 2 && shape[0] == n) && !(n == 0 && shape == &[0]) {
+            let rows_ok = shape.len() == 2 && shape[0] == n;
+            if !(rows_ok || (n == 0 && shape == &[0])) {
                 return Err(PyValueError::new_err(format!(
                     "features: expected shape ({n}, D), got {shape:?}"
                 )));

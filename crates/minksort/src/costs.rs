@@ -136,7 +136,8 @@ pub(crate) fn gated_costs(
         for &(j, position_cost) in passed.iter() {
             let distance = if detections[j].feature_row.is_some() { next_distance.next().copied() } else { None };
             let feature_cost = match distance {
-                Some(d) if config.feature_gate.is_some_and(|tau| !(d <= tau)) => continue,
+                // NaN distances fail the gate too
+                Some(d) if config.feature_gate.is_some_and(|tau| d > tau || d.is_nan()) => continue,
                 Some(d) => d,
                 None => MISSING_FEATURE_DISTANCE,
             };
