@@ -3,14 +3,14 @@
 /// The feature vectors seen for one object, newest `budget` kept (all if no budget).
 ///
 /// Stored contiguously (`len * dim` floats) so that the distance to a new feature is one
-/// pass over memory. With a budget the storage is a ring allocated whole at the first push
-/// (so pushes never reallocate, also after a clone): the oldest vector is overwritten.
+/// pass over memory. With a budget, once full, the storage is a ring: the oldest vector is
+/// overwritten.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeatureGallery {
     dim: usize,
     budget: Option<usize>,
     data: Vec<f32>,
-    /// Number of stored features (`data` may be longer: the ring's unused slots).
+    /// Number of stored features.
     count: usize,
     /// Slot the next feature goes into once the ring is full.
     next: usize,
@@ -42,19 +42,19 @@ impl FeatureGallery {
         debug_assert_eq!(feature.len(), self.dim);
         let dim = self.dim;
         match self.budget {
-            Some(budget) => {
-                if self.data.is_empty() {
-                    self.data = vec![0.0; budget * dim];
-                }
-                let slot = if self.count < budget {
-                    self.count += 1;
-                    self.count - 1
-                } else {
-                    let slot = self.next;
-                    self.next = (self.next + 1) % budget;
-                    slot
-                };
+            Some(budget) if self.count >= budget => {
+                let slot = self.next;
+                self.next = (self.next + 1) % budget;
                 self.data[slot * dim..(slot + 1) * dim].copy_from_slice(feature);
+            }
+            Some(budget) => {
+                if self.data.capacity() == 0 {
+                    // room for the whole budget once, so the gallery never moves as it fills
+                    // (reserved, not written: untouched pages cost nothing)
+                    self.data.reserve_exact(budget * dim);
+                }
+                self.data.extend_from_slice(feature);
+                self.count += 1;
             }
             None => {
                 self.data.extend_from_slice(feature);
@@ -76,6 +76,49 @@ impl FeatureGallery {
         }
         Some(1.0 - max_dot(&self.data[..self.count * self.dim], self.dim, feature) as f64)
     }
+
+    /// [`min_cosine_distance`](Self::min_cosine_distance) for several features at once,
+    /// appended to `out` in order (nothing if the gallery is empty). One pass over the
+    /// gallery: each stored row is read once for all the features.
+    pub fn min_cosine_distances(&self, features: &[&[f32]], out: &mut Vec<f64>) {
+        if self.is_empty() {
+            return;
+        }
+        let rows = &self.data[..self.count * self.dim];
+        if features.len() == 1 {
+            out.push(1.0 - max_dot(rows, self.dim, features[0]) as f64);
+            return;
+        }
+        // a few features at a time (no allocation), each batch one pass over the gallery
+        for batch in features.chunks(8) {
+            let mut best = [f32::NEG_INFINITY; 8];
+            max_dots(rows, self.dim, batch, &mut best[..batch.len()]);
+            out.extend(best[..batch.len()].iter().map(|&b| 1.0 - b as f64));
+        }
+    }
+}
+
+/// `best[q] = max_k rows_k . features[q]`, rows outermost so each is read from memory once.
+fn max_dots(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            unsafe { simd::max_dots_avx(rows, dim, features, best) };
+            return;
+        }
+        for g in rows.chunks_exact(dim) {
+            for (b, f) in best.iter_mut().zip(features) {
+                *b = b.max(simd::dot_sse2(g, f));
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for g in rows.chunks_exact(dim) {
+        for (b, f) in best.iter_mut().zip(features) {
+            *b = b.max(dot_portable(g, f));
+        }
+    }
 }
 
 /// `max_k rows_k . f` over the `dim`-long rows of `rows` (non-empty). The instruction set is
@@ -85,7 +128,7 @@ fn max_dot(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
     {
         if std::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX, checked just above.
-            return unsafe { rows.chunks_exact(dim).map(|g| simd::dot_avx(g, f)).fold(f32::NEG_INFINITY, f32::max) };
+            return unsafe { simd::max_dot_avx(rows, dim, f) };
         }
         // SSE2 is part of x86-64
         rows.chunks_exact(dim).map(|g| simd::dot_sse2(g, f)).fold(f32::NEG_INFINITY, f32::max)
@@ -152,6 +195,17 @@ mod simd {
     use super::{finish, LANES};
     use std::arch::x86_64::*;
 
+    /// Widths 2 and 1 of the pairwise reduction: `(x0 + x2) + (x1 + x3)`.
+    #[inline(always)]
+    fn reduce4(x: __m128) -> f32 {
+        // SAFETY: SSE2 is always available on x86-64.
+        unsafe {
+            let w2 = _mm_add_ps(x, _mm_movehl_ps(x, x));
+            let w1 = _mm_add_ss(w2, _mm_shuffle_ps::<1>(w2, w2));
+            _mm_cvtss_f32(w1)
+        }
+    }
+
     /// [`super::dot_portable`] with eight 4-lane SSE2 accumulators (lanes 4q..4q+4 in `acc[q]`).
     pub fn dot_sse2(a: &[f32], b: &[f32]) -> f32 {
         let n = a.len().min(b.len());
@@ -167,6 +221,12 @@ mod simd {
                     *lane = _mm_add_ps(*lane, prod);
                 }
             }
+            if blocks * LANES == n {
+                // the pairwise reduction of `finish`, as vector adds (widths 16, 8, 4, 2, 1)
+                let w16 = [_mm_add_ps(acc[0], acc[4]), _mm_add_ps(acc[1], acc[5]), _mm_add_ps(acc[2], acc[6]), _mm_add_ps(acc[3], acc[7])];
+                let w8 = [_mm_add_ps(w16[0], w16[2]), _mm_add_ps(w16[1], w16[3])];
+                return reduce4(_mm_add_ps(w8[0], w8[1]));
+            }
             let mut lanes = [0.0f32; LANES];
             for (q, lane) in acc.iter().enumerate() {
                 _mm_storeu_ps(lanes.as_mut_ptr().add(4 * q), *lane);
@@ -175,11 +235,40 @@ mod simd {
         }
     }
 
+    /// The loop over gallery rows inside the AVX function, so that `dot_avx` inlines.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[target_feature(enable = "avx")]
+    pub unsafe fn max_dot_avx(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
+        let mut best = f32::NEG_INFINITY;
+        for g in rows.chunks_exact(dim) {
+            // SAFETY: same target features as this function.
+            best = best.max(unsafe { dot_avx(g, f) });
+        }
+        best
+    }
+
+    /// [`super::max_dots`] with AVX.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[target_feature(enable = "avx")]
+    pub unsafe fn max_dots_avx(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
+        for g in rows.chunks_exact(dim) {
+            for (b, f) in best.iter_mut().zip(features) {
+                // SAFETY: same target features as this function.
+                *b = b.max(unsafe { dot_avx(g, f) });
+            }
+        }
+    }
+
     /// [`super::dot_portable`] with four 8-lane AVX accumulators (lanes 8q..8q+8 in `acc[q]`).
     ///
     /// # Safety
     /// The CPU must support AVX.
     #[target_feature(enable = "avx")]
+    #[inline]
     pub unsafe fn dot_avx(a: &[f32], b: &[f32]) -> f32 {
         let n = a.len().min(b.len());
         let blocks = n / LANES;
@@ -192,6 +281,13 @@ mod simd {
                     let prod = _mm256_mul_ps(_mm256_loadu_ps(pa.add(8 * q)), _mm256_loadu_ps(pb.add(8 * q)));
                     *lane = _mm256_add_ps(*lane, prod);
                 }
+            }
+            if blocks * LANES == n {
+                // the pairwise reduction of `finish`, as vector adds (widths 16, 8, 4, 2, 1)
+                let w16 = [_mm256_add_ps(acc[0], acc[2]), _mm256_add_ps(acc[1], acc[3])];
+                let w8 = _mm256_add_ps(w16[0], w16[1]);
+                let w4 = _mm_add_ps(_mm256_castps256_ps128(w8), _mm256_extractf128_ps::<1>(w8));
+                return reduce4(w4);
             }
             let mut lanes = [0.0f32; LANES];
             for (q, lane) in acc.iter().enumerate() {
@@ -228,6 +324,24 @@ mod tests {
         g.push(&[0.6, 0.8, 0.0]);
         let d = g.min_cosine_distance(&[1.0, 0.0, 0.0]).unwrap();
         assert!((d - 0.4).abs() < 1e-6, "{d}");
+    }
+
+    #[test]
+    fn batched_distances_equal_one_at_a_time() {
+        let mut g = FeatureGallery::new(40, Some(3));
+        for k in 0..5 {
+            let row: Vec<f32> = (0..40).map(|i| ((i * 31 + k * 7) % 17) as f32 - 8.0).collect();
+            g.push(&row);
+        }
+        let feats: Vec<Vec<f32>> = (0..11).map(|k| (0..40).map(|i| ((i * 13 + k) % 11) as f32 - 5.0).collect()).collect();
+        let refs: Vec<&[f32]> = feats.iter().map(|f| f.as_slice()).collect();
+        let mut out = Vec::new();
+        g.min_cosine_distances(&refs, &mut out);
+        let one: Vec<f64> = refs.iter().map(|f| g.min_cosine_distance(f).unwrap()).collect();
+        assert_eq!(out, one);
+        let mut empty = Vec::new();
+        FeatureGallery::new(40, None).min_cosine_distances(&refs, &mut empty);
+        assert!(empty.is_empty());
     }
 
     #[test]
