@@ -34,7 +34,7 @@ def main() -> int:
     args = ap.parse_args()
 
     gt, tr = make_sequence(args.seed, n_objects=args.objects, n_frames=args.frames, miss=0.1, fp=0.05,
-                           switch=0.01, frag=0.01, jitter=3.0, area=(1920, 1080))
+                           switch=0.003, frag=0.005, jitter=3.0, area=(1920, 1080))
     print(f"sequence: {args.frames} frames, {args.objects} objects, {len(gt)} GT rows, {len(tr)} tracker rows")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
