@@ -89,11 +89,12 @@ def _item(gt: Any, tracker: Any, seq_length: Optional[int], gt_ignore: GtIgnore,
     if arrays:
         gt = _as_rows(gt, f"{what} ground truth")
         tracker = _as_rows(tracker, f"{what} tracker")
+        gt_rows = gt
     else:
         gt, tracker = os.fspath(gt), os.fspath(tracker)
-        if gt_ignore is not None:
-            gt = read_mot(gt, "gt")  # the mask refers to these rows; read once
-    gt_rows = gt if isinstance(gt, np.ndarray) else None
+        # a callable needs the rows; a mask is checked against the file by the Rust side, so that
+        # errors keep naming the file and line
+        gt_rows = read_mot(gt, "gt") if callable(gt_ignore) else None
     return (gt, tracker, seq_length, _ignore_mask(gt_ignore, gt_rows, what))
 
 

@@ -214,7 +214,7 @@ impl MotTable {
             return Err(self.parse_error(line, 1, format!("frame {frame} is not an integer >= 1")));
         }
         let id = v[1];
-        if id.fract() != 0.0 || id < 0.0 || id > 9.0e15 {
+        if id.fract() != 0.0 || !(0.0..=9.0e15).contains(&id) {
             return Err(self.parse_error(line, 2, format!("id {id} is not an integer >= 0")));
         }
         let conf = v.get(6).copied().unwrap_or(1.0);
