@@ -319,6 +319,12 @@ def test_boxes_near_iou_one_half(tmp_path):
         for k, (l, t, w, h, h2) in enumerate(below_half):
             rows_gt.append((f, 300 + k, l, t, w, h))
             rows_tr.append((f, 400 + k, l, t, w, h2))
+    # IoUs exactly at the float-error alphas (0.15000000000000002, 0.6000000000000001, ...):
+    # w / 20 gives the double nearest 0.15, 0.35, 0.6, ... which only passes with the eps slack.
+    for f in range(1, 8):
+        for k, w in enumerate([3, 7, 12, 13, 14, 15, 17, 18, 19]):
+            rows_gt.append((f, 500 + k, 1000.0 + 100 * k, 500.0, 20.0, 10.0))
+            rows_tr.append((f, 600 + k, 1000.0 + 100 * k, 500.0, float(w), 10.0))
     gt, tr = boxes_case(rows_gt, rows_tr)
     ours = run_both(tmp_path, {"seq": (gt, tr, 7)})["sequences"][0]
     # the below-half pairs: 3 per frame counted by CLEAR, none by Identity
