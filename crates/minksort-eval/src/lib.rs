@@ -71,6 +71,19 @@ pub struct Report {
 
 /// Evaluates several sequences (in parallel) and combines them as TrackEval's `COMBINED_SEQ`.
 /// The first failing sequence (in input order) gives the error.
+///
+/// ```
+/// use minksort_eval::{evaluate_sequences, FileKind, MotTable, Sequence, Similarity};
+/// let gt = MotTable::parse("1,1,0,0,10,10,1,1,1\n", "gt", FileKind::GroundTruth).unwrap();
+/// let hit = MotTable::parse("1,4,0,0,10,10,1\n", "a", FileKind::Tracker).unwrap();
+/// let miss = MotTable::empty("b", FileKind::Tracker);
+/// let r = evaluate_sequences(
+///     &[Sequence::new(gt.clone(), hit), Sequence::new(gt, miss)],
+///     Similarity::BoxIou,
+/// ).unwrap();
+/// assert_eq!((r.combined.clear.tp, r.combined.clear.fn_), (1, 1));
+/// assert_eq!(r.combined.clear.mota, 0.5);
+/// ```
 pub fn evaluate_sequences(seqs: &[Sequence], similarity: Similarity) -> Result<Report> {
     let sequences: Vec<Metrics> =
         seqs.par_iter().map(|s| evaluate(s, similarity)).collect::<Result<Vec<_>>>()?;

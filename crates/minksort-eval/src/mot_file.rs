@@ -95,6 +95,14 @@ pub struct MotRow {
 }
 
 /// All rows of one file (or array) in their original order, with the line each came from.
+///
+/// ```
+/// use minksort_eval::{FileKind, MotTable};
+/// let t = MotTable::parse("1,3,10,20,30,40,1,1,1,0.5,0.2,1.1\n", "gt.txt", FileKind::GroundTruth).unwrap();
+/// assert_eq!(t.rows[0].world, Some([0.5, 0.2, 1.1]));
+/// let err = MotTable::parse("1,3,10,oops,30,40\n", "tr.txt", FileKind::Tracker).unwrap_err();
+/// assert_eq!(err.to_string(), "tr.txt: line 1, column 4: 'oops' is not a number");
+/// ```
 #[derive(Clone, Debug)]
 pub struct MotTable {
     /// File name or a caller-chosen label, used in error messages.
