@@ -183,3 +183,13 @@ def test_cli_errors_are_one_line(tmp_path, files):
     out = _cli("--gt", g, "--tracker", bad)
     assert out.returncode == 1
     assert "bad.txt" in out.stderr and "appears twice in frame 1" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_evaluate_sequences_accepts_arrays_and_paths(files):
+    g, t = files
+    gt_rows, tr_rows = minksort.read_mot(g, "gt"), minksort.read_mot(t, "tracker")
+    mixed = minksort.evaluate_sequences([(gt_rows, t), (g, tr_rows)], gt_ignore=[None, lambda r: r[:, 0] == 2])
+    assert mixed["sequences"][0] == minksort.evaluate(g, t)
+    assert mixed["sequences"][1]["CLR_TP"] == 2
+    with pytest.raises(ValueError, match="use evaluate"):
+        minksort.evaluate_arrays(g, t)

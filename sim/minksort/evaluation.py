@@ -81,20 +81,24 @@ def _ignore_mask(gt_ignore: GtIgnore, gt_rows: Optional[np.ndarray], what: str) 
     return np.ascontiguousarray(mask)
 
 
-def _item(gt: Any, tracker: Any, seq_length: Optional[int], gt_ignore: GtIgnore, what: str, arrays: bool):
+def _is_path(x: Any) -> bool:
+    return isinstance(x, (str, os.PathLike))
+
+
+def _item(gt: Any, tracker: Any, seq_length: Optional[int], gt_ignore: GtIgnore, what: str):
+    """One (gt, tracker, seq_length, mask) item for the native call; each side a path or rows."""
     if seq_length is not None:
         seq_length = int(seq_length)
         if seq_length < 0:
             raise ValueError(f"{what}: seq_length must be >= 0, got {seq_length}")
-    if arrays:
-        gt = _as_rows(gt, f"{what} ground truth")
-        tracker = _as_rows(tracker, f"{what} tracker")
-        gt_rows = gt
-    else:
-        gt, tracker = os.fspath(gt), os.fspath(tracker)
+    tracker = os.fspath(tracker) if _is_path(tracker) else _as_rows(tracker, f"{what} tracker")
+    if _is_path(gt):
+        gt = os.fspath(gt)
         # a callable needs the rows; a mask is checked against the file by the Rust side, so that
         # errors keep naming the file and line
         gt_rows = read_mot(gt, "gt") if callable(gt_ignore) else None
+    else:
+        gt = gt_rows = _as_rows(gt, f"{what} ground truth")
     return (gt, tracker, seq_length, _ignore_mask(gt_ignore, gt_rows, what))
 
 
@@ -138,15 +142,17 @@ def evaluate_sequences(
 ) -> dict:
     """Metrics of several (gt_path, tracker_path) pairs and their TrackEval combination.
 
+    Either side of a pair may also be an in-memory (M, >=6) array as for :func:`evaluate_arrays`.
+
     Returns ``{"sequences": [metrics per pair], "COMBINED": metrics}``; COMBINED is computed as
     TrackEval's COMBINED_SEQ (HOTA: TP/FN/FP summed per alpha, AssA/AssRe/AssPr/LocA weighted by
     TP; CLEAR and Identity: counts summed, ratios recomputed). gt_ignore: a callable applied to
     every sequence, or one entry (None, mask or callable) per sequence.
     """
-    return _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore, arrays=False)
+    return _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore)
 
 
-def _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore, arrays: bool) -> dict:
+def _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore) -> dict:
     pairs = list(pairs)
     if isinstance(gt_ignore, np.ndarray) and len(pairs) == 1:
         gt_ignore = [gt_ignore]
@@ -156,7 +162,7 @@ def _run(pairs, similarity, seq_lengths, centre_d0, gt_ignore, arrays: bool) -> 
     for i, (pair, length, ignore) in enumerate(zip(pairs, lengths, ignores)):
         if len(pair) != 2:
             raise ValueError(f"sequence {i}: expected a (gt, tracker) pair")
-        items.append(_item(pair[0], pair[1], length, ignore, f"sequence {i}", arrays))
+        items.append(_item(pair[0], pair[1], length, ignore, f"sequence {i}"))
     sequences, combined = _native.evaluate_items(items, similarity, float(centre_d0))
     return {"sequences": sequences, "COMBINED": combined}
 
@@ -172,9 +178,9 @@ def evaluate_arrays(
     """Like :func:`evaluate` on in-memory (M, >=6) float arrays in the file column order
     (GT ``frame,id,left,top,width,height[,conf,class,vis[,x,y,z]]``, tracker
     ``frame,id,left,top,width,height[,conf,-1,-1,-1[,x,y,z]]``; GT conf/class default to 1)."""
-    return _run([(gt_rows, tracker_rows)], similarity, [seq_length], centre_d0, [gt_ignore], arrays=True)[
-        "sequences"
-    ][0]
+    if _is_path(gt_rows) or _is_path(tracker_rows):
+        raise ValueError("evaluate_arrays takes arrays; use evaluate() for files")
+    return _run([(gt_rows, tracker_rows)], similarity, [seq_length], centre_d0, [gt_ignore])["sequences"][0]
 
 
 # ---- command line ------------------------------------------------------------------------------
