@@ -95,6 +95,14 @@ pub struct MotRow {
 }
 
 /// All rows of one file (or array) in their original order, with the line each came from.
+///
+/// ```
+/// use minksort_eval::{FileKind, MotTable};
+/// let t = MotTable::parse("1,3,10,20,30,40,1,1,1,0.5,0.2,1.1\n", "gt.txt", FileKind::GroundTruth).unwrap();
+/// assert_eq!(t.rows[0].world, Some([0.5, 0.2, 1.1]));
+/// let err = MotTable::parse("1,3,10,oops,30,40\n", "tr.txt", FileKind::Tracker).unwrap_err();
+/// assert_eq!(err.to_string(), "tr.txt: line 1, column 4: 'oops' is not a number");
+/// ```
 #[derive(Clone, Debug)]
 pub struct MotTable {
     /// File name or a caller-chosen label, used in error messages.
@@ -214,7 +222,7 @@ impl MotTable {
             return Err(self.parse_error(line, 1, format!("frame {frame} is not an integer >= 1")));
         }
         let id = v[1];
-        if id.fract() != 0.0 || id < 0.0 || id > 9.0e15 {
+        if id.fract() != 0.0 || !(0.0..=9.0e15).contains(&id) {
             return Err(self.parse_error(line, 2, format!("id {id} is not an integer >= 0")));
         }
         let conf = v.get(6).copied().unwrap_or(1.0);
