@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import math
+from concurrent.futures import ThreadPoolExecutor
 import os
 import sys
 import time
@@ -49,6 +50,8 @@ __all__ = [
 ]
 
 GENERATOR = "minksort-sim/1"
+#: encode/write frame n on a worker thread while frame n+1 renders (see generate_dataset)
+WRITE_IN_BACKGROUND = True
 PRESET_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "presets"))
 
 #: Every preset key with its default; a preset (TOML) or an override may set only these.
@@ -323,12 +326,15 @@ def frame_ground_truth(frame: int, instances: np.ndarray, unoccluded: np.ndarray
     W = instances.shape[1]
     ids = [i for i in np.nonzero(counts)[0] if i != 0 and counts[i] >= min_pixels]
     if ids:
-        order = np.argsort(flat, kind="stable")
-        sorted_ids = flat[order]
+        # sort only the fruit pixels (a fraction of the image) by id, then slice per id
+        pix = np.flatnonzero(flat)
+        pid = flat[pix]
+        order = np.argsort(pid, kind="stable")
+        pix, pid = pix[order], pid[order]
         for fid in ids:
-            lo, hi = np.searchsorted(sorted_ids, [fid, fid + 1])
-            pix = order[lo:hi]
-            ys, xs = pix // W, pix % W
+            lo, hi = np.searchsorted(pid, [fid, fid + 1])
+            p = pix[lo:hi]
+            ys, xs = p // W, p % W
             x0, y0 = int(xs.min()), int(ys.min())
             w, h = int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1
             c = centres[int(fid)]
@@ -461,6 +467,11 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
         bar = _progress(len(run.reached), f"plant-{i:04d}", progress) if not writer.complete else None
         renderer = None
         reader = None  # opened lazily when frames of an earlier run are reused
+        # frame n is encoded and written on a worker thread while frame n+1 renders (zlib and
+        # the renderer release the GIL); at most one write is pending, and it is always
+        # waited for, so an interruption leaves only whole frames behind
+        pool = ThreadPoolExecutor(max_workers=1) if WRITE_IN_BACKGROUND else None
+        pending = None
         try:
             for n, (vp, q) in enumerate(run.reached, start=1):
                 meta = writer.frame_meta(n) if writer.has_frame(n) else None
@@ -485,8 +496,15 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                     depth = out["depth"]
                     if not clean_depth and cfg["realism"]["depth_noise"]:
                         depth = apply_depth_noise(depth, cfg["depth_noise"], stream(run.seed, "view", vp["index"], "depth"))
-                    writer.write_frame(n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"],
-                                       joints=q, meta={"gt": rows, "visibility": vis})
+                    job = (n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"], q,
+                           {"gt": rows, "visibility": vis})
+                    if pending is not None:
+                        pending.result()
+                        pending = None
+                    if pool is None:
+                        writer.write_frame(*job)
+                    else:
+                        pending = pool.submit(writer.write_frame, *job)
                     rgb = out["rgb"]
                     rendered += 1
                 all_rows += rows
@@ -494,7 +512,17 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                 sheet.append((rgb, rows))
                 if bar is not None:
                     bar.update(1)
+            if pending is not None:
+                pending.result()
+                pending = None
         finally:
+            if pending is not None:  # interrupted: let the frame being written complete
+                try:
+                    pending.result()
+                except BaseException:  # the original error is the one to report
+                    pass
+            if pool is not None:
+                pool.shutdown(wait=True)
             if bar is not None:
                 bar.close()
             if renderer is not None:

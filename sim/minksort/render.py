@@ -96,9 +96,10 @@ def apply_depth_noise(depth: np.ndarray, params: dict, rng: np.random.Generator)
     dz = np.abs(np.diff(z, axis=1))
     np.maximum(jump[:, 1:], dz, out=jump[:, 1:])
     np.maximum(jump[:, :-1], dz, out=jump[:, :-1])
+    # one uniform draw serves both dropouts: below random_dropout anywhere, below edge_dropout
+    # at an edge (each has its documented probability; they are just not independent)
     u = rng.random(z.shape, dtype=np.float32)
-    drop = (jump > p["edge_jump"]) & (u < p["edge_dropout"])
-    drop |= rng.random(z.shape, dtype=np.float32) < p["random_dropout"]
+    drop = ((jump > p["edge_jump"]) & (u < p["edge_dropout"])) | (u < p["random_dropout"])
     drop |= (z > p["max_range"]) | (z < p["min_range"])
     return np.where(valid & ~drop, np.maximum(noisy, np.float32(0.0)), np.float32(0.0)).astype(np.float32)
 
