@@ -173,3 +173,29 @@ def test_depth_noise_model():
     assert 0.3 < (edge == 0).mean() < 0.7  # about half of the edge pixels drop out
     again = apply_depth_noise(z, {"random_dropout": 0.0}, np.random.default_rng(0))
     np.testing.assert_array_equal(n, again)
+
+
+def test_lighting_varies_per_view_only_when_switched_on():
+    def rgb_for(run, view_index):
+        vp, q = run.reached[0]
+        run.apply_view_state(view_index, q)
+        with WristRenderer(run.scene, 160, 120) as r:
+            return r.render(run.scene.data)["rgb"].astype(int)
+
+    off = _run(False)
+    np.testing.assert_array_equal(rgb_for(off, 0), rgb_for(off, 1))
+    on = _run(False, overrides={"realism.lighting": True})
+    a, b = rgb_for(on, 0), rgb_for(on, 1)
+    assert np.abs(a - b).mean() > 1.0  # same geometry, different light
+    np.testing.assert_array_equal(a, rgb_for(on, 0))  # and reproducible per view
+    sun = on.scene.sun_light
+    d = on.scene.model.light_dir[sun]
+    base = np.array(on.cfg["scene"]["sun_dir"]) / np.linalg.norm(on.cfg["scene"]["sun_dir"])
+    assert 0 < math.degrees(math.acos(np.clip(d @ base / np.linalg.norm(d), -1, 1))) < 45
+
+
+def test_hand_eye_offset_is_fixed_per_run_and_small():
+    a, b = _run(True), _run(True, overrides={"plant.leaf_density": 0.3})
+    np.testing.assert_array_equal(a.hand_eye, b.hand_eye)  # the robot's calibration, not the plant's
+    assert 0 < np.linalg.norm(a.hand_eye[:3, 3]) < 0.015
+    np.testing.assert_array_equal(_run(False).hand_eye, np.eye(4))
