@@ -32,7 +32,11 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--preset", default="default")
     ap.add_argument("--out", default=None, help="output folder (default: a temporary one, removed)")
+    ap.add_argument("--occlusion", action="store_true",
+                    help="instead: mean visible fraction per leaf-density preset (3x4 views, 160x120, seeds 0-2)")
     args = ap.parse_args(argv)
+    if args.occlusion:
+        return occlusion_table()
     h, a = (int(x) for x in args.views.lower().split("x"))
 
     from minksort import dataset as ds
@@ -97,6 +101,25 @@ def main(argv=None) -> int:
     finally:
         if args.out is None:
             shutil.rmtree(out, ignore_errors=True)
+    return 0
+
+
+def occlusion_table() -> int:
+    """Mean visible fraction (over GT rows) and GT rows per leaf-density preset."""
+    from minksort.generate import generate_dataset
+
+    out = tempfile.mkdtemp(prefix="bench-occl-")
+    try:
+        for preset in ("leaves-none", "leaves-low", "default", "leaves-high", "leaves-extreme"):
+            fr, rows = [], []
+            for seed in range(3):
+                s = generate_dataset(os.path.join(out, f"{preset}-{seed}"), preset=preset, seed=seed, width=160,
+                                     height=120, views=(3, 4), progress=False)[0]
+                fr.append(s["mean_visible_fraction"])
+                rows.append(s["gt_rows"])
+            print(f"{preset:<15} mean visible fraction {np.mean(fr):.3f}  GT rows {np.mean(rows):.1f}")
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
     return 0
 
 
