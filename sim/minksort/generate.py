@@ -34,7 +34,7 @@ import numpy as np
 
 from . import dataset as ds
 from .arm import ARM_DEFAULTS, ArmIK
-from .plants import PLANT_DEFAULTS, generate_plant, plant_extent, stream
+from .plants import HELIOS_DEFAULTS, PLANT_DEFAULTS, generate_plant, plant_extent, stream
 from .scene import SCENE_DEFAULTS, build_scene
 
 __all__ = [
@@ -60,6 +60,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "views": {"heights": 10, "angles": 10, "radius": 0.32, "height_margin": 0.08, "arc_deg": 180.0},
     "row": {"plant_x": 0.67, "plant_y": 0.0, "neighbours": 0, "spacing": 0.5},
     "plant": copy.deepcopy(PLANT_DEFAULTS),
+    "helios": copy.deepcopy(HELIOS_DEFAULTS),
     "scene": copy.deepcopy(SCENE_DEFAULTS),
     "arm": {k: copy.deepcopy(v) for k, v in ARM_DEFAULTS.items() if k not in ("limits_deg", "home_deg")},
     "ik": {"damping": 0.02, "max_iterations": 150, "tol_position": 5e-4, "tol_rotation_deg": 0.2, "restarts": 4},
@@ -222,7 +223,15 @@ class PlantRun:
                                     id_offset=sum(len(p["fruits"]) for p in plants), plant_index=k + 1)
                 plants.append(nb)
         elif plant_model == "helios":
-            raise ValueError("plant_model 'helios' is not available in this build (see docs/dataset-format.md)")
+            from .plants import generate_helios_plant
+
+            plants = []
+            for k in range(1 + int(row["neighbours"])):
+                side = 0 if k == 0 else ((k - 1) // 2 + 1) * (1 if (k - 1) % 2 == 0 else -1)
+                s_k = self.seed if k == 0 else int(stream(self.seed, "neighbour", k - 1).integers(2**31))
+                plants.append(generate_helios_plant(cfg["plant"], cfg["helios"], s_k,
+                                                    origin=(row["plant_x"], row["plant_y"] + side * row["spacing"]),
+                                                    id_offset=sum(len(p["fruits"]) for p in plants), plant_index=k))
         else:
             raise ValueError(f"plant_model must be 'procedural' or 'helios', got {plant_model!r}")
         self.plants = plants

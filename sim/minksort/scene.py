@@ -102,7 +102,16 @@ def _ellipsoid(a: float, b: float, c: float, nu: int = 8, nv: int = 6) -> Mesh:
 
 def fruit_mesh(fruit: dict, segments: int = 24) -> Mesh:
     """Fruit body in its local frame (z = fruit axis towards the stem end), with texcoords
-    (u around the axis, v from stem end 0 to blossom end 1)."""
+    (u around the axis, v from stem end 0 to blossom end 1).
+
+    A fruit that carries its own ``mesh`` (Helios) gets spherical texture coordinates."""
+    if fruit.get("mesh"):
+        v = np.asarray(fruit["mesh"]["vertices"], dtype=np.float64)
+        f = np.asarray(fruit["mesh"]["faces"], dtype=np.int64)
+        rr = np.linalg.norm(v, axis=1) + 1e-12
+        uv = np.column_stack([np.arctan2(v[:, 1], v[:, 0]) / (2 * math.pi) + 0.5,
+                              np.arccos(np.clip(v[:, 2] / rr, -1, 1)) / math.pi])
+        return Mesh(v, f, uv)
     nu, nv = segments, max(8, segments * 2 // 3)
     th, ph, f, uv = _uv_grid(nu, nv)
     r = fruit["radius"]
@@ -314,10 +323,16 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
     for pi, plant in enumerate(plants):
         tag = f"p{pi}"
         # stem and peduncles: static, one mesh
-        parts = [tube_mesh(plant["stem"]["points"], plant["stem"]["radius"], sides=8)]
-        parts += [tube_mesh(t["peduncle"], 0.003, sides=5) for t in plant["trusses"]]
-        _add_mesh(spec, f"{tag}_stem", Mesh.concat(parts))
-        w.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{tag}_stem", material="stem", group=GROUP_PLANT)
+        if plant.get("stem"):
+            parts = [tube_mesh(plant["stem"]["points"], plant["stem"]["radius"], sides=8)]
+            parts += [tube_mesh(t["peduncle"], 0.003, sides=5) for t in plant["trusses"] if t.get("peduncle")]
+            _add_mesh(spec, f"{tag}_stem", Mesh.concat(parts))
+            w.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{tag}_stem", material="stem", group=GROUP_PLANT)
+        for sm in plant.get("static_meshes", []):  # e.g. Helios leaves and stems, already in world
+            name = f"{tag}_{sm['name']}"
+            _add_mesh(spec, name, Mesh(np.asarray(sm["vertices"], dtype=np.float64),
+                                       np.asarray(sm["faces"], dtype=np.int64)))
+            w.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, rgba=list(sm["rgba"]), group=GROUP_PLANT)
         for li, leaf in enumerate(plant["leaves"]):
             name = f"{tag}_leaf{li}"
             _add_mesh(spec, name, leaf_mesh(leaf))
@@ -332,7 +347,9 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
             name = f"fruit{fid}"
             R = _frame_from_z(fr["axis"])
             _add_mesh(spec, name, fruit_mesh(fr, int(sp["fruit_segments"])))
-            _add_mesh(spec, name + "_calyx", calyx_mesh(fr, R))
+            has_calyx = fr.get("pedicel") is not None
+            if has_calyx:
+                _add_mesh(spec, name + "_calyx", calyx_mesh(fr, R))
             tex = fruit_texture(fr, texture_seed)
             t = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=tex.shape[1], height=tex.shape[0],
                                  nchannel=3)
@@ -341,7 +358,9 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
             m.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
             b = w.add_body(name=name, pos=list(fr["centre"]), quat=_mat2quat(R), mocap=True)
             b.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, material=name, group=GROUP_FRUIT)
-            b.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name + "_calyx", material="stem", group=GROUP_PLANT)
+            if has_calyx:
+                b.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name + "_calyx", material="stem",
+                           group=GROUP_PLANT)
             geom_fruit_names[name] = fid
             fruits.append(fr)
             mocap_names.append(name)
