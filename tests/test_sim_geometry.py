@@ -199,3 +199,35 @@ def test_hand_eye_offset_is_fixed_per_run_and_small():
     np.testing.assert_array_equal(a.hand_eye, b.hand_eye)  # the robot's calibration, not the plant's
     assert 0 < np.linalg.norm(a.hand_eye[:3, 3]) < 0.015
     np.testing.assert_array_equal(_run(False).hand_eye, np.eye(4))
+
+
+def test_unoccluded_area_counts_fruit_on_fruit_occlusion():
+    from minksort.render import silhouette_pixels
+
+    run = _run(False, 320, 240, preset="default", overrides={"views.heights": 3, "views.angles": 3})
+    sc = run.scene
+    seen_hidden = False
+    for vp, q in run.reached:
+        run.apply_view_state(vp["index"], q)
+        with WristRenderer(sc, 320, 240) as r:
+            r.gl.make_current()
+            fruits_only = r._render_segment(sc.data, r.opt_fruit, False)
+            out = r.render(sc.data)
+        render_count = np.bincount(fruits_only.ravel(), minlength=len(out["unoccluded"]))
+        T = camera_pose_opencv(sc.model, sc.data, sc.camera_id)
+        visible = np.bincount(out["instances"].ravel(), minlength=len(out["unoccluded"]))
+        for k, f in enumerate(sc.fruits):
+            fid = f["id"]
+            if visible[fid] == 0:
+                continue
+            n = silhouette_pixels(sc.fruit_vertices[k], sc.data.xmat[sc.fruit_body[k]].reshape(3, 3),
+                                  sc.data.xpos[sc.fruit_body[k]], T, r.intrinsics)
+            assert out["unoccluded"][fid] >= max(render_count[fid], visible[fid])
+            if n is None:
+                continue
+            # the hull never undercounts a fruit by more than pixel sampling ...
+            assert n >= render_count[fid] - max(3, 0.01 * render_count[fid])
+            if n > 1.1 * render_count[fid] and render_count[fid] < 0.9 * n:
+                seen_hidden = True  # ... and it reveals fruits hidden behind fruits
+                assert out["unoccluded"][fid] == n
+    assert seen_hidden

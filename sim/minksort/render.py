@@ -8,10 +8,12 @@ Three passes per view (shadows off):
    the same call, so depth and instance ids come from one rasterisation and agree pixel by
    pixel. The depth buffer is linearised to z-depth along the optical axis;
 3. segmentation of the fruit bodies alone (group 2): the pixels each fruit would cover if no
-   leaf, stem, calyx, pedicel, background or neighbouring organ were in the way. Visible
-   fraction = pass-2 pixels / pass-3 pixels. Fruits still hide each other in pass 3, so
-   fruit-on-fruit occlusion is *not* counted as occlusion (a fruit half hidden behind another
-   fruit reads as fully visible); counting it would take one pass per fruit.
+   leaf, stem, calyx, pedicel, background or neighbouring organ were in the way. Fruits still
+   hide each other in this pass, so for each visible fruit the pixel centres inside the convex
+   hull of its projected mesh are counted too, and the larger of the two counts is the
+   unoccluded area. Visible fraction = pass-2 pixels / unoccluded pixels. (The hull is exact for
+   convex fruits up to pixel sampling; for lobed fruits it is a few per cent too large, which is
+   why it only replaces the render count when it is larger, i.e. when another fruit is in front.)
 
 The arm (group 3) is not drawn in the wrist views (its own camera cannot see it); the preview
 draws it.
@@ -37,6 +39,7 @@ __all__ = [
     "intrinsics_for",
     "render_overview",
     "update_kinematics",
+    "silhouette_pixels",
 ]
 
 #: Depth noise (L515-like, in metres): z + N(0, (sigma0 + sigma_z2 * z^2)^2); pixels at a depth
@@ -104,6 +107,38 @@ def apply_depth_noise(depth: np.ndarray, params: dict, rng: np.random.Generator)
     return np.where(valid & ~drop, np.maximum(noisy, np.float32(0.0)), np.float32(0.0)).astype(np.float32)
 
 
+def silhouette_pixels(vertices_body: np.ndarray, R_body: np.ndarray, p_body: np.ndarray, T_world_camera: np.ndarray,
+                      intrinsics: dict, near: float = 0.02) -> int | None:
+    """Pixels (centres, clipped to the image) inside the convex hull of a mesh's projection.
+
+    None when part of the mesh is behind or too near the camera (no meaningful projection).
+    """
+    Pw = vertices_body @ R_body.T + p_body
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    Pc = (Pw - t) @ R
+    if np.any(Pc[:, 2] <= near):
+        return None
+    u = intrinsics["fx"] * Pc[:, 0] / Pc[:, 2] + intrinsics["cx"]
+    v = intrinsics["fy"] * Pc[:, 1] / Pc[:, 2] + intrinsics["cy"]
+    W, H = intrinsics["width"], intrinsics["height"]
+    u0, u1 = max(0, int(math.ceil(u.min()))), min(W - 1, int(math.floor(u.max())))
+    v0, v1 = max(0, int(math.ceil(v.min()))), min(H - 1, int(math.floor(v.max())))
+    if u0 > u1 or v0 > v1:
+        return 0
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.column_stack([u, v])
+    try:
+        hull = ConvexHull(pts)
+    except QhullError:
+        return 0
+    gu, gv = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
+    q = np.column_stack([gu.ravel(), gv.ravel()])
+    # inside = on the inner side of every hull facet (a.x + b <= 0 for qhull's outward normals)
+    inside = np.all(q @ hull.equations[:, :2].T + hull.equations[:, 2] <= 1e-9, axis=1)
+    return int(inside.sum())
+
+
 class WristRenderer:
     """Offscreen renderer of one scene's wrist camera at a fixed image size.
 
@@ -136,6 +171,8 @@ class WristRenderer:
         far = self.model.vis.map.zfar * self.model.stat.extent
         self.near, self.far = float(near), float(far)
         self.n_ids = int(scene.geom_instance.max()) if len(scene.geom_instance) else 0
+        self.intrinsics = intrinsics_for(self.width, self.height, 2 * math.degrees(
+            math.atan(math.tan(math.radians(self.model.cam_fovy[scene.camera_id]) / 2) * self.width / self.height)))
 
     @staticmethod
     def _option(groups) -> mujoco.MjvOption:
@@ -191,6 +228,18 @@ class WristRenderer:
         z[(d <= 0.0) | (z >= 0.999 * self.far)] = 0.0  # nothing hit
         fruit_only = self._render_segment(data, self.opt_fruit, want_depth=False)
         unocc = np.bincount(fruit_only.ravel(), minlength=self.n_ids + 1)
+        # fruits hide fruits in the fruits-only pass too: where the silhouette of a fruit (the
+        # convex hull of its projected mesh) covers more pixels, that count is the unoccluded one
+        visible = np.bincount(inst.ravel(), minlength=self.n_ids + 1)
+        T = camera_pose_opencv(self.model, data, self.scene.camera_id)
+        for k, f in enumerate(self.scene.fruits):
+            fid = f["id"]
+            if visible[fid] == 0 or fid >= len(unocc):
+                continue
+            n = silhouette_pixels(self.scene.fruit_vertices[k], data.xmat[self.scene.fruit_body[k]].reshape(3, 3),
+                                  data.xpos[self.scene.fruit_body[k]], T, self.intrinsics)
+            if n is not None and n > unocc[fid]:
+                unocc[fid] = n
         return {"rgb": rgb, "depth": z.astype(np.float32), "instances": np.ascontiguousarray(inst),
                 "unoccluded": unocc}
 

@@ -241,6 +241,8 @@ class Scene:
     rest_pos: np.ndarray                    # (nmocap,3) rest positions
     rest_quat: np.ndarray                   # (nmocap,4)
     fruit_truss: np.ndarray                 # (n_fruit,) global truss index (sway groups)
+    fruit_body: np.ndarray                  # (n_fruit,) body id of each fruit
+    fruit_vertices: list                    # per fruit (V,3) mesh vertices in its body frame
     camera_id: int
     sun_light: int
     info: dict = field(default_factory=dict)
@@ -317,7 +319,7 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
     add_arm(spec, arm_params or {}, fovy, hand_eye_true, group=GROUP_ARM)
 
     spec.add_material(name="stem", rgba=[0.33, 0.5, 0.2, 1], specular=0.1)
-    fruits, mocap_names, fruit_truss, leaf_names = [], [], [], []
+    fruits, mocap_names, fruit_truss, leaf_names, fruit_vertices = [], [], [], [], []
     truss_base = 0
     geom_fruit_names: dict[str, int] = {}
     for pi, plant in enumerate(plants):
@@ -346,7 +348,9 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
             fid = fr["id"]
             name = f"fruit{fid}"
             R = _frame_from_z(fr["axis"])
-            _add_mesh(spec, name, fruit_mesh(fr, int(sp["fruit_segments"])))
+            fm = fruit_mesh(fr, int(sp["fruit_segments"]))
+            _add_mesh(spec, name, fm)
+            fruit_vertices.append(fm.vertices)
             has_calyx = fr.get("pedicel") is not None
             if has_calyx:
                 _add_mesh(spec, name + "_calyx", calyx_mesh(fr, R))
@@ -388,6 +392,8 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
         rest_pos=data.mocap_pos.copy(),
         rest_quat=data.mocap_quat.copy(),
         fruit_truss=np.array(fruit_truss, dtype=np.int64),
+        fruit_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in mocap_names], dtype=np.int64),
+        fruit_vertices=fruit_vertices,
         camera_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist"),
         sun_light=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_LIGHT, "sun"),
         info={"fovy_deg": fovy, "ngeom": int(model.ngeom), "nmesh": int(model.nmesh),
