@@ -201,33 +201,37 @@ def test_hand_eye_offset_is_fixed_per_run_and_small():
     np.testing.assert_array_equal(_run(False).hand_eye, np.eye(4))
 
 
-def test_unoccluded_area_counts_fruit_on_fruit_occlusion():
-    from minksort.render import silhouette_pixels
-
+def test_unoccluded_area_equals_the_fruit_rendered_alone():
+    # reference: render each visible fruit with every other fruit moved away; the renderer's
+    # unoccluded count (fruits-only pass, or the silhouette hull when a fruit is in front)
+    # must match it, including fruits hidden behind other fruits
     run = _run(False, 320, 240, preset="default", overrides={"views.heights": 3, "views.angles": 3})
-    sc = run.scene
-    seen_hidden = False
-    for vp, q in run.reached:
-        run.apply_view_state(vp["index"], q)
-        with WristRenderer(sc, 320, 240) as r:
+    sc, d = run.scene, run.scene.data
+    hidden_by_fruit = 0
+    checked = 0
+    with WristRenderer(sc, 320, 240) as r:
+        for vp, q in run.reached[::2]:
+            run.apply_view_state(vp["index"], q)
+            out = r.render(d)
             r.gl.make_current()
-            fruits_only = r._render_segment(sc.data, r.opt_fruit, False)
-            out = r.render(sc.data)
-        render_count = np.bincount(fruits_only.ravel(), minlength=len(out["unoccluded"]))
-        T = camera_pose_opencv(sc.model, sc.data, sc.camera_id)
-        visible = np.bincount(out["instances"].ravel(), minlength=len(out["unoccluded"]))
-        for k, f in enumerate(sc.fruits):
-            fid = f["id"]
-            if visible[fid] == 0:
-                continue
-            n = silhouette_pixels(sc.fruit_vertices[k], sc.data.xmat[sc.fruit_body[k]].reshape(3, 3),
-                                  sc.data.xpos[sc.fruit_body[k]], T, r.intrinsics)
-            assert out["unoccluded"][fid] >= max(render_count[fid], visible[fid])
-            if n is None:
-                continue
-            # the hull never undercounts a fruit by more than pixel sampling ...
-            assert n >= render_count[fid] - max(3, 0.01 * render_count[fid])
-            if n > 1.1 * render_count[fid] and render_count[fid] < 0.9 * n:
-                seen_hidden = True  # ... and it reveals fruits hidden behind fruits
-                assert out["unoccluded"][fid] == n
-    assert seen_hidden
+            fruits_only = np.bincount(r._render_segment(d, r.opt_fruit, False).ravel(), minlength=len(out["unoccluded"]))
+            visible = np.bincount(out["instances"].ravel(), minlength=len(out["unoccluded"]))
+            saved = d.mocap_pos.copy()
+            for k, f in enumerate(sc.fruits):
+                fid = f["id"]
+                if visible[fid] < 20:
+                    continue
+                d.mocap_pos[:] = saved
+                for j in range(len(sc.fruits)):
+                    if j != k:
+                        d.mocap_pos[sc.fruit_mocap[j]] = [50.0, 50.0, -50.0]
+                update_kinematics(sc.model, d)
+                exact = int((r._render_segment(d, r.opt_fruit, False) == fid).sum())
+                # lobed fruits are not quite convex: their hull may be ~2% larger
+                assert -3 <= int(out["unoccluded"][fid]) - exact <= max(3, 0.025 * exact), (fid, exact)
+                checked += 1
+                if fruits_only[fid] < 0.9 * exact:
+                    hidden_by_fruit += 1
+            d.mocap_pos[:] = saved
+            update_kinematics(sc.model, d)
+    assert checked > 10 and hidden_by_fruit >= 1

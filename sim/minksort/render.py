@@ -12,8 +12,10 @@ Three passes per view (shadows off):
    hide each other in this pass, so for each visible fruit the pixel centres inside the convex
    hull of its projected mesh are counted too, and the larger of the two counts is the
    unoccluded area. Visible fraction = pass-2 pixels / unoccluded pixels. (The hull is exact for
-   convex fruits up to pixel sampling; for lobed fruits it is a few per cent too large, which is
-   why it only replaces the render count when it is larger, i.e. when another fruit is in front.)
+   convex fruits up to pixel sampling; for lobed fruits it is up to ~2% too large, so their
+   visible fraction can read up to ~2% low; tested against each fruit rendered alone.
+   Fruit meshes from elsewhere (Helios) are far from convex, so for them only the render count
+   is used and fruit-on-fruit occlusion is not counted.)
 
 The arm (group 3) is not drawn in the wrist views (its own camera cannot see it); the preview
 draws it.
@@ -234,7 +236,7 @@ class WristRenderer:
         T = camera_pose_opencv(self.model, data, self.scene.camera_id)
         for k, f in enumerate(self.scene.fruits):
             fid = f["id"]
-            if visible[fid] == 0 or fid >= len(unocc):
+            if visible[fid] == 0 or fid >= len(unocc) or not self.scene.fruit_convex[k]:
                 continue
             n = silhouette_pixels(self.scene.fruit_vertices[k], data.xmat[self.scene.fruit_body[k]].reshape(3, 3),
                                   data.xpos[self.scene.fruit_body[k]], T, self.intrinsics)

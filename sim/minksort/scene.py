@@ -243,6 +243,7 @@ class Scene:
     fruit_truss: np.ndarray                 # (n_fruit,) global truss index (sway groups)
     fruit_body: np.ndarray                  # (n_fruit,) body id of each fruit
     fruit_vertices: list                    # per fruit (V,3) mesh vertices in its body frame
+    fruit_convex: np.ndarray                # (n_fruit,) bool: mesh close enough to convex for hull areas
     camera_id: int
     sun_light: int
     info: dict = field(default_factory=dict)
@@ -394,6 +395,9 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
         fruit_truss=np.array(fruit_truss, dtype=np.int64),
         fruit_body=np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in mocap_names], dtype=np.int64),
         fruit_vertices=fruit_vertices,
+        # our procedural fruits are star-shaped and nearly convex; meshes from elsewhere (Helios:
+        # sepals, decimation spikes) are not, and their hull would overstate the area
+        fruit_convex=np.array([not fr.get("mesh") for fr in fruits], dtype=bool),
         camera_id=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "wrist"),
         sun_light=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_LIGHT, "sun"),
         info={"fovy_deg": fovy, "ngeom": int(model.ngeom), "nmesh": int(model.nmesh),
