@@ -20,16 +20,7 @@ def test_missing_extra_is_a_clear_error(monkeypatch, tmp_path):
 
 def test_helios_plant_end_to_end(tmp_path):
     pytest.importorskip("pyhelios")
-    from minksort.plants import HELIOS_DEFAULTS, PLANT_DEFAULTS, generate_helios_plant
-
-    a = generate_helios_plant(PLANT_DEFAULTS, HELIOS_DEFAULTS, seed=3)
-    b = generate_helios_plant(PLANT_DEFAULTS, HELIOS_DEFAULTS, seed=3)
-    assert [f["centre"] for f in a["fruits"]] == [f["centre"] for f in b["fruits"]]
-    fr = a["fruits"]
-    assert len(fr) > 5 and [f["id"] for f in fr] == list(range(1, len(fr) + 1))
-    assert np.mean([f["centre"][2] for f in fr]) == pytest.approx(HELIOS_DEFAULTS["fruit_zone_centre"], abs=0.05)
-    assert np.std([f["ripeness"] for f in fr]) > 0.1
-    assert {m["name"] for m in a["static_meshes"]} == {"leaves", "stems"}
+    from minksort.plants import HELIOS_DEFAULTS, generate_helios_plant
 
     s = gen.generate_dataset(tmp_path, preset="tiny", views=(1, 2), plant_model="helios", progress=False)
     r = SequenceReader(tmp_path / "plant-0000")
@@ -39,3 +30,15 @@ def test_helios_plant_end_to_end(tmp_path):
         inst = r.frame(int(row[0]))["instances"]
         ys, xs = np.nonzero(inst == row[1])
         np.testing.assert_array_equal(row[2:6], [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1])
+
+    # same seed, same plant: a second Helios build gives the fruits the dataset recorded
+    cfg = gen.resolve_config("tiny")
+    a = generate_helios_plant(cfg["plant"], HELIOS_DEFAULTS, seed=gen.plant_seed(0, 0),
+                              origin=(cfg["row"]["plant_x"], cfg["row"]["plant_y"]))
+    objs = r.gt_objects()["objects"]
+    np.testing.assert_allclose([f["centre"] for f in a["fruits"]], [o["centre"] for o in objs], atol=1e-6)
+    fr = a["fruits"]
+    assert len(fr) > 5 and [f["id"] for f in fr] == list(range(1, len(fr) + 1))
+    assert np.mean([f["centre"][2] for f in fr]) == pytest.approx(HELIOS_DEFAULTS["fruit_zone_centre"], abs=0.05)
+    assert np.std([f["ripeness"] for f in fr]) > 0.1
+    assert {m["name"] for m in a["static_meshes"]} == {"leaves", "stems"}
