@@ -45,8 +45,8 @@ __all__ = [
     "resolve_config",
     "load_preset",
     "plant_seed",
-    "prepare_plant",
     "PlantRun",
+    "frame_ground_truth",
 ]
 
 GENERATOR = "minksort-sim/1"
@@ -463,13 +463,12 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                 continue
             except (OSError, ValueError):
                 pass  # no readable summary: recompute it from the sequence below
+        from .render import WristRenderer, apply_depth_noise  # (render sets MUJOCO_GL=egl if unset)
+
         if gl is None:
             import mujoco
 
-            from .render import WristRenderer  # noqa: F401  (sets MUJOCO_GL before the context)
-
-            gl = mujoco.GLContext(max(W, 640), max(H, 480))
-        from .render import WristRenderer, apply_depth_noise
+            gl = mujoco.GLContext(max(W, 640), max(H, 480))  # one GL context for all plants
 
         all_rows, all_vis, sheet = [], [], []
         rendered = 0
