@@ -108,18 +108,20 @@ def test_depth_unprojects_onto_the_true_sphere_640x480():
                overrides={"plant.oblateness_max": 0.0, "plant.lobe_probability": 0.0, "views.heights": 3,
                           "views.angles": 3, "realism.depth_noise": False})
     K = run.intrinsics
-    vp, q = run.reached[4]  # the middle view
-    st = run.apply_view_state(vp["index"], q)
+    ok = []
     with WristRenderer(run.scene, 640, 480) as r:
-        out = r.render(run.scene.data)
-    inst, depth = out["instances"], out["depth"]
-    ids, counts = np.unique(inst[inst > 0], return_counts=True)
-    full = out["unoccluded"][ids]
-    frac = counts / np.maximum(full, 1)
-    # well visible: many pixels, little occlusion, mask not touching the image border
-    ok = [(c, i) for i, c, f in zip(ids, counts, frac) if f > 0.9 and c > 3000]
-    ok = [(c, i) for c, i in ok if not ((inst == i)[[0, -1], :].any() or (inst == i)[:, [0, -1]].any())]
-    assert ok, "no well-visible tomato in the test view"
+        for vp, q in [run.reached[4]] + run.reached:  # the middle view first
+            st = run.apply_view_state(vp["index"], q)
+            out = r.render(run.scene.data)
+            inst, depth = out["instances"], out["depth"]
+            ids, counts = np.unique(inst[inst > 0], return_counts=True)
+            frac = counts / np.maximum(out["unoccluded"][ids], 1)
+            # well visible: many pixels, little occlusion, mask not touching the image border
+            ok = [(c, i) for i, c, f in zip(ids, counts, frac) if f > 0.9 and c > 3000]
+            ok = [(c, i) for c, i in ok if not ((inst == i)[[0, -1], :].any() or (inst == i)[:, [0, -1]].any())]
+            if ok:
+                break
+    assert ok, "no well-visible tomato in any test view"
     fid = max(ok)[1]
     k = [f["id"] for f in run.scene.fruits].index(fid)
     fruit = run.scene.fruits[k]

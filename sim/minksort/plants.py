@@ -134,7 +134,7 @@ def generate_plant(params: dict, seed: int, origin=(0.6, 0.0), id_offset: int = 
         truss_ripe = float(np.clip(1.05 - 1.1 * frac + rt.normal(0, 0.12), 0.0, 1.0))
         n_fruit = int(rt.integers(p["fruits_min"], p["fruits_max"] + 1))
         # peduncle: leaves the stem, arches out and droops
-        L = 0.05 + 0.025 * n_fruit
+        L = 0.04 + 0.012 * n_fruit  # trusses hang close to the stem, inside the canopy
         s = np.linspace(0, 1, 8)
         ped = base[None] + (0.03 + L * s)[:, None] * out[None] + (-0.12 * s ** 1.6)[:, None] * np.array([0, 0, 1.0])
         ped[:, :2] += (0.015 * np.sin(s * 3.0 * rt.uniform(0.5, 1.5)))[:, None] * side[:2]

@@ -239,7 +239,7 @@ class WristRenderer:
             if visible[fid] == 0 or fid >= len(unocc) or not self.scene.fruit_convex[k]:
                 continue
             n = silhouette_pixels(self.scene.fruit_vertices[k], data.xmat[self.scene.fruit_body[k]].reshape(3, 3),
-                                  data.xpos[self.scene.fruit_body[k]], T, self.intrinsics)
+                                  data.xpos[self.scene.fruit_body[k]], T, self.intrinsics, near=self.near)
             if n is not None and n > unocc[fid]:
                 unocc[fid] = n
         return {"rgb": rgb, "depth": z.astype(np.float32), "instances": np.ascontiguousarray(inst),

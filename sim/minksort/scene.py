@@ -280,7 +280,9 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
     spec.visual.quality.offsamples = 0  # no multisampling: segmentation ids must not blend
     spec.stat.extent = 2.0
     spec.stat.center = [0.5, 0.0, 0.3]
-    spec.visual.map.znear = 0.005  # 1 cm near plane
+    # 5 cm near plane: organs nearer the lens than that count as pushed aside by the camera
+    # housing as the arm moves in (otherwise one leaflet on the lens blanks a whole view)
+    spec.visual.map.znear = 0.025
     spec.visual.map.zfar = 10.0    # 20 m
     hl = spec.visual.headlight
     hl.ambient = [sp["headlight_ambient"]] * 3
