@@ -144,12 +144,13 @@ def generate_plant(params: dict, seed: int, origin=(0.6, 0.0), id_offset: int = 
             # older (proximal) fruits are slightly larger
             r *= 1.0 + 0.08 * (1 - j / max(1, n_fruit - 1))
             placed = None
-            for attempt in range(12):
+            for attempt in range(30):
                 s_j = min(1.0, 0.15 + 0.85 * (j + 0.5 * rf.random()) / n_fruit)
                 attach = np.array([np.interp(s_j, s, ped[:, c]) for c in range(3)])
                 alt = 1.0 if j % 2 == 0 else -1.0
                 ped_len = float(rf.uniform(0.012, 0.025))
-                direction = _unit(np.array([0, 0, -1.0]) + alt * 0.55 * side + 0.25 * rf.normal(size=3) + 0.15 * out)
+                spread = 0.25 + 0.03 * attempt  # crowded trusses: try further around
+                direction = _unit(np.array([0, 0, -1.0]) + alt * 0.55 * side + spread * rf.normal(size=3) + 0.15 * out)
                 centre = attach + direction * (ped_len + r)
                 ok = all(
                     np.linalg.norm(centre - np.array(f["centre"])) > (r + f["radius"]) * 1.02 for f in fruits
