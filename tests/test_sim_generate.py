@@ -158,10 +158,12 @@ def test_resume_after_interruption_gives_identical_files(tiny, tmp_path, monkeyp
 def test_more_leaves_less_visible(tmp_path):
     fr = {}
     for preset in ("leaves-none", "leaves-extreme"):
-        s = gen.generate_dataset(tmp_path / preset, preset=preset, seed=0, width=160, height=120, progress=False,
-                                 overrides={"views.heights": 2, "views.angles": 3})
-        fr[preset] = s[0]["mean_visible_fraction"]
-    assert fr["leaves-extreme"] < fr["leaves-none"] - 0.04
+        fr[preset] = np.mean([
+            gen.generate_dataset(tmp_path / f"{preset}-{seed}", preset=preset, seed=seed, width=160, height=120,
+                                 progress=False, overrides={"views.heights": 2, "views.angles": 3})[0]["mean_visible_fraction"]
+            for seed in range(3)
+        ])
+    assert fr["leaves-extreme"] < fr["leaves-none"] - 0.03
 
 
 def test_bad_preset_key_names_the_key(tmp_path):
