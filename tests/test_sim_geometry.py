@@ -108,18 +108,20 @@ def test_depth_unprojects_onto_the_true_sphere_640x480():
                overrides={"plant.oblateness_max": 0.0, "plant.lobe_probability": 0.0, "views.heights": 3,
                           "views.angles": 3, "realism.depth_noise": False})
     K = run.intrinsics
-    vp, q = run.reached[4]  # the middle view
-    st = run.apply_view_state(vp["index"], q)
+    ok = []
     with WristRenderer(run.scene, 640, 480) as r:
-        out = r.render(run.scene.data)
-    inst, depth = out["instances"], out["depth"]
-    ids, counts = np.unique(inst[inst > 0], return_counts=True)
-    full = out["unoccluded"][ids]
-    frac = counts / np.maximum(full, 1)
-    # well visible: many pixels, little occlusion, mask not touching the image border
-    ok = [(c, i) for i, c, f in zip(ids, counts, frac) if f > 0.9 and c > 3000]
-    ok = [(c, i) for c, i in ok if not ((inst == i)[[0, -1], :].any() or (inst == i)[:, [0, -1]].any())]
-    assert ok, "no well-visible tomato in the test view"
+        for vp, q in [run.reached[4]] + run.reached:  # the middle view first
+            st = run.apply_view_state(vp["index"], q)
+            out = r.render(run.scene.data)
+            inst, depth = out["instances"], out["depth"]
+            ids, counts = np.unique(inst[inst > 0], return_counts=True)
+            frac = counts / np.maximum(out["unoccluded"][ids], 1)
+            # well visible: many pixels, little occlusion, mask not touching the image border
+            ok = [(c, i) for i, c, f in zip(ids, counts, frac) if f > 0.9 and c > 3000]
+            ok = [(c, i) for c, i in ok if not ((inst == i)[[0, -1], :].any() or (inst == i)[:, [0, -1]].any())]
+            if ok:
+                break
+    assert ok, "no well-visible tomato in any test view"
     fid = max(ok)[1]
     k = [f["id"] for f in run.scene.fruits].index(fid)
     fruit = run.scene.fruits[k]
@@ -173,3 +175,65 @@ def test_depth_noise_model():
     assert 0.3 < (edge == 0).mean() < 0.7  # about half of the edge pixels drop out
     again = apply_depth_noise(z, {"random_dropout": 0.0}, np.random.default_rng(0))
     np.testing.assert_array_equal(n, again)
+
+
+def test_lighting_varies_per_view_only_when_switched_on():
+    def rgb_for(run, view_index):
+        vp, q = run.reached[0]
+        run.apply_view_state(view_index, q)
+        with WristRenderer(run.scene, 160, 120) as r:
+            return r.render(run.scene.data)["rgb"].astype(int)
+
+    off = _run(False)
+    np.testing.assert_array_equal(rgb_for(off, 0), rgb_for(off, 1))
+    on = _run(False, overrides={"realism.lighting": True})
+    a, b = rgb_for(on, 0), rgb_for(on, 1)
+    assert np.abs(a - b).mean() > 1.0  # same geometry, different light
+    np.testing.assert_array_equal(a, rgb_for(on, 0))  # and reproducible per view
+    sun = on.scene.sun_light
+    d = on.scene.model.light_dir[sun]
+    base = np.array(on.cfg["scene"]["sun_dir"]) / np.linalg.norm(on.cfg["scene"]["sun_dir"])
+    assert 0 < math.degrees(math.acos(np.clip(d @ base / np.linalg.norm(d), -1, 1))) < 45
+
+
+def test_hand_eye_offset_is_fixed_per_run_and_small():
+    a, b = _run(True), _run(True, overrides={"plant.leaf_density": 0.3})
+    np.testing.assert_array_equal(a.hand_eye, b.hand_eye)  # the robot's calibration, not the plant's
+    assert 0 < np.linalg.norm(a.hand_eye[:3, 3]) < 0.015
+    np.testing.assert_array_equal(_run(False).hand_eye, np.eye(4))
+
+
+def test_unoccluded_area_equals_the_fruit_rendered_alone():
+    # reference: render each visible fruit with every other fruit moved away; the renderer's
+    # unoccluded count (fruits-only pass, or the silhouette hull when a fruit is in front)
+    # must match it, including fruits hidden behind other fruits
+    run = _run(False, 320, 240, preset="default", overrides={"views.heights": 3, "views.angles": 3})
+    sc, d = run.scene, run.scene.data
+    hidden_by_fruit = 0
+    checked = 0
+    with WristRenderer(sc, 320, 240) as r:
+        for vp, q in run.reached[::2]:
+            run.apply_view_state(vp["index"], q)
+            out = r.render(d)
+            r.gl.make_current()
+            fruits_only = np.bincount(r._render_segment(d, r.opt_fruit, False).ravel(), minlength=len(out["unoccluded"]))
+            visible = np.bincount(out["instances"].ravel(), minlength=len(out["unoccluded"]))
+            saved = d.mocap_pos.copy()
+            for k, f in enumerate(sc.fruits):
+                fid = f["id"]
+                if visible[fid] < 20:
+                    continue
+                d.mocap_pos[:] = saved
+                for j in range(len(sc.fruits)):
+                    if j != k:
+                        d.mocap_pos[sc.fruit_mocap[j]] = [50.0, 50.0, -50.0]
+                update_kinematics(sc.model, d)
+                exact = int((r._render_segment(d, r.opt_fruit, False) == fid).sum())
+                # lobed fruits are not quite convex: their hull may be ~2% larger
+                assert -3 <= int(out["unoccluded"][fid]) - exact <= max(3, 0.025 * exact), (fid, exact)
+                checked += 1
+                if fruits_only[fid] < 0.9 * exact:
+                    hidden_by_fruit += 1
+            d.mocap_pos[:] = saved
+            update_kinematics(sc.model, d)
+    assert checked > 10 and hidden_by_fruit >= 1

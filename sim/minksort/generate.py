@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import math
+from concurrent.futures import ThreadPoolExecutor
 import os
 import sys
 import time
@@ -33,7 +34,7 @@ import numpy as np
 
 from . import dataset as ds
 from .arm import ARM_DEFAULTS, ArmIK
-from .plants import PLANT_DEFAULTS, generate_plant, plant_extent, stream
+from .plants import HELIOS_DEFAULTS, PLANT_DEFAULTS, generate_plant, plant_extent, stream
 from .scene import SCENE_DEFAULTS, build_scene
 
 __all__ = [
@@ -44,11 +45,13 @@ __all__ = [
     "resolve_config",
     "load_preset",
     "plant_seed",
-    "prepare_plant",
     "PlantRun",
+    "frame_ground_truth",
 ]
 
 GENERATOR = "minksort-sim/1"
+#: encode/write frame n on a worker thread while frame n+1 renders (see generate_dataset)
+WRITE_IN_BACKGROUND = True
 PRESET_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "scenes", "presets"))
 
 #: Every preset key with its default; a preset (TOML) or an override may set only these.
@@ -57,6 +60,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "views": {"heights": 10, "angles": 10, "radius": 0.32, "height_margin": 0.08, "arc_deg": 180.0},
     "row": {"plant_x": 0.67, "plant_y": 0.0, "neighbours": 0, "spacing": 0.5},
     "plant": copy.deepcopy(PLANT_DEFAULTS),
+    "helios": copy.deepcopy(HELIOS_DEFAULTS),
     "scene": copy.deepcopy(SCENE_DEFAULTS),
     "arm": {k: copy.deepcopy(v) for k, v in ARM_DEFAULTS.items() if k not in ("limits_deg", "home_deg")},
     "ik": {"damping": 0.02, "max_iterations": 150, "tol_position": 5e-4, "tol_rotation_deg": 0.2, "restarts": 4},
@@ -219,7 +223,15 @@ class PlantRun:
                                     id_offset=sum(len(p["fruits"]) for p in plants), plant_index=k + 1)
                 plants.append(nb)
         elif plant_model == "helios":
-            raise ValueError("plant_model 'helios' is not available in this build (see docs/dataset-format.md)")
+            from .plants import generate_helios_plant
+
+            plants = []
+            for k in range(1 + int(row["neighbours"])):
+                side = 0 if k == 0 else ((k - 1) // 2 + 1) * (1 if (k - 1) % 2 == 0 else -1)
+                s_k = self.seed if k == 0 else int(stream(self.seed, "neighbour", k - 1).integers(2**31))
+                plants.append(generate_helios_plant(cfg["plant"], cfg["helios"], s_k,
+                                                    origin=(row["plant_x"], row["plant_y"] + side * row["spacing"]),
+                                                    id_offset=sum(len(p["fruits"]) for p in plants), plant_index=k))
         else:
             raise ValueError(f"plant_model must be 'procedural' or 'helios', got {plant_model!r}")
         self.plants = plants
@@ -323,12 +335,15 @@ def frame_ground_truth(frame: int, instances: np.ndarray, unoccluded: np.ndarray
     W = instances.shape[1]
     ids = [i for i in np.nonzero(counts)[0] if i != 0 and counts[i] >= min_pixels]
     if ids:
-        order = np.argsort(flat, kind="stable")
-        sorted_ids = flat[order]
+        # sort only the fruit pixels (a fraction of the image) by id, then slice per id
+        pix = np.flatnonzero(flat)
+        pid = flat[pix]
+        order = np.argsort(pid, kind="stable")
+        pix, pid = pix[order], pid[order]
         for fid in ids:
-            lo, hi = np.searchsorted(sorted_ids, [fid, fid + 1])
-            pix = order[lo:hi]
-            ys, xs = pix // W, pix % W
+            lo, hi = np.searchsorted(pid, [fid, fid + 1])
+            p = pix[lo:hi]
+            ys, xs = p // W, p % W
             x0, y0 = int(xs.min()), int(ys.min())
             w, h = int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1
             c = centres[int(fid)]
@@ -448,19 +463,23 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                 continue
             except (OSError, ValueError):
                 pass  # no readable summary: recompute it from the sequence below
+        from .render import WristRenderer, apply_depth_noise  # (render sets MUJOCO_GL=egl if unset)
+
         if gl is None:
             import mujoco
 
-            from .render import WristRenderer  # noqa: F401  (sets MUJOCO_GL before the context)
-
-            gl = mujoco.GLContext(max(W, 640), max(H, 480))
-        from .render import WristRenderer, apply_depth_noise
+            gl = mujoco.GLContext(max(W, 640), max(H, 480))  # one GL context for all plants
 
         all_rows, all_vis, sheet = [], [], []
         rendered = 0
         bar = _progress(len(run.reached), f"plant-{i:04d}", progress) if not writer.complete else None
         renderer = None
         reader = None  # opened lazily when frames of an earlier run are reused
+        # frame n is encoded and written on a worker thread while frame n+1 renders (zlib and
+        # the renderer release the GIL); at most one write is pending, and it is always
+        # waited for, so an interruption leaves only whole frames behind
+        pool = ThreadPoolExecutor(max_workers=1) if WRITE_IN_BACKGROUND else None
+        pending = None
         try:
             for n, (vp, q) in enumerate(run.reached, start=1):
                 meta = writer.frame_meta(n) if writer.has_frame(n) else None
@@ -485,8 +504,15 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                     depth = out["depth"]
                     if not clean_depth and cfg["realism"]["depth_noise"]:
                         depth = apply_depth_noise(depth, cfg["depth_noise"], stream(run.seed, "view", vp["index"], "depth"))
-                    writer.write_frame(n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"],
-                                       joints=q, meta={"gt": rows, "visibility": vis})
+                    job = (n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"], q,
+                           {"gt": rows, "visibility": vis})
+                    if pending is not None:
+                        pending.result()
+                        pending = None
+                    if pool is None:
+                        writer.write_frame(*job)
+                    else:
+                        pending = pool.submit(writer.write_frame, *job)
                     rgb = out["rgb"]
                     rendered += 1
                 all_rows += rows
@@ -494,7 +520,17 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                 sheet.append((rgb, rows))
                 if bar is not None:
                     bar.update(1)
+            if pending is not None:
+                pending.result()
+                pending = None
         finally:
+            if pending is not None:  # interrupted: let the frame being written complete
+                try:
+                    pending.result()
+                except BaseException:  # the original error is the one to report
+                    pass
+            if pool is not None:
+                pool.shutdown(wait=True)
             if bar is not None:
                 bar.close()
             if renderer is not None:
