@@ -69,17 +69,19 @@ COVARIANCE_FILE = os.path.join(os.path.dirname(__file__), "data", "detection_cov
 PRESETS: dict = {
     # calibrated so that 3D-SORT's DetRe / DetPr follow the paper's Table 2 (docs/results.md)
     "paper": dict(
-        min_pixels=40,          # fruit with fewer visible pixels are never found
-        bias=1.2,
+        min_pixels=120,         # fruit with fewer visible pixels are never found
+        bias=1.3,
         size_ref=1500.0,
-        size_gain=0.9,
+        size_gain=1.2,
         vis_ref=0.6,
-        vis_gain=3.0,
+        vis_gain=4.5,           # heavily occluded fruit score low, mostly below 0.1
         score_noise=1.0,
         score_floor=0.02,       # the network's own output threshold: lower scores are not output
+        miss_rate=0.11,         # chance that a detectable fruit gets no output at all
         bleed_max=3,            # border dilation onto leaves/background, 0..bleed_max px
         erode_prob=0.3,         # chance of a 1 px erosion after bleeding
-        fp_rate=2.0,            # Poisson mean of leaf/stem/background blobs per frame
+        fp_rate=5.0,            # Poisson mean of leaf/stem/background blobs per frame
+        fp_min_pixels=40,       # smaller blobs are not output
         fp_bias=-1.8,
         fp_noise=1.3,
         fp_radius=0.022,        # blob radius in metres at the blob's depth (tomato-like)
@@ -92,7 +94,8 @@ PRESETS: dict = {
     # a near-perfect detector: scores high, no false positives, exact masks
     "clean": dict(
         min_pixels=40, bias=4.0, size_ref=1500.0, size_gain=0.5, vis_ref=0.3, vis_gain=1.0,
-        score_noise=0.3, score_floor=0.02, bleed_max=0, erode_prob=0.0, fp_rate=0.0,
+        score_noise=0.3, score_floor=0.02, miss_rate=0.0, bleed_max=0, erode_prob=0.0,
+        fp_rate=0.0, fp_min_pixels=40,
         fp_bias=-3.0, fp_noise=1.0, fp_radius=0.022, merge_prob=0.0, merge_penalty=0.0,
         split_prob=0.0, split_min_pixels=1500, split_penalty=0.0,
     ),
@@ -271,7 +274,7 @@ class SimulatedDetector:
             # the blob lies on the surface it was seeded on (a leaf, a stem, the background)
             surface = (inst[t:b, l:r] == 0) & (np.abs(depth[t:b, l:r] - z) < 0.03) & (depth[t:b, l:r] > 0)
             mask = disc & surface
-            if mask.sum() < p["min_pixels"]:
+            if mask.sum() < p["fp_min_pixels"]:
                 continue
             logit = p["fp_bias"] + p["fp_noise"] * rng.standard_normal()
             out.append((_Mask(t, l, mask).tight(), float(_sigmoid(logit)), 0))
@@ -301,7 +304,8 @@ class SimulatedDetector:
             # draw for every instance (even the missed ones) so streams stay aligned
             logit = self._instance_logit(px, float(visibility.get(lab, 1.0)), rng_score)
             u_merge, u_split, u_dir = rng_shape.random(), rng_shape.random(), rng_shape.random()
-            if px >= p["min_pixels"]:
+            missed = rng_score.random() < p["miss_rate"]
+            if px >= p["min_pixels"] and not missed:
                 found.append(dict(id=lab, mask=m, logit=logit, px=px, u_merge=u_merge,
                                   u_split=u_split, u_dir=u_dir))
 
