@@ -109,3 +109,42 @@ def test_track_cli_end_to_end(tmp_path):
     r = subprocess.run([sys.executable, "-m", "minksort", "track", "--dataset", seq, "--detections", dpath,
                         "--appearance-weight", "0.5", "--out", out], capture_output=True, text=True)
     assert r.returncode == 1 and "--features" in r.stderr
+
+
+def test_track_cli_with_features_uses_featurenet_api(tmp_path, monkeypatch):
+    """--features MODEL loads minksort.FeatureNet.load(MODEL), embeds every detection's cloud
+    centred on its mean, and passes net.feature_gate to the tracker (fake net: the real one
+    comes from the feature-network issue)."""
+    import minksort
+    from minksort import cli
+
+    seq = str(tmp_path / "seq")
+    write_sequence(seq, num_frames=4)
+    dets = D.detect_sequence(seq, "gt", threshold=0.0, cov_params=COV)
+    dpath = str(tmp_path / "d.npz")
+    D.save_detections(dpath, dets)
+    calls = {}
+
+    class FakeNet:
+        feature_gate = 0.3
+
+        @classmethod
+        def load(cls, path):
+            calls["path"] = path
+            return cls()
+
+        def embed(self, clouds, centres=None):
+            calls["n"], calls["centres"] = len(clouds), np.asarray(centres)
+            # a feature per cloud from its colour centroid: equal within an object
+            f = np.stack([np.r_[c[:, 3:].mean(0), 1.0] for c in clouds]).astype(np.float32)
+            return f / np.linalg.norm(f, axis=1, keepdims=True)
+
+    monkeypatch.setattr(minksort, "FeatureNet", FakeNet, raising=False)
+    out = str(tmp_path / "t.txt")
+    rc = cli.main(["track", "--dataset", seq, "--detections", dpath, "--features", "model.safetensors",
+                   "--appearance-weight", "0.5", "--out", out])
+    assert rc == 0
+    assert calls["path"] == "model.safetensors" and calls["n"] == len(dets["frame"])
+    np.testing.assert_allclose(calls["centres"], D.load_detections(dpath)["mean"])
+    tracks = np.loadtxt(out, delimiter=",", ndmin=2)
+    assert len(tracks) == len(dets["frame"])
