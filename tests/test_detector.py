@@ -212,3 +212,18 @@ def test_stored_covariance_is_valid():
     assert c["cov"].shape == (3, 3) and np.all(np.linalg.eigvalsh(c["cov"]) > 0)
     assert 0 < c["sigma_across"] < 0.05 and 0 < c["sigma_along"] < 0.05
     assert "training" in json.dumps(c["source"])
+
+
+def test_detect_cli_over_a_folder_of_sequences(tmp_path):
+    root = tmp_path / "ds"
+    for name in ("plant-0000", "plant-0001"):
+        write_sequence(str(root / name), num_frames=2)
+    (root / "notes").mkdir()
+    assert [os.path.basename(p) for p in D.sequence_dirs(str(root))] == ["plant-0000", "plant-0001"]
+    out = tmp_path / "dets"
+    r = subprocess.run([sys.executable, "-m", "minksort", "detect", "--dataset", str(root), "--detector", "gt",
+                        "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(os.listdir(out)) == ["plant-0000.npz", "plant-0001.npz"]
+    with pytest.raises(OSError, match="neither"):
+        D.sequence_dirs(str(root / "notes"))

@@ -54,6 +54,7 @@ __all__ = [
     "empty_detections",
     "save_detections",
     "load_detections",
+    "sequence_dirs",
     "load_detection_covariance",
     "estimate_detection_covariance",
     "DETECTIONS_FORMAT",
@@ -787,13 +788,29 @@ def load_detections(path: str) -> dict:
 
 
 # ----------------------------------------------------------------------------- CLI
+def sequence_dirs(path: str) -> list:
+    """``[path]`` if it is a sequence folder, else its sequence subfolders (sorted), e.g. the
+    ``plant-0000/, plant-0001/, ...`` of a generated dataset; ``OSError`` if neither."""
+    if os.path.isfile(os.path.join(path, "sequence.json")):
+        return [path]
+    if os.path.isdir(path):
+        subs = sorted(os.path.join(path, e) for e in os.listdir(path)
+                      if os.path.isfile(os.path.join(path, e, "sequence.json")))
+        if subs:
+            return subs
+    raise OSError(f"{path}: neither a sequence folder (sequence.json) nor a folder of sequences")
+
+
 def _cmd_detect(args) -> int:
-    dets = detect_sequence(args.dataset, detector=args.detector, threshold=args.threshold,
-                           seed=args.seed, progress=not args.quiet, covariance=args.covariance,
-                           cloud_voxel=args.cloud_voxel)
-    save_detections(args.out, dets)
-    n = len(dets["frame"])
-    print(f"{n} detections over {dets['meta']['num_frames']} frames -> {args.out}")
+    seqs = sequence_dirs(args.dataset)
+    single = len(seqs) == 1 and seqs[0] == args.dataset
+    for sd in seqs:
+        out = args.out if single else os.path.join(args.out, os.path.basename(os.path.normpath(sd)) + ".npz")
+        dets = detect_sequence(sd, detector=args.detector, threshold=args.threshold,
+                               seed=args.seed, progress=not args.quiet, covariance=args.covariance,
+                               cloud_voxel=args.cloud_voxel)
+        save_detections(out, dets)
+        print(f"{len(dets['frame'])} detections over {dets['meta']['num_frames']} frames -> {out}")
     return 0
 
 
@@ -802,7 +819,9 @@ def register_cli(subparsers) -> None:
         "detect", help="detect tomatoes in a dataset sequence (masks -> clouds -> sphere fits)",
         description="Runs a detector over every frame of SEQ_DIR and writes one detections "
                     "file (.npz: frame, box, score, mean, cov, gt_id, point cloud per detection).")
-    p.add_argument("--dataset", required=True, metavar="SEQ_DIR", help="sequence folder (format v1)")
+    p.add_argument("--dataset", required=True, metavar="SEQ_DIR",
+                   help="sequence folder (format v1), or a folder of sequences (then --out is a "
+                        "folder and gets one SEQUENCE_NAME.npz per sequence)")
     p.add_argument("--detector", default="paper",
                    help=f"'gt', a simulated preset {sorted(PRESETS)}, or a folder of external masks")
     p.add_argument("--threshold", type=float, default=0.5, help="keep detections with score >= this")
