@@ -193,3 +193,21 @@ def test_view_aligned_covariance():
         minksort.view_aligned_covariance(centres, cam, 0.0, 0.004)
     with pytest.raises(ValueError, match="coincides"):
         minksort.view_aligned_covariance(cam, cam, 0.02, 0.004)
+
+
+def test_degenerate_shapes_are_value_errors_not_crashes():
+    with pytest.raises(ValueError, match="at least 4"):
+        minksort.fit_sphere(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        minksort.fit_sphere(np.zeros(12))
+    with pytest.raises(ValueError, match="numeric"):
+        minksort.fit_sphere(np.array([["a", "b", "c"]] * 4))
+    with pytest.raises(ValueError, match="depth"):
+        minksort.cloud_from_depth(np.zeros(5, np.float32), np.zeros(5, bool), K, np.eye(4))
+    assert minksort.voxel_downsample(np.zeros((0, 6), np.float32), 0.01).shape == (0, 6)
+    assert minksort.fit_spheres([]) == []
+    # a non-contiguous view is accepted (copied), not refused
+    big = cap(np.zeros(3), 0.03, 0.3, 200, 0, 0, 0)
+    wide = np.zeros((200, 8))
+    wide[:, ::2][:, :3] = big
+    np.testing.assert_allclose(minksort.fit_sphere(wide[:, ::2])["centre"], 0, atol=1e-7)

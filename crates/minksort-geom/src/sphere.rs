@@ -619,3 +619,42 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// Any point set (including non-finite values and duplicates) gives an error or a
+        /// sphere that honours the options; it never panics.
+        #[test]
+        fn never_panics_and_results_honour_options(
+            pts in prop::collection::vec(prop::array::uniform3(prop_oneof![
+                8 => -0.1f64..0.1, 1 => Just(0.0), 1 => Just(f64::NAN), 1 => Just(f64::INFINITY)]), 0..60),
+            seed in 0u64..1000,
+        ) {
+            let o = SphereFitOptions { seed, ..Default::default() };
+            if let Ok(f) = fit_sphere(&pts, &o) {
+                prop_assert!(f.radius >= o.min_radius - 1e-12 && f.radius <= o.max_radius + 1e-12);
+                prop_assert!(f.inlier_ratio >= o.min_inlier_ratio);
+                prop_assert!(f.centre.iter().all(|v| v.is_finite()) && f.rmse <= o.inlier_threshold);
+            }
+        }
+
+        /// Points exactly on a sphere in range are fitted exactly, wherever the sphere is.
+        #[test]
+        fn exact_points_exact_fit(
+            cx in -1.0f64..1.0, cy in -1.0f64..1.0, cz in 0.2f64..2.0, r in 0.016f64..0.049,
+            coverage in 0.15f64..0.6, seed in 0u64..1000,
+        ) {
+            let pts = tests::partial_sphere([cx, cy, cz], r, coverage, 200, 0.0, 0.0, seed);
+            let f = fit_sphere(&pts, &SphereFitOptions { seed, ..Default::default() }).unwrap();
+            let err = ((f.centre[0] - cx).powi(2) + (f.centre[1] - cy).powi(2) + (f.centre[2] - cz).powi(2)).sqrt();
+            prop_assert!(err < 1e-7, "centre error {err}");
+            prop_assert!((f.radius - r).abs() < 1e-7);
+        }
+    }
+}
