@@ -71,14 +71,14 @@ PRESETS: dict = {
     # calibrated so that 3D-SORT's DetRe / DetPr follow the paper's Table 2 (docs/results.md)
     "paper": dict(
         min_pixels=120,         # fruit with fewer visible pixels are never found
-        bias=1.3,
+        bias=2.0,
         size_ref=1500.0,
         size_gain=1.2,
         vis_ref=0.6,
         vis_gain=4.5,           # heavily occluded fruit score low, mostly below 0.1
         score_noise=1.0,
         score_floor=0.02,       # the network's own output threshold: lower scores are not output
-        miss_rate=0.08,         # chance that a detectable fruit gets no output at all
+        miss_rate=0.06,         # chance that a detectable fruit gets no output at all
         bleed_max=3,            # border dilation onto leaves/background, 0..bleed_max px
         erode_prob=0.3,         # chance of a 1 px erosion after bleeding
         fp_rate=4.5,            # Poisson mean of leaf/stem/background blobs per frame
@@ -251,6 +251,9 @@ class SimulatedDetector:
     def _false_positive_blobs(self, frame: dict, rng) -> list:
         p = self.params
         inst, depth = frame["instances"], frame["depth"]
+        if "_fx" not in frame:
+            raise ValueError("the simulated detector needs the focal length: frame['_fx'] "
+                             "(detect_frame / detect_sequence set it from the intrinsics)")
         fx = float(frame["_fx"])
         H, W = depth.shape
         out = []
