@@ -147,6 +147,10 @@ def test_folder_detector_reads_masks_and_scores(tmp_path):
     d = D.detect_frame(fr, fr["intrinsics"], folder, threshold=0.25, cov_params=COV)
     assert sorted(d["gt_id"]) == [i for i in present if 0.1 * i >= 0.25]
     np.testing.assert_allclose(sorted(d["score"]), [0.1 * i for i in present if 0.1 * i >= 0.25])
+    # a real recording has no ground-truth instances: gt_id is 0
+    real = dict(fr, instances=None)
+    d = D.detect_frame(real, fr["intrinsics"], folder, threshold=0.0, cov_params=COV)
+    assert len(d["frame"]) == len(present) and np.all(d["gt_id"] == 0)
     # bad folders
     write_folder(folder, fr, {1: 0.5})
     with pytest.raises(ValueError, match="no score for instance"):

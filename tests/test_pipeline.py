@@ -148,3 +148,23 @@ def test_track_cli_with_features_uses_featurenet_api(tmp_path, monkeypatch):
     np.testing.assert_allclose(calls["centres"], D.load_detections(dpath)["mean"])
     tracks = np.loadtxt(out, delimiter=",", ndmin=2)
     assert len(tracks) == len(dets["frame"])
+
+
+def test_tracks_of_exact_detections_score_perfectly_in_random_order(tmp_path):
+    """detect (gt) -> track (random order) -> renumbered GT -> metrics: every GT box found,
+    no identity switch. Guards the frame renumbering end to end."""
+    import minksort
+    from minksort.dataset import SequenceReader
+    from minksort.tracking import write_mot, write_mot_gt
+
+    seq = str(tmp_path / "seq")
+    write_sequence(seq, num_frames=6)
+    dets = D.detect_sequence(seq, "gt", threshold=0.0, cov_params=COV)
+    order = P.frame_order(6, "random", seed=5)
+    write_mot(str(tmp_path / "t.txt"), P.track_sequence(dets, order))
+    write_mot_gt(str(tmp_path / "g.txt"), P.renumber_gt(SequenceReader(seq).gt_rows(), order))
+    m = minksort.evaluate(str(tmp_path / "g.txt"), str(tmp_path / "t.txt"))
+    assert m["DetRe"] > 99.9 and m["DetPr"] > 99.9 and m["IDSW"] == 0 and m["HOTA"] > 99.9
+    # a wrong renumbering (GT left in recording order) is caught by the metrics
+    write_mot_gt(str(tmp_path / "g2.txt"), SequenceReader(seq).gt_rows())
+    assert minksort.evaluate(str(tmp_path / "g2.txt"), str(tmp_path / "t.txt"))["DetRe"] < 90
