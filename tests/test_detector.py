@@ -147,6 +147,10 @@ def test_folder_detector_reads_masks_and_scores(tmp_path):
     d = D.detect_frame(fr, fr["intrinsics"], folder, threshold=0.25, cov_params=COV)
     assert sorted(d["gt_id"]) == [i for i in present if 0.1 * i >= 0.25]
     np.testing.assert_allclose(sorted(d["score"]), [0.1 * i for i in present if 0.1 * i >= 0.25])
+    # a real recording has no ground-truth instances: gt_id is 0
+    real = dict(fr, instances=None)
+    d = D.detect_frame(real, fr["intrinsics"], folder, threshold=0.0, cov_params=COV)
+    assert len(d["frame"]) == len(present) and np.all(d["gt_id"] == 0)
     # bad folders
     write_folder(folder, fr, {1: 0.5})
     with pytest.raises(ValueError, match="no score for instance"):
@@ -212,3 +216,18 @@ def test_stored_covariance_is_valid():
     assert c["cov"].shape == (3, 3) and np.all(np.linalg.eigvalsh(c["cov"]) > 0)
     assert 0 < c["sigma_across"] < 0.05 and 0 < c["sigma_along"] < 0.05
     assert "training" in json.dumps(c["source"])
+
+
+def test_detect_cli_over_a_folder_of_sequences(tmp_path):
+    root = tmp_path / "ds"
+    for name in ("plant-0000", "plant-0001"):
+        write_sequence(str(root / name), num_frames=2)
+    (root / "notes").mkdir()
+    assert [os.path.basename(p) for p in D.sequence_dirs(str(root))] == ["plant-0000", "plant-0001"]
+    out = tmp_path / "dets"
+    r = subprocess.run([sys.executable, "-m", "minksort", "detect", "--dataset", str(root), "--detector", "gt",
+                        "--out", str(out), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(os.listdir(out)) == ["plant-0000.npz", "plant-0001.npz"]
+    with pytest.raises(OSError, match="neither"):
+        D.sequence_dirs(str(root / "notes"))

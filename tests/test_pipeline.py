@@ -109,3 +109,62 @@ def test_track_cli_end_to_end(tmp_path):
     r = subprocess.run([sys.executable, "-m", "minksort", "track", "--dataset", seq, "--detections", dpath,
                         "--appearance-weight", "0.5", "--out", out], capture_output=True, text=True)
     assert r.returncode == 1 and "--features" in r.stderr
+
+
+def test_track_cli_with_features_uses_featurenet_api(tmp_path, monkeypatch):
+    """--features MODEL loads minksort.FeatureNet.load(MODEL), embeds every detection's cloud
+    centred on its mean, and passes net.feature_gate to the tracker (fake net: the real one
+    comes from the feature-network issue)."""
+    import minksort
+    from minksort import cli
+
+    seq = str(tmp_path / "seq")
+    write_sequence(seq, num_frames=4)
+    dets = D.detect_sequence(seq, "gt", threshold=0.0, cov_params=COV)
+    dpath = str(tmp_path / "d.npz")
+    D.save_detections(dpath, dets)
+    calls = {}
+
+    class FakeNet:
+        feature_gate = 0.3
+
+        @classmethod
+        def load(cls, path):
+            calls["path"] = path
+            return cls()
+
+        def embed(self, clouds, centres=None):
+            calls["n"], calls["centres"] = len(clouds), np.asarray(centres)
+            # a feature per cloud from its colour centroid: equal within an object
+            f = np.stack([np.r_[c[:, 3:].mean(0), 1.0] for c in clouds]).astype(np.float32)
+            return f / np.linalg.norm(f, axis=1, keepdims=True)
+
+    monkeypatch.setattr(minksort, "FeatureNet", FakeNet, raising=False)
+    out = str(tmp_path / "t.txt")
+    rc = cli.main(["track", "--dataset", seq, "--detections", dpath, "--features", "model.safetensors",
+                   "--appearance-weight", "0.5", "--out", out])
+    assert rc == 0
+    assert calls["path"] == "model.safetensors" and calls["n"] == len(dets["frame"])
+    np.testing.assert_allclose(calls["centres"], D.load_detections(dpath)["mean"])
+    tracks = np.loadtxt(out, delimiter=",", ndmin=2)
+    assert len(tracks) == len(dets["frame"])
+
+
+def test_tracks_of_exact_detections_score_perfectly_in_random_order(tmp_path):
+    """detect (gt) -> track (random order) -> renumbered GT -> metrics: every GT box found,
+    no identity switch. Guards the frame renumbering end to end."""
+    import minksort
+    from minksort.dataset import SequenceReader
+    from minksort.tracking import write_mot, write_mot_gt
+
+    seq = str(tmp_path / "seq")
+    write_sequence(seq, num_frames=6)
+    dets = D.detect_sequence(seq, "gt", threshold=0.0, cov_params=COV)
+    order = P.frame_order(6, "random", seed=5)
+    write_mot(str(tmp_path / "t.txt"), P.track_sequence(dets, order))
+    write_mot_gt(str(tmp_path / "g.txt"), P.renumber_gt(SequenceReader(seq).gt_rows(), order))
+    m = minksort.evaluate(str(tmp_path / "g.txt"), str(tmp_path / "t.txt"))
+    assert m["DetRe"] > 99.9 and m["DetPr"] > 99.9 and m["IDSW"] == 0 and m["HOTA"] > 99.9
+    # a wrong renumbering (GT left in recording order) is caught by the metrics
+    write_mot_gt(str(tmp_path / "g2.txt"), SequenceReader(seq).gt_rows())
+    assert minksort.evaluate(str(tmp_path / "g2.txt"), str(tmp_path / "t.txt"))["DetRe"] < 90

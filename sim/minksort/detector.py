@@ -54,6 +54,7 @@ __all__ = [
     "empty_detections",
     "save_detections",
     "load_detections",
+    "sequence_dirs",
     "load_detection_covariance",
     "estimate_detection_covariance",
     "DETECTIONS_FORMAT",
@@ -69,17 +70,19 @@ COVARIANCE_FILE = os.path.join(os.path.dirname(__file__), "data", "detection_cov
 PRESETS: dict = {
     # calibrated so that 3D-SORT's DetRe / DetPr follow the paper's Table 2 (docs/results.md)
     "paper": dict(
-        min_pixels=40,          # fruit with fewer visible pixels are never found
-        bias=1.2,
+        min_pixels=120,         # fruit with fewer visible pixels are never found
+        bias=2.0,
         size_ref=1500.0,
-        size_gain=0.9,
+        size_gain=1.2,
         vis_ref=0.6,
-        vis_gain=3.0,
+        vis_gain=4.5,           # heavily occluded fruit score low, mostly below 0.1
         score_noise=1.0,
         score_floor=0.02,       # the network's own output threshold: lower scores are not output
+        miss_rate=0.06,         # chance that a detectable fruit gets no output at all
         bleed_max=3,            # border dilation onto leaves/background, 0..bleed_max px
         erode_prob=0.3,         # chance of a 1 px erosion after bleeding
-        fp_rate=2.0,            # Poisson mean of leaf/stem/background blobs per frame
+        fp_rate=4.5,            # Poisson mean of leaf/stem/background blobs per frame
+        fp_min_pixels=40,       # smaller blobs are not output
         fp_bias=-1.8,
         fp_noise=1.3,
         fp_radius=0.022,        # blob radius in metres at the blob's depth (tomato-like)
@@ -92,7 +95,8 @@ PRESETS: dict = {
     # a near-perfect detector: scores high, no false positives, exact masks
     "clean": dict(
         min_pixels=40, bias=4.0, size_ref=1500.0, size_gain=0.5, vis_ref=0.3, vis_gain=1.0,
-        score_noise=0.3, score_floor=0.02, bleed_max=0, erode_prob=0.0, fp_rate=0.0,
+        score_noise=0.3, score_floor=0.02, miss_rate=0.0, bleed_max=0, erode_prob=0.0,
+        fp_rate=0.0, fp_min_pixels=40,
         fp_bias=-3.0, fp_noise=1.0, fp_radius=0.022, merge_prob=0.0, merge_penalty=0.0,
         split_prob=0.0, split_min_pixels=1500, split_penalty=0.0,
     ),
@@ -247,6 +251,9 @@ class SimulatedDetector:
     def _false_positive_blobs(self, frame: dict, rng) -> list:
         p = self.params
         inst, depth = frame["instances"], frame["depth"]
+        if "_fx" not in frame:
+            raise ValueError("the simulated detector needs the focal length: frame['_fx'] "
+                             "(detect_frame / detect_sequence set it from the intrinsics)")
         fx = float(frame["_fx"])
         H, W = depth.shape
         out = []
@@ -271,7 +278,7 @@ class SimulatedDetector:
             # the blob lies on the surface it was seeded on (a leaf, a stem, the background)
             surface = (inst[t:b, l:r] == 0) & (np.abs(depth[t:b, l:r] - z) < 0.03) & (depth[t:b, l:r] > 0)
             mask = disc & surface
-            if mask.sum() < p["min_pixels"]:
+            if mask.sum() < p["fp_min_pixels"]:
                 continue
             logit = p["fp_bias"] + p["fp_noise"] * rng.standard_normal()
             out.append((_Mask(t, l, mask).tight(), float(_sigmoid(logit)), 0))
@@ -301,7 +308,8 @@ class SimulatedDetector:
             # draw for every instance (even the missed ones) so streams stay aligned
             logit = self._instance_logit(px, float(visibility.get(lab, 1.0)), rng_score)
             u_merge, u_split, u_dir = rng_shape.random(), rng_shape.random(), rng_shape.random()
-            if px >= p["min_pixels"]:
+            missed = rng_score.random() < p["miss_rate"]
+            if px >= p["min_pixels"] and not missed:
                 found.append(dict(id=lab, mask=m, logit=logit, px=px, u_merge=u_merge,
                                   u_split=u_split, u_dir=u_dir))
 
@@ -783,13 +791,29 @@ def load_detections(path: str) -> dict:
 
 
 # ----------------------------------------------------------------------------- CLI
+def sequence_dirs(path: str) -> list:
+    """``[path]`` if it is a sequence folder, else its sequence subfolders (sorted), e.g. the
+    ``plant-0000/, plant-0001/, ...`` of a generated dataset; ``OSError`` if neither."""
+    if os.path.isfile(os.path.join(path, "sequence.json")):
+        return [path]
+    if os.path.isdir(path):
+        subs = sorted(os.path.join(path, e) for e in os.listdir(path)
+                      if os.path.isfile(os.path.join(path, e, "sequence.json")))
+        if subs:
+            return subs
+    raise OSError(f"{path}: neither a sequence folder (sequence.json) nor a folder of sequences")
+
+
 def _cmd_detect(args) -> int:
-    dets = detect_sequence(args.dataset, detector=args.detector, threshold=args.threshold,
-                           seed=args.seed, progress=not args.quiet, covariance=args.covariance,
-                           cloud_voxel=args.cloud_voxel)
-    save_detections(args.out, dets)
-    n = len(dets["frame"])
-    print(f"{n} detections over {dets['meta']['num_frames']} frames -> {args.out}")
+    seqs = sequence_dirs(args.dataset)
+    single = len(seqs) == 1 and seqs[0] == args.dataset
+    for sd in seqs:
+        out = args.out if single else os.path.join(args.out, os.path.basename(os.path.normpath(sd)) + ".npz")
+        dets = detect_sequence(sd, detector=args.detector, threshold=args.threshold,
+                               seed=args.seed, progress=not args.quiet, covariance=args.covariance,
+                               cloud_voxel=args.cloud_voxel)
+        save_detections(out, dets)
+        print(f"{len(dets['frame'])} detections over {dets['meta']['num_frames']} frames -> {out}")
     return 0
 
 
@@ -798,7 +822,9 @@ def register_cli(subparsers) -> None:
         "detect", help="detect tomatoes in a dataset sequence (masks -> clouds -> sphere fits)",
         description="Runs a detector over every frame of SEQ_DIR and writes one detections "
                     "file (.npz: frame, box, score, mean, cov, gt_id, point cloud per detection).")
-    p.add_argument("--dataset", required=True, metavar="SEQ_DIR", help="sequence folder (format v1)")
+    p.add_argument("--dataset", required=True, metavar="SEQ_DIR",
+                   help="sequence folder (format v1), or a folder of sequences (then --out is a "
+                        "folder and gets one SEQUENCE_NAME.npz per sequence)")
     p.add_argument("--detector", default="paper",
                    help=f"'gt', a simulated preset {sorted(PRESETS)}, or a folder of external masks")
     p.add_argument("--threshold", type=float, default=0.5, help="keep detections with score >= this")
