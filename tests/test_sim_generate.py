@@ -184,6 +184,12 @@ def test_bad_preset_key_names_the_key(tmp_path):
         gen.resolve_config("tiny", {"realism.sway": 1})
     with pytest.raises(ValueError, match="unknown key 'plant.nope'"):
         gen.generate_dataset(tmp_path / "x", preset="tiny", overrides={"plant.nope": 1}, progress=False)
+    with pytest.raises(ValueError, match="seed"):
+        gen.generate_dataset(tmp_path / "x", preset="tiny", seed=-1, progress=False)
+    with pytest.raises(ValueError, match="plants"):
+        gen.generate_dataset(tmp_path / "x", preset="tiny", plants=0, progress=False)
+    with pytest.raises(ValueError, match="views"):
+        gen.generate_dataset(tmp_path / "x", preset="tiny", views=(2,), progress=False)
     with pytest.raises(ValueError, match="unknown preset 'nosuch'"):
         gen.resolve_config("nosuch")
     assert not (tmp_path / "x").exists()

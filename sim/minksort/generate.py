@@ -412,6 +412,8 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
     if height is not None:
         ov["camera.height"] = height
     cfg = resolve_config(preset, ov)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if isinstance(plants, bool) or not isinstance(plants, int) or plants < 1:
         raise ValueError(f"plants must be a positive integer, got {plants!r}")
     if isinstance(min_pixels, bool) or not isinstance(min_pixels, int) or min_pixels < 1:
