@@ -1,6 +1,255 @@
-//! Bindings (placeholder until its issue lands).
-use pyo3::prelude::*;
+//! Bindings of `minksort-net`: the `FeatureNet` class. Clouds arrive as C-contiguous float32
+//! `(N, 6)` arrays (the Python wrapper in `minksort/features.py` converts); the heavy work
+//! runs with the GIL released (`py.detach`).
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use minksort_net::{
+    Architecture, Augmentation, EpochStats, FeatureNet, LabelledClouds, LossKind, NetError, TrainConfig,
+};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+fn to_py(e: NetError) -> PyErr {
+    match e {
+        NetError::Io { .. } => PyOSError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    }
+}
+
+/// Borrowed flat slices of `(N, 6)` float32 arrays; errors name the cloud.
+fn slices<'a>(arrays: &'a [PyReadonlyArray2<'_, f32>], what: &str) -> PyResult<Vec<&'a [f32]>> {
+    arrays
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let s = a.shape();
+            if s[1] != 6 {
+                return Err(PyValueError::new_err(format!(
+                    "{what} {i} has shape ({}, {}): expected (N, 6) XYZRGB",
+                    s[0], s[1]
+                )));
+            }
+            a.as_slice().map_err(|_| PyValueError::new_err(format!("{what} {i} is not C-contiguous")))
+        })
+        .collect()
+}
+
+fn centres_of(c: Option<PyReadonlyArray2<'_, f32>>, n: usize, what: &str) -> PyResult<Option<Vec<[f32; 3]>>> {
+    let Some(c) = c else { return Ok(None) };
+    let s = c.shape();
+    if s[0] != n || s[1] != 3 {
+        return Err(PyValueError::new_err(format!("{what} has shape ({}, {}): expected ({n}, 3)", s[0], s[1])));
+    }
+    let v = c.as_slice().map_err(|_| PyValueError::new_err(format!("{what} is not C-contiguous")))?;
+    Ok(Some(v.chunks_exact(3).map(|r| [r[0], r[1], r[2]]).collect()))
+}
+
+/// The MinkSORT sparse-convolutional appearance network (native part).
+#[pyclass(name = "FeatureNet", module = "minksort._native")]
+#[derive(Clone)]
+pub struct PyFeatureNet {
+    net: FeatureNet,
+}
+
+#[pymethods]
+impl PyFeatureNet {
+    #[new]
+    #[pyo3(signature = (seed=0, widths=None, strides=None, hidden=None, pooling=None, voxel_size=None, coord_scale=None))]
+    fn new(
+        seed: u64,
+        widths: Option<Vec<usize>>,
+        strides: Option<Vec<u8>>,
+        hidden: Option<usize>,
+        pooling: Option<String>,
+        voxel_size: Option<f32>,
+        coord_scale: Option<f32>,
+    ) -> PyResult<Self> {
+        let d = Architecture::default();
+        let arch = Architecture {
+            widths: widths.unwrap_or(d.widths),
+            strides: strides.unwrap_or(d.strides),
+            hidden: hidden.unwrap_or(d.hidden),
+            pooling: pooling.unwrap_or(d.pooling),
+            voxel_size: voxel_size.unwrap_or(d.voxel_size),
+            coord_scale: coord_scale.unwrap_or(d.coord_scale),
+        };
+        Ok(Self { net: FeatureNet::new(arch, seed).map_err(to_py)? })
+    }
+
+    /// Trains; returns the per-epoch history as a dict of lists.
+    #[pyo3(signature = (clouds, labels, loss="ce", epochs=40, val_clouds=None, val_labels=None, centres=None,
+        val_centres=None, batch_size=32, lr=None, weight_decay=None, augment=true, val_fraction=None,
+        train_seed=None, callback=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn fit<'py>(
+        &mut self,
+        py: Python<'py>,
+        clouds: Vec<PyReadonlyArray2<'py, f32>>,
+        labels: Vec<i64>,
+        loss: &str,
+        epochs: usize,
+        val_clouds: Option<Vec<PyReadonlyArray2<'py, f32>>>,
+        val_labels: Option<Vec<i64>>,
+        centres: Option<PyReadonlyArray2<'py, f32>>,
+        val_centres: Option<PyReadonlyArray2<'py, f32>>,
+        batch_size: usize,
+        lr: Option<f64>,
+        weight_decay: Option<f64>,
+        augment: bool,
+        val_fraction: Option<f64>,
+        train_seed: Option<u64>,
+        callback: Option<Py<PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let d = TrainConfig::default();
+        let cfg = TrainConfig {
+            loss: LossKind::parse(loss).map_err(to_py)?,
+            epochs,
+            batch_size,
+            lr: lr.unwrap_or(d.lr),
+            weight_decay: weight_decay.unwrap_or(d.weight_decay),
+            augment: if augment { Augmentation::default() } else { Augmentation::none() },
+            val_fraction: val_fraction.unwrap_or(d.val_fraction),
+            seed: train_seed.unwrap_or(self.net.seed),
+            ..d
+        };
+        let train = slices(&clouds, "cloud")?;
+        let tc = centres_of(centres, train.len(), "centres")?;
+        let val_arrays = val_clouds.unwrap_or_default();
+        let val = slices(&val_arrays, "validation cloud")?;
+        let vc = centres_of(val_centres, val.len(), "val_centres")?;
+        let val_labels = val_labels.unwrap_or_default();
+        if val.len() != val_labels.len() {
+            return Err(PyValueError::new_err(format!(
+                "{} validation clouds but {} validation labels",
+                val.len(),
+                val_labels.len()
+            )));
+        }
+        let mut work = self.net.clone();
+        let mut cb_err: Option<PyErr> = None;
+        let result = py.detach(|| {
+            let mut progress = |s: &EpochStats| -> bool {
+                Python::attach(|py| {
+                    if let Err(e) = py.check_signals() {
+                        cb_err = Some(e);
+                        return false;
+                    }
+                    if let Some(cb) = &callback {
+                        let d = PyDict::new(py);
+                        let r = (|| -> PyResult<bool> {
+                            d.set_item("epoch", s.epoch)?;
+                            d.set_item("lr", s.lr)?;
+                            d.set_item("train_loss", s.train_loss)?;
+                            d.set_item("train_acc", s.train_acc)?;
+                            d.set_item("val_loss", s.val_loss)?;
+                            d.set_item("val_acc", s.val_acc)?;
+                            let out = cb.call1(py, (d,))?;
+                            // returning False stops training; None or True continues
+                            Ok(!out.bind(py).is(&pyo3::types::PyBool::new(py, false)))
+                        })();
+                        match r {
+                            Ok(go) => go,
+                            Err(e) => {
+                                cb_err = Some(e);
+                                false
+                            }
+                        }
+                    } else {
+                        true
+                    }
+                })
+            };
+            let train_set = LabelledClouds { clouds: &train, labels: &labels, centres: tc.as_deref() };
+            let val_set = if val.is_empty() {
+                None
+            } else {
+                Some(LabelledClouds { clouds: &val, labels: &val_labels, centres: vc.as_deref() })
+            };
+            work.fit(train_set, val_set, &cfg, &mut progress)
+        });
+        if let Some(e) = cb_err {
+            return Err(e);
+        }
+        let hist = result.map_err(to_py)?;
+        self.net = work;
+        let out = PyDict::new(py);
+        let col = |f: &dyn Fn(&EpochStats) -> Option<f64>| hist.epochs.iter().map(f).collect::<Vec<Option<f64>>>();
+        out.set_item("epoch", hist.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>())?;
+        out.set_item("lr", col(&|e| Some(e.lr)))?;
+        out.set_item("train_loss", col(&|e| Some(e.train_loss)))?;
+        out.set_item("train_acc", col(&|e| Some(e.train_acc)))?;
+        out.set_item("val_loss", col(&|e| e.val_loss))?;
+        out.set_item("val_acc", col(&|e| e.val_acc))?;
+        out.set_item("gate_source", &hist.gate_source)?;
+        out.set_item("train_size", hist.train_size)?;
+        out.set_item("val_size", hist.val_size)?;
+        Ok(out)
+    }
+
+    /// `(M, D)` float32 unit-norm features.
+    #[pyo3(signature = (clouds, centres=None))]
+    fn embed<'py>(
+        &self,
+        py: Python<'py>,
+        clouds: Vec<PyReadonlyArray2<'py, f32>>,
+        centres: Option<PyReadonlyArray2<'py, f32>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let s = slices(&clouds, "cloud")?;
+        let c = centres_of(centres, s.len(), "centres")?;
+        let net = &self.net;
+        let feats = py.detach(|| net.embed(&s, c.as_deref())).map_err(to_py)?;
+        let d = net.feature_dim();
+        let m = s.len();
+        Ok(PyArray1::from_vec(py, feats).reshape([m, d])?.into_any())
+    }
+
+    /// Writes a safetensors checkpoint (atomic).
+    fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let net = &self.net;
+        py.detach(|| net.save(&path)).map_err(to_py)
+    }
+
+    /// Reads a checkpoint.
+    #[staticmethod]
+    fn load(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
+        let net = py.detach(|| FeatureNet::load(&path)).map_err(to_py)?;
+        Ok(Self { net })
+    }
+
+    #[getter]
+    fn feature_gate(&self) -> Option<f64> {
+        self.net.feature_gate
+    }
+    #[getter]
+    fn feature_dim(&self) -> usize {
+        self.net.feature_dim()
+    }
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.net.seed
+    }
+    #[getter]
+    fn classes(&self) -> Vec<i64> {
+        self.net.classes.clone()
+    }
+    /// The architecture as a JSON string (as stored in checkpoints).
+    #[getter]
+    fn architecture_json(&self) -> String {
+        serde_json::to_string(&self.net.arch).unwrap()
+    }
+    /// Training metadata (config and curves) as a JSON string, or None before training.
+    #[getter]
+    fn training_json(&self) -> Option<String> {
+        self.net.training.as_ref().map(|t| t.to_string())
+    }
+    /// The checkpoint bytes (what `save` writes), e.g. to compare two trainings.
+    fn parameters_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        Ok(PyBytes::new(py, &self.net.to_bytes().map_err(to_py)?))
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyFeatureNet>()?;
     Ok(())
 }
