@@ -176,7 +176,7 @@ def plot_training_curves(exp, fig_dir: Path) -> list[Path]:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for loss, h in hists.items():
         for split, style in (("train", "-"), ("val", "--")):
-            lk, ak = f"{split}_loss", f"{split}_top1"
+            lk, ak = f"{split}_loss", f"{split}_acc"
             if lk in h and h[lk]:
                 axes[0].plot(np.arange(1, len(h[lk]) + 1), h[lk], style, label=f"{loss} {split}")
             if ak in h and h[ak]:
