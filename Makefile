@@ -44,8 +44,10 @@ test-python: setup
 
 test: setup test-rust test-python
 
+# The main job, small: the paper's protocol (quick preset) on synthetic plants; prints the
+# sequential/random table of 3D-SORT vs MinkSORT (CE). Resumes from demo-out/ if present.
 demo: setup
-	$(VENV)/bin/minksort demo
+	$(VENV)/bin/minksort experiment --preset quick --out demo-out
 
 bench: setup
 	cargo bench --workspace
