@@ -34,7 +34,7 @@ GT_COLUMNS = 12
 
 # Pixel boxes to 1e-4 px, world coordinates to 1 micrometre: far below any tracking effect.
 _TRACKER_FMT = ["%d", "%d", "%.4f", "%.4f", "%.4f", "%.4f", "%.6g", "%d", "%d", "%d", "%.6f", "%.6f", "%.6f"]
-_GT_FMT = ["%d", "%d", "%.4f", "%.4f", "%.4f", "%.4f", "%d", "%d", "%.6g", "%.6f", "%.6f", "%.6f"]
+_GT_FMT = ["%d", "%d", "%.4f", "%.4f", "%.4f", "%.4f", "%.6g", "%d", "%.6g", "%.6f", "%.6f", "%.6f"]
 
 
 def _column(d: Mapping, key: str, n: int, where: str, default: Optional[float] = None) -> np.ndarray:
