@@ -131,5 +131,27 @@ fn bench_step(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_step);
+/// The scenario of benches/bench_tracker.py in Rust alone: a fresh tracker, 100 frames of 30
+/// detections of 100 objects with 128-d features, gallery budget 50, lambda 0.5.
+fn bench_run(c: &mut Criterion) {
+    let mut group = c.benchmark_group("run");
+    group.sample_size(20);
+    group.measurement_time(std::time::Duration::from_secs(4));
+    let mut scene = Scene::new(100, 128, 3);
+    let frames: Vec<_> = (0..100).map(|_| scene.frame(30)).collect();
+    let dets: Vec<Vec<Detection<'_>>> = frames.iter().map(|(m, f)| detections(m, f, true)).collect();
+    let config = TrackerConfig { appearance_weight: 0.5, feature_gate: Some(0.5), gallery_budget: Some(50), ..Default::default() };
+    group.bench_function("100obj_30det_128d_gallery50_100frames", |b| {
+        b.iter(|| {
+            let mut t = Tracker::new(config.clone()).unwrap();
+            for d in &dets {
+                t.step(d).unwrap();
+            }
+            t
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_step, bench_run);
 criterion_main!(benches);

@@ -62,42 +62,23 @@ pub(crate) fn gated_costs(
     let use_features = lambda > 0.0;
     let innovation = config.covariance == CovarianceMode::Innovation;
     // Cheap exact pre-check: the gate ellipsoid d^T M^-1 d <= g lies within
-    // |d_k| <= sqrt(g M_kk) on each axis, so a pair outside that box fails the gate. With the
-    // detections sorted by x, each object only looks at those inside its x-slab (a binary
-    // search), then checks y and z; most pairs are never touched.
-    let mut order: Vec<usize> = (0..cols).collect();
-    order.sort_by(|&a, &b| detections[a].mean.x.total_cmp(&detections[b].mean.x));
-    let sorted_x: Vec<f64> = order.iter().map(|&j| detections[j].mean.x).collect();
-    let spread = |j: usize, k: usize| if innovation { detections[j].cov[(k, k)] } else { 0.0 };
-    let max_spread_x = (0..cols).map(|j| spread(j, 0)).fold(0.0, f64::max);
-    // widened by 1e-9 so that rounding can never reject a pair the full test keeps
-    let box_gate = config.position_gate * (1.0 + 1e-9);
+    // |d_k| <= sqrt(g M_kk) on each axis, so a pair outside that box fails the gate. Done
+    // branch-free over the detections as columns (structure of arrays), so it vectorises;
+    // most pairs end there.
+    let boxes = AxisBoxes::new(detections, innovation, config.position_gate);
+    let mut inside = vec![false; cols];
     let mut candidates = Vec::with_capacity(cols);
     let mut passed: Vec<(usize, f64)> = Vec::with_capacity(cols);
     let mut with_feature: Vec<usize> = Vec::with_capacity(cols);
     let mut distances: Vec<f64> = Vec::with_capacity(cols);
     let mut feature_rows: Vec<&[f32]> = Vec::with_capacity(cols);
     for (i, object) in objects.iter().enumerate() {
-        let (m, p) = (&object.mean, &object.cov);
-        let half_x = (box_gate * (p[(0, 0)] + max_spread_x)).sqrt() * (1.0 + 1e-9);
-        let lo = sorted_x.partition_point(|&x| x < m.x - half_x);
-        let hi = sorted_x.partition_point(|&x| x <= m.x + half_x);
+        boxes.check(object, &mut inside);
         candidates.clear();
-        for &j in &order[lo..hi] {
-            let d = &detections[j].mean;
-            let (ex, ey, ez) = (d.x - m.x, d.y - m.y, d.z - m.z);
-            if ex * ex <= box_gate * (p[(0, 0)] + spread(j, 0))
-                && ey * ey <= box_gate * (p[(1, 1)] + spread(j, 1))
-                && ez * ez <= box_gate * (p[(2, 2)] + spread(j, 2))
-            {
-                candidates.push(j);
-            }
-        }
+        candidates.extend(inside.iter().enumerate().filter(|(_, &b)| b).map(|(j, _)| j));
         if candidates.is_empty() {
             continue;
         }
-        // detection order, so the edges reach the solver sorted (it then skips its sort)
-        candidates.sort_unstable();
         // Track-covariance mode: one inverse per object, shared by all its pairs.
         let track_inverse = if innovation { None } else { spd_inverse(&object.cov) };
         passed.clear();
@@ -146,4 +127,66 @@ pub(crate) fn gated_costs(
         }
     }
     edges
+}
+
+/// The detections' centres (and, in innovation mode, covariance diagonals) as columns, for
+/// the axis-box pre-check of the position gate.
+struct AxisBoxes {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+    rx: Vec<f64>,
+    ry: Vec<f64>,
+    rz: Vec<f64>,
+    /// The gate, widened by 1e-9 so that rounding can never reject a pair the full test keeps.
+    gate: f64,
+}
+
+impl AxisBoxes {
+    fn new(detections: &[PreparedDetection], innovation: bool, gate: f64) -> Self {
+        let column = |f: &dyn Fn(&PreparedDetection) -> f64| detections.iter().map(f).collect::<Vec<f64>>();
+        let spread = |k: usize| column(&|d| if innovation { d.cov[(k, k)] } else { 0.0 });
+        Self {
+            x: column(&|d| d.mean.x),
+            y: column(&|d| d.mean.y),
+            z: column(&|d| d.mean.z),
+            rx: spread(0),
+            ry: spread(1),
+            rz: spread(2),
+            gate: gate * (1.0 + 1e-9),
+        }
+    }
+
+    /// `inside[j]`: detection `j` lies in the object's axis box.
+    fn check(&self, object: &TrackedObject, inside: &mut [bool]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU supports AVX, checked just above.
+                return unsafe { self.check_avx(object, inside) };
+            }
+        }
+        self.check_portable(object, inside)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn check_avx(&self, object: &TrackedObject, inside: &mut [bool]) {
+        self.check_portable(object, inside)
+    }
+
+    #[inline(always)]
+    fn check_portable(&self, object: &TrackedObject, inside: &mut [bool]) {
+        let (m, p) = (&object.mean, &object.cov);
+        let (mx, my, mz) = (m.x, m.y, m.z);
+        let g = self.gate;
+        let (px, py, pz) = (g * p[(0, 0)], g * p[(1, 1)], g * p[(2, 2)]);
+        let n = inside.len();
+        let (x, y, z) = (&self.x[..n], &self.y[..n], &self.z[..n]);
+        let (rx, ry, rz) = (&self.rx[..n], &self.ry[..n], &self.rz[..n]);
+        for j in 0..n {
+            let (ex, ey, ez) = (x[j] - mx, y[j] - my, z[j] - mz);
+            inside[j] = (ex * ex <= px + g * rx[j]) & (ey * ey <= py + g * ry[j]) & (ez * ez <= pz + g * rz[j]);
+        }
+    }
 }

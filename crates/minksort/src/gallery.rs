@@ -242,11 +242,57 @@ mod simd {
     #[target_feature(enable = "avx")]
     pub unsafe fn max_dot_avx(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
         let mut best = f32::NEG_INFINITY;
-        for g in rows.chunks_exact(dim) {
+        let mut pairs = rows.chunks_exact(2 * dim);
+        if dim % LANES == 0 && dim == f.len() {
+            // two rows at a time: one row's dot is a chain of dependent adds; two
+            // interleaved chains keep the adders busy (same arithmetic, same bits)
+            for pair in &mut pairs {
+                // SAFETY: same target features as this function; lengths checked above.
+                let (x, y) = unsafe { dot2_avx(&pair[..dim], &pair[dim..], f) };
+                best = best.max(x).max(y);
+            }
+        } else {
+            for pair in &mut pairs {
+                // SAFETY: same target features as this function.
+                best = best.max(unsafe { dot_avx(&pair[..dim], f) }).max(unsafe { dot_avx(&pair[dim..], f) });
+            }
+        }
+        for g in pairs.remainder().chunks_exact(dim) {
             // SAFETY: same target features as this function.
             best = best.max(unsafe { dot_avx(g, f) });
         }
         best
+    }
+
+    /// `(dot_avx(a0, b), dot_avx(a1, b))` computed together, for lengths that are a multiple
+    /// of the lane count (no tail).
+    ///
+    /// # Safety
+    /// The CPU must support AVX; `a0`, `a1` and `b` have the same length, a multiple of 32.
+    #[target_feature(enable = "avx")]
+    #[inline]
+    unsafe fn dot2_avx(a0: &[f32], a1: &[f32], b: &[f32]) -> (f32, f32) {
+        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len() % LANES == 0);
+        let blocks = b.len() / LANES;
+        // SAFETY: every load reads inside the three slices (block i covers 32 i .. 32 i + 32).
+        unsafe {
+            let mut acc0 = [_mm256_setzero_ps(); 4];
+            let mut acc1 = [_mm256_setzero_ps(); 4];
+            for i in 0..blocks {
+                let (p0, p1, pb) = (a0.as_ptr().add(i * LANES), a1.as_ptr().add(i * LANES), b.as_ptr().add(i * LANES));
+                for q in 0..4 {
+                    let fb = _mm256_loadu_ps(pb.add(8 * q));
+                    acc0[q] = _mm256_add_ps(acc0[q], _mm256_mul_ps(_mm256_loadu_ps(p0.add(8 * q)), fb));
+                    acc1[q] = _mm256_add_ps(acc1[q], _mm256_mul_ps(_mm256_loadu_ps(p1.add(8 * q)), fb));
+                }
+            }
+            let reduce = |acc: [__m256; 4]| {
+                let w16 = [_mm256_add_ps(acc[0], acc[2]), _mm256_add_ps(acc[1], acc[3])];
+                let w8 = _mm256_add_ps(w16[0], w16[1]);
+                reduce4(_mm_add_ps(_mm256_castps256_ps128(w8), _mm256_extractf128_ps::<1>(w8)))
+            };
+            (reduce(acc0), reduce(acc1))
+        }
     }
 
     /// [`super::max_dots`] with AVX.
@@ -255,8 +301,20 @@ mod simd {
     /// The CPU must support AVX.
     #[target_feature(enable = "avx")]
     pub unsafe fn max_dots_avx(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
+        let paired = dim % LANES == 0 && features.iter().all(|f| f.len() == dim);
         for g in rows.chunks_exact(dim) {
-            for (b, f) in best.iter_mut().zip(features) {
+            let mut q = 0;
+            if paired {
+                // two features against the row at once (a . b == b . a bit for bit)
+                while q + 1 < features.len() {
+                    // SAFETY: same target features as this function; lengths checked above.
+                    let (x, y) = unsafe { dot2_avx(features[q], features[q + 1], g) };
+                    best[q] = best[q].max(x);
+                    best[q + 1] = best[q + 1].max(y);
+                    q += 2;
+                }
+            }
+            for (b, f) in best[q..].iter_mut().zip(&features[q..]) {
                 // SAFETY: same target features as this function.
                 *b = b.max(unsafe { dot_avx(g, f) });
             }
@@ -327,21 +385,44 @@ mod tests {
     }
 
     #[test]
-    fn batched_distances_equal_one_at_a_time() {
-        let mut g = FeatureGallery::new(40, Some(3));
-        for k in 0..5 {
-            let row: Vec<f32> = (0..40).map(|i| ((i * 31 + k * 7) % 17) as f32 - 8.0).collect();
-            g.push(&row);
+    fn gallery_max_equals_the_portable_definition() {
+        for (dim, rows) in [(128usize, 1usize), (128, 2), (128, 7), (64, 4), (40, 5), (33, 3)] {
+            let mut g = FeatureGallery::new(dim, None);
+            for k in 0..rows {
+                let row: Vec<f32> = (0..dim).map(|i| ((i * 37 + k * 101) % 97) as f32 / 48.0 - 1.0).collect();
+                g.push(&row);
+            }
+            let f: Vec<f32> = (0..dim).map(|i| (i * 53 % 89) as f32 / 44.0 - 1.0).collect();
+            let expect = g.features().map(|r| dot_portable(r, &f)).fold(f32::NEG_INFINITY, f32::max);
+            let got = 1.0 - g.min_cosine_distance(&f).unwrap();
+            assert_eq!((1.0 - expect as f64).to_bits(), (1.0 - got).to_bits(), "dim {dim}, rows {rows}");
         }
-        let feats: Vec<Vec<f32>> = (0..11).map(|k| (0..40).map(|i| ((i * 13 + k) % 11) as f32 - 5.0).collect()).collect();
-        let refs: Vec<&[f32]> = feats.iter().map(|f| f.as_slice()).collect();
-        let mut out = Vec::new();
-        g.min_cosine_distances(&refs, &mut out);
-        let one: Vec<f64> = refs.iter().map(|f| g.min_cosine_distance(f).unwrap()).collect();
-        assert_eq!(out, one);
-        let mut empty = Vec::new();
-        FeatureGallery::new(40, None).min_cosine_distances(&refs, &mut empty);
-        assert!(empty.is_empty());
+    }
+
+    #[test]
+    fn batched_distances_equal_one_at_a_time() {
+        for dim in [40usize, 128] {
+            let mut g = FeatureGallery::new(dim, Some(3));
+            for k in 0..5 {
+                let row: Vec<f32> = (0..dim).map(|i| ((i * 31 + k * 7) % 17) as f32 - 8.0).collect();
+                g.push(&row);
+            }
+            let feats: Vec<Vec<f32>> =
+                (0..11).map(|k| (0..dim).map(|i| ((i * 13 + k) % 11) as f32 - 5.0).collect()).collect();
+            let refs: Vec<&[f32]> = feats.iter().map(|f| f.as_slice()).collect();
+            let mut out = Vec::new();
+            g.min_cosine_distances(&refs, &mut out);
+            let one: Vec<f64> = refs.iter().map(|f| g.min_cosine_distance(f).unwrap()).collect();
+            assert_eq!(out, one, "dim {dim}");
+            let portable: Vec<f64> = refs
+                .iter()
+                .map(|f| 1.0 - g.features().map(|r| dot_portable(r, f)).fold(f32::NEG_INFINITY, f32::max) as f64)
+                .collect();
+            assert_eq!(out, portable, "dim {dim}");
+            let mut empty = Vec::new();
+            FeatureGallery::new(dim, None).min_cosine_distances(&refs, &mut empty);
+            assert!(empty.is_empty());
+        }
     }
 
     #[test]
