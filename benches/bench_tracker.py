@@ -56,7 +56,7 @@ class ReferenceTracker:
         n, k = len(means), len(self.ids)
         if features is not None:
             f64 = np.asarray(features, dtype=np.float32).astype(np.float64)
-            features = (f64 / np.linalg.norm(f64, axis=1, keepdims=True)).astype(np.float32)
+            features = (f64 * (1.0 / np.linalg.norm(f64, axis=1, keepdims=True))).astype(np.float32)
         self.covs = self.covs + self.q * np.eye(3)
         out = np.zeros(n, dtype=np.int64)
         if k and n:

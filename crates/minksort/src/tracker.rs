@@ -285,7 +285,9 @@ impl Tracker {
                     if norm == 0.0 {
                         return Err(TrackerError::ZeroFeature { index });
                     }
-                    features.extend(f.iter().map(|&v| (v as f64 / norm) as f32));
+                    // (a reciprocal and products rather than D divisions: divisions are slow)
+                    let scale = 1.0 / norm;
+                    features.extend(f.iter().map(|&v| (v as f64 * scale) as f32));
                     rows += 1;
                     Some(rows - 1)
                 }
