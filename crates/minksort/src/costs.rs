@@ -66,16 +66,23 @@ pub(crate) fn gated_costs(
     // branch-free over the detections as columns (structure of arrays), so it vectorises;
     // most pairs end there.
     let boxes = AxisBoxes::new(detections, innovation, config.position_gate);
-    let mut inside = vec![false; cols];
+    // one byte per detection, padded to whole 8-byte words so that empty stretches are
+    // skipped a word at a time
+    let mut inside = vec![0u8; cols.div_ceil(8) * 8];
     let mut candidates = Vec::with_capacity(cols);
     let mut passed: Vec<(usize, f64)> = Vec::with_capacity(cols);
     let mut with_feature: Vec<usize> = Vec::with_capacity(cols);
     let mut distances: Vec<f64> = Vec::with_capacity(cols);
     let mut feature_rows: Vec<&[f32]> = Vec::with_capacity(cols);
     for (i, object) in objects.iter().enumerate() {
-        boxes.check(object, &mut inside);
+        boxes.check(object, &mut inside[..cols]);
         candidates.clear();
-        candidates.extend(inside.iter().enumerate().filter(|(_, &b)| b).map(|(j, _)| j));
+        for (w, word) in inside.chunks_exact(8).enumerate() {
+            if word.iter().fold(0u8, |acc, &b| acc | b) == 0 {
+                continue;
+            }
+            candidates.extend(word.iter().enumerate().filter(|(_, &b)| b != 0).map(|(k, _)| 8 * w + k));
+        }
         if candidates.is_empty() {
             continue;
         }
@@ -157,8 +164,8 @@ impl AxisBoxes {
         }
     }
 
-    /// `inside[j]`: detection `j` lies in the object's axis box.
-    fn check(&self, object: &TrackedObject, inside: &mut [bool]) {
+    /// `inside[j] = 1` if detection `j` lies in the object's axis box, else 0.
+    fn check(&self, object: &TrackedObject, inside: &mut [u8]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::is_x86_feature_detected!("avx") {
@@ -171,12 +178,12 @@ impl AxisBoxes {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn check_avx(&self, object: &TrackedObject, inside: &mut [bool]) {
+    unsafe fn check_avx(&self, object: &TrackedObject, inside: &mut [u8]) {
         self.check_portable(object, inside)
     }
 
     #[inline(always)]
-    fn check_portable(&self, object: &TrackedObject, inside: &mut [bool]) {
+    fn check_portable(&self, object: &TrackedObject, inside: &mut [u8]) {
         let (m, p) = (&object.mean, &object.cov);
         let (mx, my, mz) = (m.x, m.y, m.z);
         let g = self.gate;
@@ -186,7 +193,8 @@ impl AxisBoxes {
         let (rx, ry, rz) = (&self.rx[..n], &self.ry[..n], &self.rz[..n]);
         for j in 0..n {
             let (ex, ey, ez) = (x[j] - mx, y[j] - my, z[j] - mz);
-            inside[j] = (ex * ex <= px + g * rx[j]) & (ey * ey <= py + g * ry[j]) & (ez * ez <= pz + g * rz[j]);
+            let box_ok = (ex * ex <= px + g * rx[j]) & (ey * ey <= py + g * ry[j]) & (ez * ez <= pz + g * rz[j]);
+            inside[j] = box_ok as u8;
         }
     }
 }
