@@ -78,10 +78,12 @@ pub(crate) fn gated_costs(
         boxes.check(object, &mut inside[..cols]);
         candidates.clear();
         for (w, word) in inside.chunks_exact(8).enumerate() {
-            if word.iter().fold(0u8, |acc, &b| acc | b) == 0 {
-                continue;
+            // each byte is 0 or 1: the set bits of the word are the candidates
+            let mut bits = u64::from_le_bytes(word.try_into().unwrap_or([0; 8]));
+            while bits != 0 {
+                candidates.push(8 * w + bits.trailing_zeros() as usize / 8);
+                bits &= bits - 1;
             }
-            candidates.extend(word.iter().enumerate().filter(|(_, &b)| b != 0).map(|(k, _)| 8 * w + k));
         }
         if candidates.is_empty() {
             continue;

@@ -195,6 +195,17 @@ mod simd {
     use super::{finish, LANES};
     use std::arch::x86_64::*;
 
+    /// `max(a, b)` for the finite values dot products of finite vectors give (one
+    /// instruction; `f32::max` also orders NaNs, which cannot occur here).
+    #[inline(always)]
+    fn larger(a: f32, b: f32) -> f32 {
+        if b > a {
+            b
+        } else {
+            a
+        }
+    }
+
     /// Widths 2 and 1 of the pairwise reduction: `(x0 + x2) + (x1 + x3)`.
     #[inline(always)]
     fn reduce4(x: __m128) -> f32 {
@@ -249,17 +260,19 @@ mod simd {
             for pair in &mut pairs {
                 // SAFETY: same target features as this function; lengths checked above.
                 let (x, y) = unsafe { dot2_avx(&pair[..dim], &pair[dim..], f) };
-                best = best.max(x).max(y);
+                best = larger(larger(best, x), y);
             }
         } else {
             for pair in &mut pairs {
                 // SAFETY: same target features as this function.
-                best = best.max(unsafe { dot_avx(&pair[..dim], f) }).max(unsafe { dot_avx(&pair[dim..], f) });
+                best = larger(best, unsafe { dot_avx(&pair[..dim], f) });
+                // SAFETY: as above.
+                best = larger(best, unsafe { dot_avx(&pair[dim..], f) });
             }
         }
         for g in pairs.remainder().chunks_exact(dim) {
             // SAFETY: same target features as this function.
-            best = best.max(unsafe { dot_avx(g, f) });
+            best = larger(best, unsafe { dot_avx(g, f) });
         }
         best
     }
@@ -309,14 +322,14 @@ mod simd {
                 while q + 1 < features.len() {
                     // SAFETY: same target features as this function; lengths checked above.
                     let (x, y) = unsafe { dot2_avx(features[q], features[q + 1], g) };
-                    best[q] = best[q].max(x);
-                    best[q + 1] = best[q + 1].max(y);
+                    best[q] = larger(best[q], x);
+                    best[q + 1] = larger(best[q + 1], y);
                     q += 2;
                 }
             }
             for (b, f) in best[q..].iter_mut().zip(&features[q..]) {
                 // SAFETY: same target features as this function.
-                *b = b.max(unsafe { dot_avx(g, f) });
+                *b = larger(*b, unsafe { dot_avx(g, f) });
             }
         }
     }
