@@ -2,8 +2,9 @@
 //!
 //! `C(i, j) = (1 - lambda) C_pos(i, j) + lambda C_feat(i, j)`, where `C_pos` is the squared
 //! Mahalanobis distance and `C_feat` the minimum cosine distance to the object's gallery.
-//! Both gates are hard: a pair that fails one is *forbidden* in the mask handed to the
-//! solver, never given a large number (see [`crate::assignment`]).
+//! Both gates are hard: a pair that fails one is *forbidden*, i.e. left out of the list of
+//! allowed pairs handed to the solver, never given a large number that later arithmetic could
+//! rescale (see [`crate::assignment`]).
 //!
 //! The position gate is evaluated first and gallery distances are computed only for the pairs
 //! it lets through: that is where the time goes, and gating removes most pairs.
