@@ -186,7 +186,9 @@ def _cli(args: argparse.Namespace) -> int:
 
 def register_cli(subparsers) -> None:
     p = subparsers.add_parser("demo", help="track a generated static scene and report id switches",
-                              description=__doc__.split("\n\n")[0])
+                              description="Track a generated static scene of tomatoes (seeded: trusses, "
+                                          "misses, noise, false positives) with 3D-SORT and MinkSORT "
+                                          "and report objects created and id switches against the truth.")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=100)
     p.add_argument("--trusses", type=int, default=8)
