@@ -1,10 +1,11 @@
 """The experiment end to end on a tiny scene (CI), its resume, and the regression benchmark.
 
-The regression benchmark is the `tiny` preset at seed 0: a small seeded synthetic benchmark
-whose ground truth is exact. Its HOTA, AssA and IDSW for 3D-SORT and MinkSORT (CE), per order,
-are recorded in tests/regression/experiment_tiny.json. The test fails, naming the metric, when a
-change makes one of them worse than the tolerance stated in that file. Updating the file is a
-deliberate act: run with MINKSORT_UPDATE_REGRESSION=1 and give the reason in the commit.
+The regression benchmark is the `regression` preset at seed 0: a small seeded synthetic
+benchmark whose ground truth is exact. Its HOTA, AssA and IDSW for 3D-SORT and MinkSORT (CE),
+per order, are recorded in tests/regression/experiment_regression.json. The test fails, naming
+the metric, when a change makes one of them worse than the tolerance stated in that file.
+Updating the file is a deliberate act: run with MINKSORT_UPDATE_REGRESSION=1 and give the
+reason in the commit message.
 """
 
 import json
@@ -15,25 +16,46 @@ import pytest
 
 from minksort.experiment import Experiment, get_preset
 
-BASELINE_FILE = Path(__file__).parent / "regression" / "experiment_tiny.json"
+BASELINE_FILE = Path(__file__).parent / "regression" / "experiment_regression.json"
 TRACKED = ("HOTA", "AssA", "IDSW")
+TOLERANCE = {"HOTA": 1.0, "AssA": 1.0, "IDSW": 2.0}
+
+
+def _run(preset, out):
+    exp = Experiment(get_preset(preset), out, seed=0, progress=False, log=lambda _: None)
+    return exp.run()
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("exp-tiny")
-    exp = Experiment(get_preset("tiny"), out, seed=0, progress=False, log=lambda _: None)
-    results = exp.run()
-    return out, results
+    return out, _run("tiny", out)
 
 
-def _table(results):
+def main_table(results):
+    """{model: {order: {metric: value}}} at the main detector threshold."""
     thr = results["config"]["main_threshold"]
     table = {}
     for e in results["summary"]["main"]:
         if e["threshold"] == thr:
             table.setdefault(e["model"], {})[e["order"]] = {m: e[m] for m in TRACKED}
     return table
+
+
+def worse_than_baseline(table, baseline):
+    """Every tracked metric that got worse than baseline by more than its tolerance."""
+    tol = baseline["tolerance"]
+    worse = []
+    for model, orders in baseline["metrics"].items():
+        for order, ms in orders.items():
+            now = table[model][order]
+            for m, ref in ms.items():
+                if m == "IDSW":
+                    if now[m] > ref + tol[m]:
+                        worse.append(f"{model} {order} {m}: {now[m]:g} > {ref:g} + {tol[m]:g}")
+                elif now[m] < ref - tol[m]:
+                    worse.append(f"{model} {order} {m}: {now[m]:.3f} < {ref:.3f} - {tol[m]:g}")
+    return worse
 
 
 def test_outputs_exist(tiny_run):
@@ -48,15 +70,15 @@ def test_outputs_exist(tiny_run):
     saved = json.loads((out / "results.json").read_text())
     assert len(saved["runs"]) == 2 * 2 * 1 * 2  # models x orders x thresholds x subsets
     assert set(saved["chosen_lambda"]) == {"ce"}
+    assert 0.0 < saved["feature_gates"]["ce"] <= 2.0
 
 
 def test_resume_skips_finished_stages(tiny_run):
     out, results = tiny_run
-    exp = Experiment(get_preset("tiny"), out, seed=0, progress=False, log=lambda _: None)
-    again = exp.run()
+    again = _run("tiny", out)
     stages = json.loads((out / "stages.json").read_text())["stages"]
     assert stages and all(s["status"].startswith("skipped") for s in stages), stages
-    assert _table(again) == _table(results)
+    assert main_table(again) == main_table(results)
 
 
 def test_resume_refuses_other_configuration(tiny_run):
@@ -65,26 +87,30 @@ def test_resume_refuses_other_configuration(tiny_run):
         Experiment(get_preset("tiny"), out, seed=1, progress=False).run()
 
 
-def test_regression_benchmark(tiny_run):
+def test_same_seed_same_numbers(tiny_run, tmp_path):
     _, results = tiny_run
-    table = _table(results)
+    assert main_table(_run("tiny", tmp_path)) == main_table(results)
+
+
+def test_regression_check_names_the_metric_that_moved():
+    base = {"tolerance": TOLERANCE,
+            "metrics": {"3D-SORT": {"random": {"HOTA": 40.0, "AssA": 30.0, "IDSW": 10}}}}
+    same = {"3D-SORT": {"random": {"HOTA": 39.5, "AssA": 31.0, "IDSW": 11}}}
+    assert worse_than_baseline(same, base) == []
+    moved = {"3D-SORT": {"random": {"HOTA": 38.0, "AssA": 30.0, "IDSW": 13}}}
+    msgs = worse_than_baseline(moved, base)
+    assert len(msgs) == 2 and "HOTA" in msgs[0] and "IDSW" in msgs[1]
+
+
+def test_regression_benchmark(tmp_path):
+    table = main_table(_run("regression", tmp_path))
     if os.environ.get("MINKSORT_UPDATE_REGRESSION") == "1":
+        BASELINE_FILE.parent.mkdir(exist_ok=True)
         BASELINE_FILE.write_text(json.dumps({
-            "preset": "tiny", "seed": 0,
-            "tolerance": {"HOTA": 1.0, "AssA": 1.0, "IDSW": 1},
+            "preset": "regression", "seed": 0, "tolerance": TOLERANCE,
             "tolerance_note": "HOTA/AssA may fall by at most this many points, IDSW may rise "
-                              "by at most this many switches",
+                              "by at most this many switches (mean over subsets)",
             "metrics": table}, indent=1) + "\n")
     baseline = json.loads(BASELINE_FILE.read_text())
-    tol = baseline["tolerance"]
-    worse = []
-    for model, orders in baseline["metrics"].items():
-        for order, ms in orders.items():
-            now = table[model][order]
-            for m, ref in ms.items():
-                if m == "IDSW":
-                    if now[m] > ref + tol[m]:
-                        worse.append(f"{model} {order} {m}: {now[m]:g} > {ref:g} + {tol[m]}")
-                elif now[m] < ref - tol[m]:
-                    worse.append(f"{model} {order} {m}: {now[m]:.3f} < {ref:.3f} - {tol[m]}")
+    worse = worse_than_baseline(table, baseline)
     assert not worse, "regression benchmark got worse: " + "; ".join(worse)

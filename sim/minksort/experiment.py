@@ -134,6 +134,25 @@ PRESETS: dict[str, ExperimentConfig] = {
         epochs=20,
         leaf_densities=(0.5, 1.0, 1.5, 2.0),
     ),
+    # The regression benchmark (tests/regression/experiment_regression.json): small, seeded,
+    # with enough frames that HOTA / AssA / IDSW move when association changes.
+    "regression": ExperimentConfig(
+        name="regression",
+        sim_preset="tiny",
+        train_plants=1,
+        test_plants=2,
+        views=(3, 5),
+        width=200,
+        height=150,
+        min_pixels=20,
+        subsets=3,
+        losses=("ce",),
+        lambdas=(0.3, 0.6),
+        thresholds=(0.5,),
+        gt_recalls=(1.0,),
+        epochs=4,
+        test_sweep=False,
+    ),
     # CI: the whole protocol end to end on a tiny scene in well under a minute.
     "tiny": ExperimentConfig(
         name="tiny",
