@@ -536,6 +536,56 @@ class Experiment:
                 result["visibility_bins"] = bins
         return result
 
+    def feature_diagnostics(self, plant_dirs: list[Path], loss: str, gate: float,
+                            neighbour_radius: float = 0.1) -> dict:
+        """Do the features carry identity on the test plants, and does the gate keep it?
+
+        Over the ``paper`` detections that cover a ground-truth tomato, per plant:
+        the share of detections whose nearest other detection in feature space (cosine) is the
+        same tomato, overall and among detections closer than ``neighbour_radius`` in 3D (the
+        neighbours position alone confuses); and the share of same-tomato nearest distances
+        above the feature gate (true matches the gate would forbid).
+        """
+        hits = near_hits = near_total = total = rejected = 0
+        same_min = []
+        for d in plant_dirs:
+            dets = self.load_dets(d, "paper")
+            feats = np.load(self.features_path(d, "paper", loss))
+            ok = dets["gt_id"] > 0
+            f, ids, pos = feats[ok], dets["gt_id"][ok], dets["mean"][ok]
+            if len(f) < 2:
+                continue
+            dist = 1.0 - f @ f.T
+            np.fill_diagonal(dist, np.inf)
+            nearest = np.argmin(dist, axis=1)
+            hits += int(np.sum(ids[nearest] == ids))
+            total += len(f)
+            same = ids[:, None] == ids[None, :]
+            np.fill_diagonal(same, False)
+            has_same = same.any(axis=1)
+            dmin_same = np.where(same, dist, np.inf).min(axis=1)[has_same]
+            same_min.append(dmin_same)
+            rejected += int(np.sum(dmin_same > gate))
+            close = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2) < neighbour_radius
+            np.fill_diagonal(close, False)
+            for i in np.flatnonzero((close & ~same).any(axis=1)):
+                cand = np.flatnonzero(close[i])
+                near_total += 1
+                near_hits += int(ids[cand[np.argmin(dist[i, cand])]] == ids[i])
+        sm = np.concatenate(same_min) if same_min else np.zeros(0)
+        return {
+            "detections": total,
+            "nearest_is_same_tomato": hits / total if total else float("nan"),
+            "nearest_within_radius_is_same_tomato": (near_hits / near_total if near_total
+                                                     else float("nan")),
+            "detections_with_other_tomato_within_radius": near_total,
+            "neighbour_radius_m": neighbour_radius,
+            "same_tomato_min_distance_median": float(np.median(sm)) if sm.size else float("nan"),
+            "same_tomato_min_distance_q95": float(np.quantile(sm, 0.95)) if sm.size else float("nan"),
+            "feature_gate": gate,
+            "true_matches_over_gate": rejected / sm.size if sm.size else float("nan"),
+        }
+
     def run_configs(self, jobs: list[dict], desc: str) -> list[dict]:
         """``run_config(**job)`` for every job, in order; across ``workers`` processes.
 
@@ -658,6 +708,12 @@ class Experiment:
                         for (dens, m, order, s), r in zip(combos, res)]
 
             results["occlusion_runs"] = self._stage_result("occlusion", occl_runs)
+
+        if cfg.losses:
+            results["feature_diagnostics"] = self._stage_result(
+                "feature-diagnostics",
+                lambda: {loss: self.feature_diagnostics(test_dirs, loss, gates[loss])
+                         for loss in cfg.losses})
 
         results["summary"] = summarise(results, cfg)
         results["seconds"] = round(time.perf_counter() - t_start, 1)

@@ -92,6 +92,20 @@ def write_report(exp, results: dict) -> None:
               ", ".join(f"{k}: {v:g}" for k, v in results["chosen_lambda"].items()) +
               "; feature gates (tau): " +
               ", ".join(f"{k}: {v:.3f}" for k, v in results["feature_gates"].items()) + ".\n")
+    if results.get("feature_diagnostics"):
+        md.append("Feature diagnostics on the test plants (`paper` detections of real tomatoes): "
+                  "share whose nearest neighbour in feature space is the same tomato (all / "
+                  "among detections with another tomato within 10 cm), median and 95 % quantile "
+                  "of the nearest same-tomato distance, share of those above the gate:\n")
+        lines = ["| loss | nearest same (all) | nearest same (10 cm) | median | q95 | tau | "
+                 "over gate |", "|---|---|---|---|---|---|---|"]
+        for loss, d in results["feature_diagnostics"].items():
+            lines.append(f"| {loss} | {d['nearest_is_same_tomato']:.3f} | "
+                         f"{d['nearest_within_radius_is_same_tomato']:.3f} | "
+                         f"{d['same_tomato_min_distance_median']:.3f} | "
+                         f"{d['same_tomato_min_distance_q95']:.3f} | {d['feature_gate']:.3f} | "
+                         f"{d['true_matches_over_gate']:.3f} |")
+        md.append("\n".join(lines) + "\n")
     md.append("## Main table\n")
     md.append(main_table_markdown(results))
 
