@@ -12,8 +12,18 @@ use crate::float::{gemm, Float, Trans};
 use crate::kernel_map::{Rulebook, KERNEL_VOLUME};
 use rayon::prelude::*;
 
-/// Output rows per parallel task.
-const CHUNK_ROWS: usize = 256;
+/// Output rows per parallel task: about four tasks per thread (load balance) but at least
+/// 128 rows (GEMMs big enough to amortise packing).
+fn chunk_rows(n_dst: usize) -> usize {
+    let tasks = 4 * rayon::current_num_threads().max(1);
+    n_dst.div_ceil(tasks).max(128)
+}
+
+/// Pairs per GEMM in the weight gradient (bounds the gather buffers).
+const WGRAD_BLOCK: usize = 4096;
+
+/// Centre offset of the 3x3x3 kernel.
+const CENTRE: usize = KERNEL_VOLUME / 2;
 
 /// `out[dst] += sum_k src[src_k] * W_k'` over `map`, with `W_k` stored `c_a x c_b` at
 /// `w[k * c_a * c_b..]`. `transpose_w = false`: `src` has `c_a` channels, out `c_b`;
@@ -30,12 +40,26 @@ pub fn gather_gemm_scatter<F: Float>(
     assert_eq!(src.len(), map.n_src * c_src, "conv: input rows do not match the kernel map");
     assert_eq!(w.len(), KERNEL_VOLUME * c_a * c_b, "conv: weight has the wrong size");
     let mut out = vec![F::ZERO; map.n_dst * c_dst];
-    out.par_chunks_mut(CHUNK_ROWS * c_dst).enumerate().for_each(|(ci, chunk)| {
-        let r0 = (ci * CHUNK_ROWS) as u32;
+    if map.n_dst == 0 {
+        return out;
+    }
+    let rows = chunk_rows(map.n_dst);
+    let tr = if transpose_w { Trans::B } else { Trans::None };
+    out.par_chunks_mut(rows * c_dst).enumerate().for_each(|(ci, chunk)| {
+        let r0 = (ci * rows) as u32;
         let r1 = r0 + (chunk.len() / c_dst) as u32;
         let mut g: Vec<F> = Vec::new();
         let mut t: Vec<F> = Vec::new();
+        if map.same_rows {
+            // identity centre offset: rows r0..r1 of src map to the chunk itself
+            let wk = &w[CENTRE * c_a * c_b..(CENTRE + 1) * c_a * c_b];
+            let n = (r1 - r0) as usize;
+            gemm(tr, n, c_src, c_dst, &src[r0 as usize * c_src..r1 as usize * c_src], wk, F::ONE, chunk);
+        }
         for k in 0..KERNEL_VOLUME {
+            if map.same_rows && k == CENTRE {
+                continue;
+            }
             let pk = map.offset_pairs(k);
             let a = pk.partition_point(|p| p.1 < r0);
             let b = pk.partition_point(|p| p.1 < r1);
@@ -52,7 +76,6 @@ pub fn gather_gemm_scatter<F: Float>(
             t.clear();
             t.resize(n * c_dst, F::ZERO);
             let wk = &w[k * c_a * c_b..(k + 1) * c_a * c_b];
-            let tr = if transpose_w { Trans::B } else { Trans::None };
             gemm(tr, n, c_src, c_dst, &g, wk, F::ZERO, &mut t);
             for (row, &(_, d)) in run.iter().enumerate() {
                 let o = (d - r0) as usize * c_dst;
@@ -92,14 +115,23 @@ impl SparseConv {
             if pk.is_empty() {
                 return;
             }
-            let n = pk.len();
-            let mut gx = Vec::with_capacity(n * cin);
-            let mut gy = Vec::with_capacity(n * cout);
-            for &(s, d) in pk {
-                gx.extend_from_slice(&x[s as usize * cin..(s as usize + 1) * cin]);
-                gy.extend_from_slice(&dy[d as usize * cout..(d as usize + 1) * cout]);
+            if fwd.same_rows && k == CENTRE {
+                // identity offset: X^T dY on the whole, contiguous matrices
+                gemm(Trans::A, cin, fwd.n_src, cout, x, dy, F::ZERO, dwk);
+                return;
             }
-            gemm(Trans::A, cin, n, cout, &gx, &gy, F::ZERO, dwk);
+            let mut gx = Vec::with_capacity(WGRAD_BLOCK.min(pk.len()) * cin);
+            let mut gy = Vec::with_capacity(WGRAD_BLOCK.min(pk.len()) * cout);
+            for (bi, block) in pk.chunks(WGRAD_BLOCK).enumerate() {
+                gx.clear();
+                gy.clear();
+                for &(s, d) in block {
+                    gx.extend_from_slice(&x[s as usize * cin..(s as usize + 1) * cin]);
+                    gy.extend_from_slice(&dy[d as usize * cout..(d as usize + 1) * cout]);
+                }
+                let beta = if bi == 0 { F::ZERO } else { F::ONE };
+                gemm(Trans::A, cin, block.len(), cout, &gx, &gy, beta, dwk);
+            }
         });
         dw
     }

@@ -29,6 +29,9 @@ pub struct Rulebook {
     pub starts: Vec<usize>,
     pub n_src: usize,
     pub n_dst: usize,
+    /// Source and destination rows are the same voxels in the same order (a stride-1 map):
+    /// the centre offset is then the identity and needs no gather or scatter.
+    pub same_rows: bool,
 }
 
 impl Rulebook {
@@ -38,6 +41,17 @@ impl Rulebook {
 
     /// The map read backwards: (dst, src) pairs, sorted by the new dst.
     pub fn transposed(&self) -> Rulebook {
+        if self.same_rows {
+            // Stride 1: offset k's pairs {(o + d_k, o)} read backwards are offset (26 - k)'s
+            // pairs {(i - d_k ... )}, already sorted by destination: no sort needed.
+            let mut pairs = Vec::with_capacity(self.pairs.len());
+            let mut starts = vec![0usize];
+            for k in 0..KERNEL_VOLUME {
+                pairs.extend_from_slice(self.offset_pairs(KERNEL_VOLUME - 1 - k));
+                starts.push(pairs.len());
+            }
+            return Rulebook { pairs, starts, n_src: self.n_dst, n_dst: self.n_src, same_rows: true };
+        }
         let mut pairs = Vec::with_capacity(self.pairs.len());
         let mut starts = vec![0usize];
         for k in 0..KERNEL_VOLUME {
@@ -46,7 +60,7 @@ impl Rulebook {
             pairs.extend_from_slice(&p);
             starts.push(pairs.len());
         }
-        Rulebook { pairs, starts, n_src: self.n_dst, n_dst: self.n_src }
+        Rulebook { pairs, starts, n_src: self.n_dst, n_dst: self.n_src, same_rows: false }
     }
 
     /// Multiply-accumulates of one pass through this map with `cin -> cout` channels.
@@ -70,16 +84,105 @@ pub fn downsample(coords: &[Coord], s_in: i32) -> Vec<Coord> {
     out
 }
 
+/// Cells of a dense lookup grid above which the hash table is used instead.
+const DENSE_GRID_LIMIT: usize = 1 << 21;
+
+/// Coordinate -> row lookup: a dense grid over the (padded) bounding box when it is small
+/// (the usual case: a tomato spans a few dozen voxels), else the hash table (clouds with
+/// far outliers).
+enum Lookup {
+    Dense { lo: Coord, dims: [usize; 3], s: i32, rows: Vec<u32> },
+    Hash(CoordTable),
+}
+
+impl Lookup {
+    fn new(coords: &[Coord], s: i32) -> Lookup {
+        let mut lo = [i32::MAX; 3];
+        let mut hi = [i32::MIN; 3];
+        for c in coords {
+            for a in 0..3 {
+                lo[a] = lo[a].min(c[a]);
+                hi[a] = hi[a].max(c[a]);
+            }
+        }
+        if coords.is_empty() {
+            return Lookup::Hash(CoordTable::default());
+        }
+        // Padding so that every neighbour query of every output lands in the grid: an output
+        // of a stride-2 layer lies at most one cell below its inputs' minimum, and its
+        // neighbours one more; above, one cell suffices.
+        let lo = lo.map(|v| v - 2 * s);
+        let dims = [0, 1, 2].map(|a| ((hi[a] + s - lo[a]) / s) as usize + 1);
+        let cells = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
+        if cells > DENSE_GRID_LIMIT {
+            return Lookup::Hash(CoordTable::from_coords(coords));
+        }
+        let mut rows = vec![u32::MAX; cells];
+        for (i, c) in coords.iter().enumerate() {
+            let (x, y, z) = (((c[0] - lo[0]) / s) as usize, ((c[1] - lo[1]) / s) as usize, ((c[2] - lo[2]) / s) as usize);
+            rows[(z * dims[1] + y) * dims[0] + x] = i as u32;
+        }
+        Lookup::Dense { lo, dims, s, rows }
+    }
+
+    #[inline]
+    fn get(&self, q: Coord) -> Option<u32> {
+        match self {
+            Lookup::Dense { lo, dims, s, rows } => {
+                let mut idx = [0usize; 3];
+                for a in 0..3 {
+                    let d = q[a] - lo[a];
+                    if d < 0 || d % s != 0 {
+                        return None;
+                    }
+                    let v = (d / s) as usize;
+                    if v >= dims[a] {
+                        return None;
+                    }
+                    idx[a] = v;
+                }
+                let r = rows[(idx[2] * dims[1] + idx[1]) * dims[0] + idx[0]];
+                (r != u32::MAX).then_some(r)
+            }
+            Lookup::Hash(t) => t.get(q),
+        }
+    }
+}
+
 /// Forward rulebook of a 3x3x3 convolution from `inputs` (tensor stride `s_in`) to `outputs`.
 pub fn build_rulebook(inputs: &[Coord], outputs: &[Coord], s_in: i32) -> Rulebook {
-    let table = CoordTable::from_coords(inputs);
-    let mut per_k: Vec<Vec<(u32, u32)>> = vec![Vec::new(); KERNEL_VOLUME];
-    for (o, c) in outputs.iter().enumerate() {
-        for (k, list) in per_k.iter_mut().enumerate() {
-            let d = kernel_offset(k);
-            let q = [c[0] + d[0] * s_in, c[1] + d[1] * s_in, c[2] + d[2] * s_in];
-            if let Some(i) = table.get(q) {
-                list.push((i, o as u32));
+    let table = Lookup::new(inputs, s_in);
+    let mut per_k: Vec<Vec<(u32, u32)>> = vec![Vec::with_capacity(outputs.len()); KERNEL_VOLUME];
+    match &table {
+        Lookup::Dense { lo, dims, s, rows } => {
+            // neighbours as fixed offsets in the grid's linear index: no bounds checks (the
+            // padding guarantees every neighbour cell exists)
+            let (sx, sy) = (1isize, dims[0] as isize);
+            let sz = sy * dims[1] as isize;
+            let lin: Vec<isize> = (0..KERNEL_VOLUME)
+                .map(|k| {
+                    let d = kernel_offset(k);
+                    d[0] as isize * sx + d[1] as isize * sy + d[2] as isize * sz
+                })
+                .collect();
+            for (o, c) in outputs.iter().enumerate() {
+                let base = ((c[2] - lo[2]) / s) as isize * sz + ((c[1] - lo[1]) / s) as isize * sy + ((c[0] - lo[0]) / s) as isize;
+                for (list, &dl) in per_k.iter_mut().zip(&lin) {
+                    let r = rows[(base + dl) as usize];
+                    if r != u32::MAX {
+                        list.push((r, o as u32));
+                    }
+                }
+            }
+        }
+        Lookup::Hash(_) => {
+            let deltas: Vec<[i32; 3]> = (0..KERNEL_VOLUME).map(|k| kernel_offset(k).map(|v| v * s_in)).collect();
+            for (o, c) in outputs.iter().enumerate() {
+                for (list, d) in per_k.iter_mut().zip(&deltas) {
+                    if let Some(i) = table.get([c[0] + d[0], c[1] + d[1], c[2] + d[2]]) {
+                        list.push((i, o as u32));
+                    }
+                }
             }
         }
     }
@@ -89,7 +192,7 @@ pub fn build_rulebook(inputs: &[Coord], outputs: &[Coord], s_in: i32) -> Ruleboo
         pairs.extend_from_slice(&l);
         starts.push(pairs.len());
     }
-    Rulebook { pairs, starts, n_src: inputs.len(), n_dst: outputs.len() }
+    Rulebook { pairs, starts, n_src: inputs.len(), n_dst: outputs.len(), same_rows: inputs == outputs }
 }
 
 /// One convolution's maps: forward and transposed.
@@ -178,7 +281,8 @@ impl BatchGeometry {
                     }
                     starts.push(pairs.len());
                 }
-                Rulebook { pairs, starts, n_src: level_sizes[src_l], n_dst: level_sizes[dst_l] }
+                let same_rows = clouds.iter().all(|c| pick(&c.maps[layer]).same_rows);
+                Rulebook { pairs, starts, n_src: level_sizes[src_l], n_dst: level_sizes[dst_l], same_rows }
             };
             let forward = cat(&|m: &ConvMap| &m.forward, layer, layer + 1);
             let transposed = cat(&|m: &ConvMap| &m.transposed, layer + 1, layer);
@@ -229,5 +333,45 @@ mod tests {
         assert!(g.maps[0].forward.offset_pairs(13).contains(&(2, 2)));
         assert!(g.maps[1].forward.pairs.contains(&(2, 1)));
         assert_eq!(g.maps[1].transposed, g.maps[1].forward.transposed());
+    }
+
+    #[test]
+    fn stride_one_transpose_shortcut_equals_sorting() {
+        let coords: Vec<Coord> = (0..200).map(|i| [(i * 7) % 9 - 4, (i * 5) % 7 - 3, (i * 3) % 11 - 5]).collect();
+        let mut uniq: Vec<Coord> = Vec::new();
+        for c in coords {
+            if !uniq.contains(&c) {
+                uniq.push(c);
+            }
+        }
+        for s in [1, 2] {
+            let scaled: Vec<Coord> = uniq.iter().map(|c| c.map(|v| v * s)).collect();
+            let r = build_rulebook(&scaled, &scaled, s);
+            assert!(r.same_rows);
+            let generic = Rulebook { same_rows: false, ..r.clone() }.transposed();
+            let fast = r.transposed();
+            assert_eq!(fast.pairs, generic.pairs);
+            assert_eq!(fast.starts, generic.starts);
+        }
+    }
+
+    #[test]
+    fn dense_and_hash_lookups_agree() {
+        let coords: Vec<Coord> = vec![[0, 0, 0], [2, 4, -2], [-6, 2, 8], [4, 4, 4]];
+        let dense = Lookup::new(&coords, 2);
+        assert!(matches!(dense, Lookup::Dense { .. }));
+        let hash = Lookup::Hash(CoordTable::from_coords(&coords));
+        for x in -10..10 {
+            for y in -10..10 {
+                for z in -10..10 {
+                    assert_eq!(dense.get([x, y, z]), hash.get([x, y, z]), "{x} {y} {z}");
+                }
+            }
+        }
+        // a far outlier makes the box too big for a grid: falls back to hashing
+        let far = vec![[0, 0, 0], [1 << 18, 1 << 18, 1 << 18]];
+        assert!(matches!(Lookup::new(&far, 1), Lookup::Hash(_)));
+        let r = build_rulebook(&far, &far, 1);
+        assert_eq!(r.pairs, vec![(0, 0), (1, 1)]);
     }
 }
