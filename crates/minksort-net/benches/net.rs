@@ -40,6 +40,19 @@ fn bench(c: &mut Criterion) {
         3.0 * macs as f64 / 1e9
     );
 
+    for (i, (l, m)) in arch.conv_layers().iter().zip(&geo.maps).enumerate() {
+        eprintln!(
+            "  conv{i} {}->{} : {} -> {} rows, {} pairs ({:.1} per output, density {:.2}), {:.1} MMAC",
+            l.cin,
+            l.cout,
+            m.forward.n_src,
+            m.forward.n_dst,
+            m.forward.pairs.len(),
+            m.forward.pairs.len() as f64 / m.forward.n_dst as f64,
+            m.forward.pairs.len() as f64 / (27 * m.forward.n_dst) as f64,
+            m.forward.macs(l.cin, l.cout) as f64 / 1e6
+        );
+    }
     let mut g = c.benchmark_group("net");
     g.sample_size(10).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(8));
 
