@@ -311,6 +311,20 @@ impl FeatureNet {
             .map(|&i| Ok((train.clouds[i], class_of(train.labels[i]).unwrap(), centre_of(train.clouds[i], train.centres, i)?)))
             .collect::<Result<_>>()?;
 
+        // Augmented clouds are voxelised inside the loop: check their extent now so that no
+        // error can surface after training has started (a failed fit changes nothing).
+        let max_extent = 0.5 * crate::coords::COORD_LIMIT as f64 * self.arch.voxel_size as f64;
+        for (i, (c, _, ctr)) in train_items.iter().enumerate() {
+            let far = c.chunks_exact(POINT_CHANNELS).map(|p| {
+                (0..3).map(|a| (p[a] - ctr[a]).abs() as f64).fold(0.0, f64::max)
+            }).fold(0.0, f64::max);
+            if far > max_extent {
+                return Err(invalid(format!(
+                    "train cloud {i} has a point {far:.1} m from its centre (limit {max_extent:.0} m): wrong centre or units?"
+                )));
+            }
+        }
+
         // ---- kernel maps valid for the whole run ------------------------------------------
         // Validation clouds are never augmented: voxels and maps are built once and reused
         // every epoch. Training clouds are re-voxelised each step when augmentation is on

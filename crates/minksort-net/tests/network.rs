@@ -238,6 +238,11 @@ fn bad_inputs_are_errors_naming_the_cloud_and_change_nothing() {
     let bad: Vec<&[f32]> = vec![&good, &nan];
     let e = net2.fit(LabelledClouds { clouds: &bad, labels: &[1, 2], centres: None }, None, &cfg, &mut |_| true).unwrap_err();
     assert!(e.to_string().contains("train cloud 1"), "{e}");
+    let mut far = good.clone();
+    far[0] = 5000.0;
+    let r2: Vec<&[f32]> = vec![&good, &far];
+    let e = net2.fit(LabelledClouds { clouds: &r2, labels: &[1, 2], centres: None }, None, &cfg, &mut |_| true).unwrap_err();
+    assert!(e.to_string().contains("train cloud 1") && e.to_string().contains("from its centre"), "{e}");
     assert_eq!(net2.params, net.params, "failed fit leaves the network unchanged");
     assert!(Architecture { strides: vec![1, 3, 1, 2, 1, 2], ..small_arch() }.validate().is_err());
     assert!(LossKind::parse("mse").unwrap_err().to_string().contains("ce+triplet"));
