@@ -22,7 +22,10 @@ pub enum LossKind {
     Ce,
     /// CE + centre loss on the normalised features.
     CeCentre,
-    /// CE + batch-hard triplet loss on the normalised features (PK-sampled batches).
+    /// CE + batch-hard triplet loss on the pooled features before normalisation (PK-sampled
+    /// batches). On the normalised features the batch-hard term collapsed all features to
+    /// one point in the first epochs on simulated tomatoes (train top-1 3 %, tau 0.02); on the
+    /// unnormalised ones, whose spread the classifier keeps up, it trains.
     CeTriplet,
 }
 
@@ -479,6 +482,7 @@ pub fn loss_and_gradients<F: crate::Float>(
     let mut total = ce.to_f64();
     let d = arch.feature_dim();
     let mut dfeat: Option<Vec<F>> = None;
+    let mut dpooled: Option<Vec<F>> = None;
     let mut dcentres: Option<Vec<F>> = None;
     match cfg.loss {
         LossKind::Ce => {}
@@ -491,12 +495,12 @@ pub fn loss_and_gradients<F: crate::Float>(
         }
         LossKind::CeTriplet => {
             let w = F::from_f64(cfg.triplet_weight);
-            let (l, df, _) = triplet_loss(&fwd.feat, labels, d, F::from_f64(cfg.triplet_margin));
+            let (l, df, _) = triplet_loss(&fwd.pooled, labels, d, F::from_f64(cfg.triplet_margin));
             total += cfg.triplet_weight * l.to_f64();
-            dfeat = Some(df.into_iter().map(|v| v * w).collect());
+            dpooled = Some(df.into_iter().map(|v| v * w).collect());
         }
     }
-    let mut g = backward(arch, params, &geo, &fwd, Some(&dlogits), dfeat.as_deref());
+    let mut g = backward(arch, params, &geo, &fwd, Some(&dlogits), dfeat.as_deref(), dpooled.as_deref());
     if let Some(dc) = dcentres {
         g.centres = dc;
     }

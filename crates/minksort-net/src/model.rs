@@ -302,7 +302,7 @@ pub fn forward<F: Float>(
 }
 
 /// Backward pass of a training-mode forward, given the loss gradients with respect to the
-/// logits and/or the normalised features (and the centres' own gradient, if any).
+/// logits, the normalised features and/or the pooled (unnormalised) features.
 pub fn backward<F: Float>(
     arch: &Architecture,
     p: &Params<F>,
@@ -310,6 +310,7 @@ pub fn backward<F: Float>(
     fwd: &Forward<F>,
     dlogits: Option<&[F]>,
     dfeat: Option<&[F]>,
+    dpooled_extra: Option<&[F]>,
 ) -> Params<F> {
     let mut g = p.zeros_like();
     let d = arch.feature_dim();
@@ -331,6 +332,11 @@ pub fn backward<F: Float>(
         let dp = l2_normalize_backward(&fwd.feat, &fwd.norms, df, d);
         for (a, v) in dpooled.iter_mut().zip(dp) {
             *a += v;
+        }
+    }
+    if let Some(dp) = dpooled_extra {
+        for (a, v) in dpooled.iter_mut().zip(dp) {
+            *a += *v;
         }
     }
     let pool = arch.pooling_kind().expect("validated architecture");
