@@ -103,10 +103,18 @@ fn refs(v: &[Vec<f32>]) -> Vec<&[f32]> {
 
 #[test]
 fn tiny_set_is_learned_to_full_train_accuracy() {
+    for loss in [LossKind::Ce, LossKind::CeCentre, LossKind::CeTriplet] {
+        tiny_set_learned_with(loss);
+    }
+}
+
+fn tiny_set_learned_with(loss: LossKind) {
     let (clouds, labels, centres) = dataset(4, 4, 0);
     let r = refs(&clouds);
     let mut net = FeatureNet::new(small_arch(), 1).unwrap();
-    let cfg = TrainConfig { epochs: 40, batch_size: 8, lr: 5e-3, augment: Augmentation::none(), val_fraction: 0.0, ..Default::default() };
+    // triplet batches are P ids x K=4 clouds: 16 = all four ids in every batch
+    let batch_size = if loss == LossKind::CeTriplet { 16 } else { 8 };
+    let cfg = TrainConfig { loss, epochs: 40, batch_size, lr: 5e-3, augment: Augmentation::none(), val_fraction: 0.0, ..Default::default() };
     let hist = net
         .fit(LabelledClouds { clouds: &r, labels: &labels, centres: Some(&centres) }, None, &cfg, &mut |_| true)
         .unwrap();
@@ -131,8 +139,8 @@ fn tiny_set_is_learned_to_full_train_accuracy() {
         }
         train_hits += (best.1 == labels[i]) as usize;
     }
-    assert_eq!(last.train_acc, 1.0, "train top-1 after 40 epochs: {:?}", hist.epochs.iter().map(|e| e.train_acc).collect::<Vec<_>>());
-    assert!(train_hits >= labels.len() - 1, "nearest neighbour in feature space: {train_hits}/{}", labels.len());
+    assert_eq!(last.train_acc, 1.0, "{loss:?}: train top-1 after 40 epochs: {:?}", hist.epochs.iter().map(|e| e.train_acc).collect::<Vec<_>>());
+    assert!(train_hits >= labels.len() - 1, "{loss:?}: nearest neighbour in feature space: {train_hits}/{}", labels.len());
     assert_eq!(hist.gate_source, "train");
     assert!(net.feature_gate.unwrap() > 0.0 && net.feature_gate.unwrap() < 2.0);
 }
