@@ -47,6 +47,9 @@ class FeatureNet:
         val_fraction: Optional[float] = None,
         train_seed: Optional[int] = None,
         callback: Optional[Any] = None,
+        centre_weight: Optional[float] = None,
+        triplet_weight: Optional[float] = None,
+        triplet_margin: Optional[float] = None,
     ) -> dict[str, Any]: ...
     def embed(
         self,

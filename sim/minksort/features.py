@@ -129,6 +129,9 @@ class FeatureNet:
         val_fraction: Optional[float] = None,
         train_seed: Optional[int] = None,
         callback: Optional[Callable[[dict], Optional[bool]]] = None,
+        centre_weight: Optional[float] = None,
+        triplet_weight: Optional[float] = None,
+        triplet_margin: Optional[float] = None,
     ) -> dict:
         """Trains the network as classification of ``labels`` (any integer ids).
 
@@ -136,7 +139,9 @@ class FeatureNet:
         seeded share (``val_fraction``, default 0.2) of each id's clouds is held out, so
         :attr:`feature_gate` is always set afterwards. ``callback(stats)`` runs after every
         epoch (``stats``: epoch, lr, train_loss, train_acc, val_loss, val_acc); returning
-        ``False`` stops training. The GIL is released while training.
+        ``False`` stops training. The GIL is released while training. ``centre_weight``
+        (default 0.5), ``triplet_weight`` (1.0) and ``triplet_margin`` (0.3) tune the extra
+        loss terms.
 
         Returns a dict of per-epoch lists ``epoch, lr, train_loss, train_acc, val_loss,
         val_acc`` (val_* are None without validation clouds of trained ids) plus
@@ -166,6 +171,9 @@ class FeatureNet:
             val_fraction=val_fraction,
             train_seed=train_seed,
             callback=callback,
+            centre_weight=centre_weight,
+            triplet_weight=triplet_weight,
+            triplet_margin=triplet_margin,
         )
 
     def embed(self, clouds: Sequence[Any], centres: Any = None) -> np.ndarray:

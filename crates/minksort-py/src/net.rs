@@ -80,7 +80,7 @@ impl PyFeatureNet {
     /// Trains; returns the per-epoch history as a dict of lists.
     #[pyo3(signature = (clouds, labels, loss="ce", epochs=40, val_clouds=None, val_labels=None, centres=None,
         val_centres=None, batch_size=32, lr=None, weight_decay=None, augment=true, val_fraction=None,
-        train_seed=None, callback=None))]
+        train_seed=None, callback=None, centre_weight=None, triplet_weight=None, triplet_margin=None))]
     #[allow(clippy::too_many_arguments)]
     fn fit<'py>(
         &mut self,
@@ -100,6 +100,9 @@ impl PyFeatureNet {
         val_fraction: Option<f64>,
         train_seed: Option<u64>,
         callback: Option<Py<PyAny>>,
+        centre_weight: Option<f64>,
+        triplet_weight: Option<f64>,
+        triplet_margin: Option<f64>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let d = TrainConfig::default();
         let cfg = TrainConfig {
@@ -111,6 +114,9 @@ impl PyFeatureNet {
             augment: if augment { Augmentation::default() } else { Augmentation::none() },
             val_fraction: val_fraction.unwrap_or(d.val_fraction),
             seed: train_seed.unwrap_or(self.net.seed),
+            centre_weight: centre_weight.unwrap_or(d.centre_weight),
+            triplet_weight: triplet_weight.unwrap_or(d.triplet_weight),
+            triplet_margin: triplet_margin.unwrap_or(d.triplet_margin),
             ..d
         };
         let train = slices(&clouds, "cloud")?;
