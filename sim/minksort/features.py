@@ -140,7 +140,7 @@ class FeatureNet:
         :attr:`feature_gate` is always set afterwards. ``callback(stats)`` runs after every
         epoch (``stats``: epoch, lr, train_loss, train_acc, val_loss, val_acc); returning
         ``False`` stops training. The GIL is released while training. ``centre_weight``
-        (default 0.5), ``triplet_weight`` (1.0) and ``triplet_margin`` (0.3) tune the extra
+        (default 0.5), ``triplet_weight`` (0.1) and ``triplet_margin`` (0.3) tune the extra
         loss terms.
 
         Returns a dict of per-epoch lists ``epoch, lr, train_loss, train_acc, val_loss,

@@ -23,9 +23,9 @@ pub enum LossKind {
     /// CE + centre loss on the normalised features.
     CeCentre,
     /// CE + batch-hard triplet loss on the pooled features before normalisation (PK-sampled
-    /// batches). On the normalised features the batch-hard term collapsed all features to
-    /// one point in the first epochs on simulated tomatoes (train top-1 3 %, tau 0.02); on the
-    /// unnormalised ones, whose spread the classifier keeps up, it trains.
+    /// batches, weight `triplet_weight`). With weight 1 on the normalised features the
+    /// batch-hard term collapsed the features on simulated tomatoes (train top-1 3 %,
+    /// tau 0.02); see `TrainConfig::default` for the weight.
     CeTriplet,
 }
 
@@ -80,7 +80,9 @@ impl Default for TrainConfig {
             warmup_epochs: 1.0,
             lr_floor: 0.02,
             centre_weight: 0.5,
-            triplet_weight: 1.0,
+            // measured end to end (2 simulated plants, 45 ids, 25 epochs): weight 1.0 stops
+            // the classifier from learning (train top-1 5 %), 0.1 trains (28 %; 31 % with 0)
+            triplet_weight: 0.1,
             triplet_margin: 0.3,
             triplet_k: 4,
             augment: Augmentation::default(),
