@@ -19,7 +19,9 @@ use std::time::Duration;
 const POINTS: usize = 2000;
 
 fn clouds(n: usize) -> Vec<Vec<f32>> {
-    (0..n as u64).map(|i| tomato_cloud(TomatoLook::of_id(i % 16), [0.4, 0.1, 1.0], POINTS, i)).collect()
+    (0..n as u64)
+        .map(|i| tomato_cloud(TomatoLook::of_id(i % 16), [0.4, 0.1, 1.0], POINTS, i))
+        .collect()
 }
 
 fn bench(c: &mut Criterion) {
@@ -54,18 +56,30 @@ fn bench(c: &mut Criterion) {
         );
     }
     let mut g = c.benchmark_group("net");
-    g.sample_size(10).warm_up_time(Duration::from_secs(2)).measurement_time(Duration::from_secs(8));
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(2))
+        .measurement_time(Duration::from_secs(8));
 
     let cfg = TrainConfig::default();
     let mut params: Params<f32> = Params::init(&arch, 16, 0);
-    let sizes: Vec<usize> = params.trainable_mut().iter().map(|(t, _)| t.len()).collect();
+    let sizes: Vec<usize> = params
+        .trainable_mut()
+        .iter()
+        .map(|(t, _)| t.len())
+        .collect();
     let decay: Vec<bool> = params.trainable_mut().iter().map(|(_, d)| *d).collect();
     let mut opt = AdamW::new(&sizes, 1e-4);
     g.bench_function("train_step_b32_cached_maps", |b| {
         b.iter(|| {
-            let (l, mut grads, _) = loss_and_gradients(&arch, &mut params, &prepared, &labels, &cfg);
-            let gr: Vec<&Vec<f32>> = grads.trainable_mut().into_iter().map(|(t, _)| &*t).collect();
-            let mut ps: Vec<&mut Vec<f32>> = params.trainable_mut().into_iter().map(|(t, _)| t).collect();
+            let (l, mut grads, _) =
+                loss_and_gradients(&arch, &mut params, &prepared, &labels, &cfg);
+            let gr: Vec<&Vec<f32>> = grads
+                .trainable_mut()
+                .into_iter()
+                .map(|(t, _)| &*t)
+                .collect();
+            let mut ps: Vec<&mut Vec<f32>> =
+                params.trainable_mut().into_iter().map(|(t, _)| t).collect();
             opt.step(&mut ps, &gr, &decay, 1e-3);
             black_box(l)
         })
@@ -81,20 +95,40 @@ fn bench(c: &mut Criterion) {
                 .map(|(i, c)| {
                     let mut r = minksort_net::rng::stream(it, i as u64);
                     let ctr = minksort_net::voxel::centroid(c);
-                    let centred: Vec<f32> =
-                        c.chunks_exact(6).flat_map(|p| [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2], p[3], p[4], p[5]]).collect();
+                    let centred: Vec<f32> = c
+                        .chunks_exact(6)
+                        .flat_map(|p| {
+                            [
+                                p[0] - ctr[0],
+                                p[1] - ctr[1],
+                                p[2] - ctr[2],
+                                p[3],
+                                p[4],
+                                p[5],
+                            ]
+                        })
+                        .collect();
                     Prepared::new(&aug.apply(&centred, &mut r), [0.0; 3], &arch, "c").unwrap()
                 })
                 .collect();
             let (l, mut grads, _) = loss_and_gradients(&arch, &mut params, &prep, &labels, &cfg);
-            let gr: Vec<&Vec<f32>> = grads.trainable_mut().into_iter().map(|(t, _)| &*t).collect();
-            let mut ps: Vec<&mut Vec<f32>> = params.trainable_mut().into_iter().map(|(t, _)| t).collect();
+            let gr: Vec<&Vec<f32>> = grads
+                .trainable_mut()
+                .into_iter()
+                .map(|(t, _)| &*t)
+                .collect();
+            let mut ps: Vec<&mut Vec<f32>> =
+                params.trainable_mut().into_iter().map(|(t, _)| t).collect();
             opt.step(&mut ps, &gr, &decay, 1e-3);
             black_box(l)
         })
     });
-    g.bench_function("embed_64_clouds_incl_maps", |b| b.iter(|| black_box(net.embed(&refs, None).unwrap())));
-    g.bench_function("prepare_64_clouds_voxels_and_maps", |b| b.iter(|| black_box(net.prepare(&refs, None, "c").unwrap())));
+    g.bench_function("embed_64_clouds_incl_maps", |b| {
+        b.iter(|| black_box(net.embed(&refs, None).unwrap()))
+    });
+    g.bench_function("prepare_64_clouds_voxels_and_maps", |b| {
+        b.iter(|| black_box(net.prepare(&refs, None, "c").unwrap()))
+    });
 
     // GEMM peak: 2 threads each running a 256^3 sgemm (the machine has 2 cores)
     let n = 256;

@@ -37,7 +37,14 @@ impl Default for Augmentation {
 
 impl Augmentation {
     pub fn none() -> Self {
-        Self { max_rotation: 0.0, jitter: 0.0, brightness: 0.0, channel_gain: 0.0, crop_probability: 0.0, crop_min_keep: 1.0 }
+        Self {
+            max_rotation: 0.0,
+            jitter: 0.0,
+            brightness: 0.0,
+            channel_gain: 0.0,
+            crop_probability: 0.0,
+            crop_min_keep: 1.0,
+        }
     }
 
     pub fn is_none(&self) -> bool {
@@ -49,9 +56,12 @@ impl Augmentation {
         let angle = uniform_in(rng, -self.max_rotation, self.max_rotation);
         let (s, c) = angle.sin_cos();
         let bright = uniform_in(rng, 1.0 - self.brightness, 1.0 + self.brightness);
-        let gains: Vec<f64> =
-            (0..3).map(|_| bright * uniform_in(rng, 1.0 - self.channel_gain, 1.0 + self.channel_gain)).collect();
-        let rgb_max = points.chunks_exact(POINT_CHANNELS).fold(0.0f32, |m, p| m.max(p[3]).max(p[4]).max(p[5]));
+        let gains: Vec<f64> = (0..3)
+            .map(|_| bright * uniform_in(rng, 1.0 - self.channel_gain, 1.0 + self.channel_gain))
+            .collect();
+        let rgb_max = points
+            .chunks_exact(POINT_CHANNELS)
+            .fold(0.0f32, |m, p| m.max(p[3]).max(p[4]).max(p[5]));
         let rgb_cap = if rgb_max > 1.0 { 255.0 } else { 1.0 };
         let mut out = Vec::with_capacity(points.len());
         for p in points.chunks_exact(POINT_CHANNELS) {
@@ -89,12 +99,23 @@ fn crop(points: &[f32], min_keep: f64, rng: &mut ChaCha8Rng) -> Vec<f32> {
     let mut proj: Vec<(f64, usize)> = points
         .chunks_exact(POINT_CHANNELS)
         .enumerate()
-        .map(|(i, p)| (p[0] as f64 * dir[0] + p[1] as f64 * dir[1] + p[2] as f64 * dir[2], i))
+        .map(|(i, p)| {
+            (
+                p[0] as f64 * dir[0] + p[1] as f64 * dir[1] + p[2] as f64 * dir[2],
+                i,
+            )
+        })
         .collect();
     proj.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     let mut kept: Vec<usize> = proj[..keep].iter().map(|&(_, i)| i).collect();
     kept.sort_unstable();
-    kept.iter().flat_map(|&i| points[i * POINT_CHANNELS..(i + 1) * POINT_CHANNELS].iter().copied()).collect()
+    kept.iter()
+        .flat_map(|&i| {
+            points[i * POINT_CHANNELS..(i + 1) * POINT_CHANNELS]
+                .iter()
+                .copied()
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -103,10 +124,19 @@ mod tests {
     use crate::rng::stream;
 
     fn cloud() -> Vec<f32> {
-        (0..100).flat_map(|i| {
-            let t = i as f32 * 0.1;
-            [0.03 * t.cos(), 0.03 * t.sin(), 0.001 * i as f32, 0.8, 0.2, 0.1]
-        }).collect()
+        (0..100)
+            .flat_map(|i| {
+                let t = i as f32 * 0.1;
+                [
+                    0.03 * t.cos(),
+                    0.03 * t.sin(),
+                    0.001 * i as f32,
+                    0.8,
+                    0.2,
+                    0.1,
+                ]
+            })
+            .collect()
     }
 
     #[test]
@@ -117,7 +147,13 @@ mod tests {
 
     #[test]
     fn rotation_keeps_heights_and_radii_and_same_seed_repeats() {
-        let a = Augmentation { jitter: 0.0, brightness: 0.0, channel_gain: 0.0, crop_probability: 0.0, ..Default::default() };
+        let a = Augmentation {
+            jitter: 0.0,
+            brightness: 0.0,
+            channel_gain: 0.0,
+            crop_probability: 0.0,
+            ..Default::default()
+        };
         let c = cloud();
         let r = a.apply(&c, &mut stream(5, 1));
         assert_eq!(r, a.apply(&c, &mut stream(5, 1)));
@@ -131,7 +167,11 @@ mod tests {
     #[test]
     fn crops_keep_at_least_the_minimum_share() {
         let c = cloud();
-        let a = Augmentation { crop_probability: 1.0, crop_min_keep: 0.6, ..Augmentation::none() };
+        let a = Augmentation {
+            crop_probability: 1.0,
+            crop_min_keep: 0.6,
+            ..Augmentation::none()
+        };
         for s in 0..20 {
             let r = a.apply(&c, &mut stream(s, 2));
             assert!(r.len() / 6 >= 60 && r.len() / 6 <= 100);

@@ -18,7 +18,10 @@ use std::path::Path;
 pub const FORMAT: &str = "minksort-featurenet/1";
 
 fn ck_err(path: &Path, reason: impl Into<String>) -> NetError {
-    NetError::Checkpoint { path: path.display().to_string(), reason: reason.into() }
+    NetError::Checkpoint {
+        path: path.display().to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn bytes(v: &[f32]) -> Vec<u8> {
@@ -29,7 +32,10 @@ fn bytes(v: &[f32]) -> Vec<u8> {
 fn expected_shapes(arch: &Architecture, classes: usize) -> Vec<(String, Vec<usize>)> {
     let mut out = Vec::new();
     for (i, l) in arch.conv_layers().iter().enumerate() {
-        out.push((format!("conv{i}.weight"), vec![KERNEL_VOLUME, l.cin, l.cout]));
+        out.push((
+            format!("conv{i}.weight"),
+            vec![KERNEL_VOLUME, l.cin, l.cout],
+        ));
         for s in ["weight", "bias", "running_mean", "running_var"] {
             out.push((format!("bn{i}.{s}"), vec![l.cout]));
         }
@@ -82,14 +88,21 @@ impl FeatureNet {
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
         let mut meta = BTreeMap::new();
         meta.insert("format".to_string(), FORMAT.to_string());
-        meta.insert("architecture".to_string(), serde_json::to_string(&self.arch).unwrap());
+        meta.insert(
+            "architecture".to_string(),
+            serde_json::to_string(&self.arch).unwrap(),
+        );
         meta.insert("voxel_size".to_string(), self.arch.voxel_size.to_string());
         meta.insert("feature_dim".to_string(), self.feature_dim().to_string());
-        meta.insert("classes".to_string(), serde_json::to_string(&self.classes).unwrap());
+        meta.insert(
+            "classes".to_string(),
+            serde_json::to_string(&self.classes).unwrap(),
+        );
         meta.insert("seed".to_string(), self.seed.to_string());
         meta.insert(
             "feature_gate".to_string(),
-            self.feature_gate.map_or("null".to_string(), |t| format!("{t:.17e}")),
+            self.feature_gate
+                .map_or("null".to_string(), |t| format!("{t:.17e}")),
         );
         if let Some(t) = &self.training {
             meta.insert("training".to_string(), t.to_string());
@@ -122,9 +135,18 @@ impl FeatureNet {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
         let buf = self.to_bytes()?;
-        let name = path.file_name().ok_or_else(|| ck_err(path, "not a file path"))?;
-        let tmp = path.with_file_name(format!(".{}.tmp-{}", name.to_string_lossy(), std::process::id()));
-        let io = |e: std::io::Error| NetError::Io { path: path.display().to_string(), source: e };
+        let name = path
+            .file_name()
+            .ok_or_else(|| ck_err(path, "not a file path"))?;
+        let tmp = path.with_file_name(format!(
+            ".{}.tmp-{}",
+            name.to_string_lossy(),
+            std::process::id()
+        ));
+        let io = |e: std::io::Error| NetError::Io {
+            path: path.display().to_string(),
+            source: e,
+        };
         std::fs::write(&tmp, &buf).map_err(io)?;
         std::fs::rename(&tmp, path).map_err(|e| {
             let _ = std::fs::remove_file(&tmp);
@@ -136,7 +158,10 @@ impl FeatureNet {
     /// checked against it.
     pub fn load(path: impl AsRef<Path>) -> Result<FeatureNet> {
         let path = path.as_ref();
-        let buf = std::fs::read(path).map_err(|e| NetError::Io { path: path.display().to_string(), source: e })?;
+        let buf = std::fs::read(path).map_err(|e| NetError::Io {
+            path: path.display().to_string(),
+            source: e,
+        })?;
         Self::from_bytes(&buf, path)
     }
 
@@ -158,11 +183,22 @@ impl FeatureNet {
 
     /// Parses checkpoint bytes (`path` only names the source in errors).
     pub fn from_bytes(buf: &[u8], path: &Path) -> Result<FeatureNet> {
-        let (_, header) = SafeTensors::read_metadata(buf)
-            .map_err(|e| ck_err(path, format!("not a safetensors file or corrupt header ({e})")))?;
-        let st = SafeTensors::deserialize(buf).map_err(|e| ck_err(path, format!("corrupt safetensors data ({e})")))?;
-        let meta = header.metadata().clone().ok_or_else(|| ck_err(path, "no __metadata__ (not a MinkSORT checkpoint)"))?;
-        let get = |k: &str| meta.get(k).ok_or_else(|| ck_err(path, format!("metadata key {k:?} missing")));
+        let (_, header) = SafeTensors::read_metadata(buf).map_err(|e| {
+            ck_err(
+                path,
+                format!("not a safetensors file or corrupt header ({e})"),
+            )
+        })?;
+        let st = SafeTensors::deserialize(buf)
+            .map_err(|e| ck_err(path, format!("corrupt safetensors data ({e})")))?;
+        let meta = header
+            .metadata()
+            .clone()
+            .ok_or_else(|| ck_err(path, "no __metadata__ (not a MinkSORT checkpoint)"))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| ck_err(path, format!("metadata key {k:?} missing")))
+        };
         let format = get("format")?;
         if format != FORMAT {
             return Err(ck_err(path, format!("format {format:?} is not {FORMAT:?}")));
@@ -170,39 +206,80 @@ impl FeatureNet {
         let arch: Architecture = serde_json::from_str(get("architecture")?)
             .map_err(|e| ck_err(path, format!("metadata \"architecture\" unreadable: {e}")))?;
         arch.validate().map_err(|e| ck_err(path, e.to_string()))?;
-        let classes: Vec<i64> =
-            serde_json::from_str(get("classes")?).map_err(|e| ck_err(path, format!("metadata \"classes\" unreadable: {e}")))?;
-        let fd: usize = get("feature_dim")?.parse().map_err(|_| ck_err(path, "metadata \"feature_dim\" is not an integer"))?;
+        let classes: Vec<i64> = serde_json::from_str(get("classes")?)
+            .map_err(|e| ck_err(path, format!("metadata \"classes\" unreadable: {e}")))?;
+        let fd: usize = get("feature_dim")?
+            .parse()
+            .map_err(|_| ck_err(path, "metadata \"feature_dim\" is not an integer"))?;
         if fd != arch.feature_dim() {
-            return Err(ck_err(path, format!("feature_dim {fd} does not match the architecture's {}", arch.feature_dim())));
+            return Err(ck_err(
+                path,
+                format!(
+                    "feature_dim {fd} does not match the architecture's {}",
+                    arch.feature_dim()
+                ),
+            ));
         }
         let gate = get("feature_gate")?;
         let feature_gate = if gate == "null" {
             None
         } else {
-            Some(gate.parse::<f64>().map_err(|_| ck_err(path, format!("feature_gate {gate:?} is not a number")))?)
+            Some(
+                gate.parse::<f64>()
+                    .map_err(|_| ck_err(path, format!("feature_gate {gate:?} is not a number")))?,
+            )
         };
-        let seed: u64 = get("seed")?.parse().map_err(|_| ck_err(path, "metadata \"seed\" is not an integer"))?;
+        let seed: u64 = get("seed")?
+            .parse()
+            .map_err(|_| ck_err(path, "metadata \"seed\" is not an integer"))?;
         let training = match meta.get("training") {
-            Some(t) => Some(serde_json::from_str(t).map_err(|e| ck_err(path, format!("metadata \"training\" unreadable: {e}")))?),
+            Some(t) => Some(
+                serde_json::from_str(t)
+                    .map_err(|e| ck_err(path, format!("metadata \"training\" unreadable: {e}")))?,
+            ),
             None => None,
         };
         let expected = expected_shapes(&arch, classes.len());
         if st.len() != expected.len() {
-            return Err(ck_err(path, format!("{} tensors, the architecture has {}", st.len(), expected.len())));
+            return Err(ck_err(
+                path,
+                format!(
+                    "{} tensors, the architecture has {}",
+                    st.len(),
+                    expected.len()
+                ),
+            ));
         }
         let mut values: HashMap<String, Vec<f32>> = HashMap::new();
         for (name, shape) in &expected {
-            let t = st.tensor(name).map_err(|_| ck_err(path, format!("tensor {name:?} missing")))?;
+            let t = st
+                .tensor(name)
+                .map_err(|_| ck_err(path, format!("tensor {name:?} missing")))?;
             if t.dtype() != Dtype::F32 {
-                return Err(ck_err(path, format!("tensor {name:?} is {:?}, expected F32", t.dtype())));
+                return Err(ck_err(
+                    path,
+                    format!("tensor {name:?} is {:?}, expected F32", t.dtype()),
+                ));
             }
             if t.shape() != shape.as_slice() {
-                return Err(ck_err(path, format!("tensor {name:?} has shape {:?}, the architecture needs {shape:?}", t.shape())));
+                return Err(ck_err(
+                    path,
+                    format!(
+                        "tensor {name:?} has shape {:?}, the architecture needs {shape:?}",
+                        t.shape()
+                    ),
+                ));
             }
-            let v: Vec<f32> = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let v: Vec<f32> = t
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
             if v.iter().any(|x| !x.is_finite()) {
-                return Err(ck_err(path, format!("tensor {name:?} holds non-finite values")));
+                return Err(ck_err(
+                    path,
+                    format!("tensor {name:?} holds non-finite values"),
+                ));
             }
             values.insert(name.clone(), v);
         }
@@ -222,6 +299,13 @@ impl FeatureNet {
         p.fc2_b = take("fc2.bias");
         p.centres = take("centres");
         p.num_classes = classes.len();
-        Ok(FeatureNet { arch, params: p, classes, feature_gate, seed, training })
+        Ok(FeatureNet {
+            arch,
+            params: p,
+            classes,
+            feature_gate,
+            seed,
+            training,
+        })
     }
 }

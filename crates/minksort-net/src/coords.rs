@@ -36,7 +36,9 @@ impl Hasher for CoordHasher {
 #[inline]
 pub fn pack(c: Coord) -> u64 {
     let m = (1u64 << 21) - 1;
-    ((c[0] as i64 as u64) & m) | (((c[1] as i64 as u64) & m) << 21) | (((c[2] as i64 as u64) & m) << 42)
+    ((c[0] as i64 as u64) & m)
+        | (((c[1] as i64 as u64) & m) << 21)
+        | (((c[2] as i64 as u64) & m) << 42)
 }
 
 /// Coordinate -> row index.
@@ -47,7 +49,9 @@ pub struct CoordTable {
 
 impl CoordTable {
     pub fn with_capacity(n: usize) -> Self {
-        Self { map: HashMap::with_capacity_and_hasher(n, Default::default()) }
+        Self {
+            map: HashMap::with_capacity_and_hasher(n, Default::default()),
+        }
     }
     /// Builds the table of `coords` (which must be unique).
     pub fn from_coords(coords: &[Coord]) -> Self {
@@ -87,7 +91,15 @@ mod tests {
 
     #[test]
     fn packing_is_injective_on_negative_and_positive_coordinates() {
-        let cs = [[0, 0, 0], [-1, 0, 0], [0, -1, 0], [0, 0, -1], [1, 2, 3], [-3, -2, -1], [COORD_LIMIT - 1, -COORD_LIMIT, 5]];
+        let cs = [
+            [0, 0, 0],
+            [-1, 0, 0],
+            [0, -1, 0],
+            [0, 0, -1],
+            [1, 2, 3],
+            [-3, -2, -1],
+            [COORD_LIMIT - 1, -COORD_LIMIT, 5],
+        ];
         let t = CoordTable::from_coords(&cs);
         for (i, c) in cs.iter().enumerate() {
             assert_eq!(t.get(*c), Some(i as u32));

@@ -35,7 +35,9 @@ impl LossKind {
             "ce" => Ok(LossKind::Ce),
             "ce+center" | "ce+centre" => Ok(LossKind::CeCentre),
             "ce+triplet" => Ok(LossKind::CeTriplet),
-            _ => Err(invalid(format!("loss must be \"ce\", \"ce+center\" or \"ce+triplet\", got {s:?}"))),
+            _ => Err(invalid(format!(
+                "loss must be \"ce\", \"ce+center\" or \"ce+triplet\", got {s:?}"
+            ))),
         }
     }
     pub fn name(self) -> &'static str {
@@ -176,11 +178,19 @@ fn centre_of(points: &[f32], centres: Option<&[[f32; 3]]>, i: usize) -> Result<[
 
 fn check_set(set: &LabelledClouds<'_>, what: &str) -> Result<()> {
     if set.clouds.len() != set.labels.len() {
-        return Err(invalid(format!("{what}: {} clouds but {} labels", set.clouds.len(), set.labels.len())));
+        return Err(invalid(format!(
+            "{what}: {} clouds but {} labels",
+            set.clouds.len(),
+            set.labels.len()
+        )));
     }
     if let Some(c) = set.centres {
         if c.len() != set.clouds.len() {
-            return Err(invalid(format!("{what}: {} clouds but {} centres", set.clouds.len(), c.len())));
+            return Err(invalid(format!(
+                "{what}: {} clouds but {} centres",
+                set.clouds.len(),
+                c.len()
+            )));
         }
     }
     for (i, c) in set.clouds.iter().enumerate() {
@@ -194,7 +204,14 @@ impl FeatureNet {
     pub fn new(arch: Architecture, seed: u64) -> Result<Self> {
         arch.validate()?;
         let params = Params::init(&arch, 0, seed);
-        Ok(Self { arch, params, classes: vec![], feature_gate: None, seed, training: None })
+        Ok(Self {
+            arch,
+            params,
+            classes: vec![],
+            feature_gate: None,
+            seed,
+            training: None,
+        })
     }
 
     pub fn feature_dim(&self) -> usize {
@@ -203,10 +220,19 @@ impl FeatureNet {
 
     /// Voxelises and builds kernel maps of clouds in parallel (validation first, so a bad
     /// cloud is reported by index before any work).
-    pub fn prepare(&self, clouds: &[&[f32]], centres: Option<&[[f32; 3]]>, what: &str) -> Result<Vec<Prepared>> {
+    pub fn prepare(
+        &self,
+        clouds: &[&[f32]],
+        centres: Option<&[[f32; 3]]>,
+        what: &str,
+    ) -> Result<Vec<Prepared>> {
         if let Some(c) = centres {
             if c.len() != clouds.len() {
-                return Err(invalid(format!("{} clouds but {} centres", clouds.len(), c.len())));
+                return Err(invalid(format!(
+                    "{} clouds but {} centres",
+                    clouds.len(),
+                    c.len()
+                )));
             }
         }
         for (i, c) in clouds.iter().enumerate() {
@@ -216,7 +242,14 @@ impl FeatureNet {
         clouds
             .par_iter()
             .enumerate()
-            .map(|(i, c)| Prepared::new(c, centre_of(c, centres, i)?, &self.arch, &format!("{what} {i}")))
+            .map(|(i, c)| {
+                Prepared::new(
+                    c,
+                    centre_of(c, centres, i)?,
+                    &self.arch,
+                    &format!("{what} {i}"),
+                )
+            })
             .collect()
     }
 
@@ -243,7 +276,10 @@ impl FeatureNet {
     fn evaluate(&self, prepared: &[Prepared], classes: &[usize]) -> (f64, f64) {
         let mut params = self.params.clone();
         let (mut loss, mut correct) = (0.0, 0usize);
-        for (chunk, lab) in prepared.chunks(EMBED_BATCH).zip(classes.chunks(EMBED_BATCH)) {
+        for (chunk, lab) in prepared
+            .chunks(EMBED_BATCH)
+            .zip(classes.chunks(EMBED_BATCH))
+        {
             let (x0, geo) = stack::<f32>(chunk);
             let f = forward(&self.arch, &mut params, &geo, x0, Mode::Eval, true);
             let (l, _, c) = cross_entropy(&f.logits, lab, params.num_classes);
@@ -279,50 +315,83 @@ impl FeatureNet {
         classes.sort_unstable();
         classes.dedup();
         if classes.len() < 2 {
-            return Err(invalid(format!("training needs at least 2 distinct ids, got {}", classes.len())));
+            return Err(invalid(format!(
+                "training needs at least 2 distinct ids, got {}",
+                classes.len()
+            )));
         }
         let class_of = |id: i64| classes.binary_search(&id).ok();
 
         // ---- split -----------------------------------------------------------------------
         let all_train: Vec<usize> = (0..train.clouds.len()).collect();
-        let (train_idx, held_idx): (Vec<usize>, Vec<usize>) = if val.is_some() || cfg.val_fraction == 0.0 {
-            (all_train, vec![])
-        } else {
-            let mut rng = stream(cfg.seed, 3);
-            let (mut tr, mut held) = (vec![], vec![]);
-            for &id in &classes {
-                let mut idx: Vec<usize> = (0..train.labels.len()).filter(|&i| train.labels[i] == id).collect();
-                shuffle(&mut rng, &mut idx);
-                let n_hold = if idx.len() >= 4 { ((idx.len() as f64 * cfg.val_fraction).round() as usize).max(2) } else { 0 };
-                held.extend_from_slice(&idx[..n_hold]);
-                tr.extend_from_slice(&idx[n_hold..]);
-            }
-            tr.sort_unstable();
-            held.sort_unstable();
-            (tr, held)
-        };
+        let (train_idx, held_idx): (Vec<usize>, Vec<usize>) =
+            if val.is_some() || cfg.val_fraction == 0.0 {
+                (all_train, vec![])
+            } else {
+                let mut rng = stream(cfg.seed, 3);
+                let (mut tr, mut held) = (vec![], vec![]);
+                for &id in &classes {
+                    let mut idx: Vec<usize> = (0..train.labels.len())
+                        .filter(|&i| train.labels[i] == id)
+                        .collect();
+                    shuffle(&mut rng, &mut idx);
+                    let n_hold = if idx.len() >= 4 {
+                        ((idx.len() as f64 * cfg.val_fraction).round() as usize).max(2)
+                    } else {
+                        0
+                    };
+                    held.extend_from_slice(&idx[..n_hold]);
+                    tr.extend_from_slice(&idx[n_hold..]);
+                }
+                tr.sort_unstable();
+                held.sort_unstable();
+                (tr, held)
+            };
         // validation clouds: (points, id, centre)
         let val_items: Vec<(&[f32], i64, [f32; 3])> = match &val {
             Some(v) => (0..v.clouds.len())
-                .map(|i| Ok((v.clouds[i], v.labels[i], centre_of(v.clouds[i], v.centres, i)?)))
+                .map(|i| {
+                    Ok((
+                        v.clouds[i],
+                        v.labels[i],
+                        centre_of(v.clouds[i], v.centres, i)?,
+                    ))
+                })
                 .collect::<Result<_>>()?,
             None => held_idx
                 .iter()
-                .map(|&i| Ok((train.clouds[i], train.labels[i], centre_of(train.clouds[i], train.centres, i)?)))
+                .map(|&i| {
+                    Ok((
+                        train.clouds[i],
+                        train.labels[i],
+                        centre_of(train.clouds[i], train.centres, i)?,
+                    ))
+                })
                 .collect::<Result<_>>()?,
         };
         let train_items: Vec<(&[f32], usize, [f32; 3])> = train_idx
             .iter()
-            .map(|&i| Ok((train.clouds[i], class_of(train.labels[i]).unwrap(), centre_of(train.clouds[i], train.centres, i)?)))
+            .map(|&i| {
+                Ok((
+                    train.clouds[i],
+                    class_of(train.labels[i]).unwrap(),
+                    centre_of(train.clouds[i], train.centres, i)?,
+                ))
+            })
             .collect::<Result<_>>()?;
 
         // Augmented clouds are voxelised inside the loop: check their extent now so that no
         // error can surface after training has started (a failed fit changes nothing).
         let max_extent = 0.5 * crate::coords::COORD_LIMIT as f64 * self.arch.voxel_size as f64;
         for (i, (c, _, ctr)) in train_items.iter().enumerate() {
-            let far = c.chunks_exact(POINT_CHANNELS).map(|p| {
-                (0..3).map(|a| (p[a] - ctr[a]).abs() as f64).fold(0.0, f64::max)
-            }).fold(0.0, f64::max);
+            let far = c
+                .chunks_exact(POINT_CHANNELS)
+                .map(|p| {
+                    (0..3)
+                        .map(|a| (p[a] - ctr[a]).abs() as f64)
+                        .fold(0.0, f64::max)
+                })
+                .fold(0.0, f64::max);
             if far > max_extent {
                 return Err(invalid(format!(
                     "train cloud {i} has a point {far:.1} m from its centre (limit {max_extent:.0} m): wrong centre or units?"
@@ -340,9 +409,15 @@ impl FeatureNet {
             .enumerate()
             .map(|(i, (c, _, ctr))| Prepared::new(c, *ctr, &arch, &format!("validation cloud {i}")))
             .collect::<Result<_>>()?;
-        let val_known: Vec<(usize, usize)> =
-            val_items.iter().enumerate().filter_map(|(i, v)| class_of(v.1).map(|c| (i, c))).collect();
-        let val_known_prep: Vec<Prepared> = val_known.iter().map(|&(i, _)| val_prepared[i].clone()).collect();
+        let val_known: Vec<(usize, usize)> = val_items
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| class_of(v.1).map(|c| (i, c)))
+            .collect();
+        let val_known_prep: Vec<Prepared> = val_known
+            .iter()
+            .map(|&(i, _)| val_prepared[i].clone())
+            .collect();
         let val_known_cls: Vec<usize> = val_known.iter().map(|&(_, c)| c).collect();
         let augment = !cfg.augment.is_none();
         let cached_train: Option<Vec<Prepared>> = if augment {
@@ -352,22 +427,35 @@ impl FeatureNet {
                 train_items
                     .par_iter()
                     .enumerate()
-                    .map(|(i, (c, _, ctr))| Prepared::new(c, *ctr, &arch, &format!("train cloud {i}")))
+                    .map(|(i, (c, _, ctr))| {
+                        Prepared::new(c, *ctr, &arch, &format!("train cloud {i}"))
+                    })
                     .collect::<Result<_>>()?,
             )
         };
 
         // ---- parameters and optimiser ----------------------------------------------------
         self.params.init_classifier(&arch, classes.len(), self.seed);
-        let sizes: Vec<usize> = self.params.trainable_mut().iter().map(|(t, _)| t.len()).collect();
-        let decay: Vec<bool> = self.params.trainable_mut().iter().map(|(_, d)| *d).collect();
+        let sizes: Vec<usize> = self
+            .params
+            .trainable_mut()
+            .iter()
+            .map(|(t, _)| t.len())
+            .collect();
+        let decay: Vec<bool> = self
+            .params
+            .trainable_mut()
+            .iter()
+            .map(|(_, d)| *d)
+            .collect();
         let mut opt = AdamW::new(&sizes, cfg.weight_decay);
         let n_train = train_items.len();
         let steps_per_epoch = n_train.div_ceil(cfg.batch_size).max(1);
         let total_steps = steps_per_epoch * cfg.epochs;
         let warmup = (cfg.warmup_epochs * steps_per_epoch as f64).round() as usize;
-        let by_class: Vec<Vec<usize>> =
-            (0..classes.len()).map(|c| (0..n_train).filter(|&i| train_items[i].1 == c).collect()).collect();
+        let by_class: Vec<Vec<usize>> = (0..classes.len())
+            .map(|c| (0..n_train).filter(|&i| train_items[i].1 == c).collect())
+            .collect();
 
         let mut history = Vec::with_capacity(cfg.epochs);
         let mut step = 0usize;
@@ -384,11 +472,23 @@ impl FeatureNet {
                         .par_iter()
                         .map(|&i| {
                             // one stream per (epoch, batch, sample): independent of threads
-                            let mut r = stream(cfg.seed ^ 0xA5A5, ((epoch as u64) << 40) | ((bi as u64) << 20) | i as u64);
+                            let mut r = stream(
+                                cfg.seed ^ 0xA5A5,
+                                ((epoch as u64) << 40) | ((bi as u64) << 20) | i as u64,
+                            );
                             let (c, _, ctr) = train_items[i];
                             let centred: Vec<f32> = c
                                 .chunks_exact(POINT_CHANNELS)
-                                .flat_map(|p| [p[0] - ctr[0], p[1] - ctr[1], p[2] - ctr[2], p[3], p[4], p[5]])
+                                .flat_map(|p| {
+                                    [
+                                        p[0] - ctr[0],
+                                        p[1] - ctr[1],
+                                        p[2] - ctr[2],
+                                        p[3],
+                                        p[4],
+                                        p[5],
+                                    ]
+                                })
                                 .collect();
                             let aug = cfg.augment.apply(&centred, &mut r);
                             Prepared::new(&aug, [0.0; 3], &arch, &format!("train cloud {i}"))
@@ -435,14 +535,21 @@ impl FeatureNet {
                 None => train_items
                     .par_iter()
                     .enumerate()
-                    .map(|(i, (c, _, ctr))| Prepared::new(c, *ctr, &arch, &format!("train cloud {i}")))
+                    .map(|(i, (c, _, ctr))| {
+                        Prepared::new(c, *ctr, &arch, &format!("train cloud {i}"))
+                    })
                     .collect::<Result<_>>()?,
             };
             let labels: Vec<i64> = train_items.iter().map(|t| self.classes[t.1]).collect();
             tau = gate::feature_gate(&self.embed_prepared(&prep), &labels, d);
         }
         self.feature_gate = tau;
-        let hist = History { epochs: history, gate_source, train_size: n_train, val_size: val_items.len() };
+        let hist = History {
+            epochs: history,
+            gate_source,
+            train_size: n_train,
+            val_size: val_items.len(),
+        };
         self.training = Some(serde_json::json!({
             "config": cfg,
             "history": hist,
@@ -460,10 +567,16 @@ impl FeatureNet {
         decay: &[bool],
         lr: f64,
     ) -> (f64, usize) {
-        let (loss, grads, correct) = loss_and_gradients(&self.arch, &mut self.params, prepared, labels, cfg);
+        let (loss, grads, correct) =
+            loss_and_gradients(&self.arch, &mut self.params, prepared, labels, cfg);
         let mut g = grads;
         let gref: Vec<&Vec<f32>> = g.trainable_mut().into_iter().map(|(t, _)| &*t).collect();
-        let mut ps: Vec<&mut Vec<f32>> = self.params.trainable_mut().into_iter().map(|(t, _)| t).collect();
+        let mut ps: Vec<&mut Vec<f32>> = self
+            .params
+            .trainable_mut()
+            .into_iter()
+            .map(|(t, _)| t)
+            .collect();
         opt.step(&mut ps, &gref, decay, lr);
         (loss, correct)
     }
@@ -502,7 +615,15 @@ pub fn loss_and_gradients<F: crate::Float>(
             dpooled = Some(df.into_iter().map(|v| v * w).collect());
         }
     }
-    let mut g = backward(arch, params, &geo, &fwd, Some(&dlogits), dfeat.as_deref(), dpooled.as_deref());
+    let mut g = backward(
+        arch,
+        params,
+        &geo,
+        &fwd,
+        Some(&dlogits),
+        dfeat.as_deref(),
+        dpooled.as_deref(),
+    );
     if let Some(dc) = dcentres {
         g.centres = dc;
     }
@@ -525,8 +646,14 @@ fn make_batches(
     }
     let k = cfg.triplet_k.max(2);
     let p = (cfg.batch_size / k).max(2);
-    let eligible: Vec<usize> = (0..by_class.len()).filter(|&c| by_class[c].len() >= 2).collect();
-    let pool: Vec<usize> = if eligible.len() >= 2 { eligible } else { (0..by_class.len()).collect() };
+    let eligible: Vec<usize> = (0..by_class.len())
+        .filter(|&c| by_class[c].len() >= 2)
+        .collect();
+    let pool: Vec<usize> = if eligible.len() >= 2 {
+        eligible
+    } else {
+        (0..by_class.len()).collect()
+    };
     (0..steps)
         .map(|_| {
             let mut ids = pool.clone();

@@ -152,7 +152,16 @@ fn single_threaded_gemm() {
 /// Row-major `C (m x n) = beta * C + A' * B'`, the operands read as `trans` says.
 ///
 /// Checks every slice length, so it is safe; the hot loops call it on exactly sized slices.
-pub fn gemm<F: Float>(trans: Trans, m: usize, k: usize, n: usize, a: &[F], b: &[F], beta: F, c: &mut [F]) {
+pub fn gemm<F: Float>(
+    trans: Trans,
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[F],
+    b: &[F],
+    beta: F,
+    c: &mut [F],
+) {
     single_threaded_gemm();
     assert_eq!(a.len(), m * k, "gemm: A has the wrong length");
     assert_eq!(b.len(), k * n, "gemm: B has the wrong length");
@@ -176,7 +185,22 @@ pub fn gemm<F: Float>(trans: Trans, m: usize, k: usize, n: usize, a: &[F], b: &[
     };
     // SAFETY: lengths checked above; strides describe exactly those row-major buffers.
     unsafe {
-        F::gemm_raw(m, k, n, F::ONE, a.as_ptr(), rsa, csa, b.as_ptr(), rsb, csb, beta, c.as_mut_ptr(), n as isize, 1)
+        F::gemm_raw(
+            m,
+            k,
+            n,
+            F::ONE,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        )
     }
 }
 
@@ -189,8 +213,16 @@ mod tests {
         for i in 0..m {
             for j in 0..n {
                 for p in 0..k {
-                    let av = if trans == Trans::A { a[p * m + i] } else { a[i * k + p] };
-                    let bv = if trans == Trans::B { b[j * k + p] } else { b[p * n + j] };
+                    let av = if trans == Trans::A {
+                        a[p * m + i]
+                    } else {
+                        a[i * k + p]
+                    };
+                    let bv = if trans == Trans::B {
+                        b[j * k + p]
+                    } else {
+                        b[p * n + j]
+                    };
                     c[i * n + j] += av * bv;
                 }
             }

@@ -25,7 +25,9 @@ pub fn min_same_id_distances(feats: &[f32], labels: &[i64], dim: usize) -> Vec<f
             if i == j || labels[i] != labels[j] {
                 continue;
             }
-            let dot: f64 = (0..dim).map(|k| feats[i * dim + k] as f64 * feats[j * dim + k] as f64).sum();
+            let dot: f64 = (0..dim)
+                .map(|k| feats[i * dim + k] as f64 * feats[j * dim + k] as f64)
+                .sum();
             let d = 1.0 - dot;
             best = Some(best.map_or(d, |b: f64| b.min(d)));
         }

@@ -15,7 +15,11 @@ pub const KERNEL_VOLUME: usize = 27;
 /// Offset `k` in 0..27 as (dx, dy, dz), x fastest.
 #[inline]
 pub fn kernel_offset(k: usize) -> [i32; 3] {
-    [(k % 3) as i32 - 1, ((k / 3) % 3) as i32 - 1, (k / 9) as i32 - 1]
+    [
+        (k % 3) as i32 - 1,
+        ((k / 3) % 3) as i32 - 1,
+        (k / 9) as i32 - 1,
+    ]
 }
 
 /// Pairs `(src, dst)` per kernel offset, each offset's pairs sorted by `dst` (then `src`).
@@ -50,17 +54,30 @@ impl Rulebook {
                 pairs.extend_from_slice(self.offset_pairs(KERNEL_VOLUME - 1 - k));
                 starts.push(pairs.len());
             }
-            return Rulebook { pairs, starts, n_src: self.n_dst, n_dst: self.n_src, same_rows: true };
+            return Rulebook {
+                pairs,
+                starts,
+                n_src: self.n_dst,
+                n_dst: self.n_src,
+                same_rows: true,
+            };
         }
         let mut pairs = Vec::with_capacity(self.pairs.len());
         let mut starts = vec![0usize];
         for k in 0..KERNEL_VOLUME {
-            let mut p: Vec<(u32, u32)> = self.offset_pairs(k).iter().map(|&(s, d)| (d, s)).collect();
+            let mut p: Vec<(u32, u32)> =
+                self.offset_pairs(k).iter().map(|&(s, d)| (d, s)).collect();
             p.sort_unstable_by_key(|&(s, d)| ((d as u64) << 32) | s as u64);
             pairs.extend_from_slice(&p);
             starts.push(pairs.len());
         }
-        Rulebook { pairs, starts, n_src: self.n_dst, n_dst: self.n_src, same_rows: false }
+        Rulebook {
+            pairs,
+            starts,
+            n_src: self.n_dst,
+            n_dst: self.n_src,
+            same_rows: false,
+        }
     }
 
     /// Multiply-accumulates of one pass through this map with `cin -> cout` channels.
@@ -76,7 +93,11 @@ pub fn downsample(coords: &[Coord], s_in: i32) -> Vec<Coord> {
     let mut table = CoordTable::with_capacity(coords.len() / 2 + 1);
     let mut out = Vec::new();
     for c in coords {
-        let q = [c[0].div_euclid(s) * s, c[1].div_euclid(s) * s, c[2].div_euclid(s) * s];
+        let q = [
+            c[0].div_euclid(s) * s,
+            c[1].div_euclid(s) * s,
+            c[2].div_euclid(s) * s,
+        ];
         if table.insert_next(q).1 {
             out.push(q);
         }
@@ -91,7 +112,12 @@ const DENSE_GRID_LIMIT: usize = 1 << 21;
 /// (the usual case: a tomato spans a few dozen voxels), else the hash table (clouds with
 /// far outliers).
 enum Lookup {
-    Dense { lo: Coord, dims: [usize; 3], s: i32, rows: Vec<u32> },
+    Dense {
+        lo: Coord,
+        dims: [usize; 3],
+        s: i32,
+        rows: Vec<u32>,
+    },
     Hash(CoordTable),
 }
 
@@ -119,7 +145,11 @@ impl Lookup {
         }
         let mut rows = vec![u32::MAX; cells];
         for (i, c) in coords.iter().enumerate() {
-            let (x, y, z) = (((c[0] - lo[0]) / s) as usize, ((c[1] - lo[1]) / s) as usize, ((c[2] - lo[2]) / s) as usize);
+            let (x, y, z) = (
+                ((c[0] - lo[0]) / s) as usize,
+                ((c[1] - lo[1]) / s) as usize,
+                ((c[2] - lo[2]) / s) as usize,
+            );
             rows[(z * dims[1] + y) * dims[0] + x] = i as u32;
         }
         Lookup::Dense { lo, dims, s, rows }
@@ -152,7 +182,7 @@ impl Lookup {
 /// Forward rulebook of a 3x3x3 convolution from `inputs` (tensor stride `s_in`) to `outputs`.
 pub fn build_rulebook(inputs: &[Coord], outputs: &[Coord], s_in: i32) -> Rulebook {
     let table = Lookup::new(inputs, s_in);
-    let mut per_k: Vec<Vec<(u32, u32)>> = vec![Vec::with_capacity(outputs.len()); KERNEL_VOLUME];
+    let mut per_k: Vec<Vec<(u32, u32)>> = (0..KERNEL_VOLUME).map(|_| Vec::with_capacity(outputs.len())).collect();
     match &table {
         Lookup::Dense { lo, dims, s, rows } => {
             // neighbours as fixed offsets in the grid's linear index: no bounds checks (the
@@ -166,7 +196,9 @@ pub fn build_rulebook(inputs: &[Coord], outputs: &[Coord], s_in: i32) -> Ruleboo
                 })
                 .collect();
             for (o, c) in outputs.iter().enumerate() {
-                let base = ((c[2] - lo[2]) / s) as isize * sz + ((c[1] - lo[1]) / s) as isize * sy + ((c[0] - lo[0]) / s) as isize;
+                let base = ((c[2] - lo[2]) / s) as isize * sz
+                    + ((c[1] - lo[1]) / s) as isize * sy
+                    + ((c[0] - lo[0]) / s) as isize;
                 for (list, &dl) in per_k.iter_mut().zip(&lin) {
                     let r = rows[(base + dl) as usize];
                     if r != u32::MAX {
@@ -176,7 +208,9 @@ pub fn build_rulebook(inputs: &[Coord], outputs: &[Coord], s_in: i32) -> Ruleboo
             }
         }
         Lookup::Hash(_) => {
-            let deltas: Vec<[i32; 3]> = (0..KERNEL_VOLUME).map(|k| kernel_offset(k).map(|v| v * s_in)).collect();
+            let deltas: Vec<[i32; 3]> = (0..KERNEL_VOLUME)
+                .map(|k| kernel_offset(k).map(|v| v * s_in))
+                .collect();
             for (o, c) in outputs.iter().enumerate() {
                 for (list, d) in per_k.iter_mut().zip(&deltas) {
                     if let Some(i) = table.get([c[0] + d[0], c[1] + d[1], c[2] + d[2]]) {
@@ -192,7 +226,13 @@ pub fn build_rulebook(inputs: &[Coord], outputs: &[Coord], s_in: i32) -> Ruleboo
         pairs.extend_from_slice(&l);
         starts.push(pairs.len());
     }
-    Rulebook { pairs, starts, n_src: inputs.len(), n_dst: outputs.len(), same_rows: inputs == outputs }
+    Rulebook {
+        pairs,
+        starts,
+        n_src: inputs.len(),
+        n_dst: outputs.len(),
+        same_rows: inputs == outputs,
+    }
 }
 
 /// One convolution's maps: forward and transposed.
@@ -224,7 +264,10 @@ impl CloudGeometry {
             if st == 2 {
                 let out = downsample(&cur, s_in);
                 let f = build_rulebook(&cur, &out, s_in);
-                maps.push(ConvMap { transposed: f.transposed(), forward: f });
+                maps.push(ConvMap {
+                    transposed: f.transposed(),
+                    forward: f,
+                });
                 cur = out;
                 s_in *= 2;
             } else {
@@ -235,7 +278,10 @@ impl CloudGeometry {
                     }
                     _ => {
                         let f = build_rulebook(&cur, &cur, s_in);
-                        maps.push(ConvMap { transposed: f.transposed(), forward: f });
+                        maps.push(ConvMap {
+                            transposed: f.transposed(),
+                            forward: f,
+                        });
                     }
                 }
                 last_s1 = Some((s_in, maps.len() - 1));
@@ -270,25 +316,46 @@ impl BatchGeometry {
         let mut maps = Vec::with_capacity(n_layers);
         for layer in 0..n_layers {
             let cat = |pick: &dyn Fn(&ConvMap) -> &Rulebook, src_l: usize, dst_l: usize| {
-                let total: usize = clouds.iter().map(|c| pick(&c.maps[layer]).pairs.len()).sum();
+                let total: usize = clouds
+                    .iter()
+                    .map(|c| pick(&c.maps[layer]).pairs.len())
+                    .sum();
                 let mut pairs = Vec::with_capacity(total);
                 let mut starts = vec![0usize];
                 for k in 0..KERNEL_VOLUME {
                     for (b, c) in clouds.iter().enumerate() {
                         let so = level_offsets[src_l][b] as u32;
                         let d_o = level_offsets[dst_l][b] as u32;
-                        pairs.extend(pick(&c.maps[layer]).offset_pairs(k).iter().map(|&(s, d)| (s + so, d + d_o)));
+                        pairs.extend(
+                            pick(&c.maps[layer])
+                                .offset_pairs(k)
+                                .iter()
+                                .map(|&(s, d)| (s + so, d + d_o)),
+                        );
                     }
                     starts.push(pairs.len());
                 }
                 let same_rows = clouds.iter().all(|c| pick(&c.maps[layer]).same_rows);
-                Rulebook { pairs, starts, n_src: level_sizes[src_l], n_dst: level_sizes[dst_l], same_rows }
+                Rulebook {
+                    pairs,
+                    starts,
+                    n_src: level_sizes[src_l],
+                    n_dst: level_sizes[dst_l],
+                    same_rows,
+                }
             };
             let forward = cat(&|m: &ConvMap| &m.forward, layer, layer + 1);
             let transposed = cat(&|m: &ConvMap| &m.transposed, layer + 1, layer);
-            maps.push(ConvMap { forward, transposed });
+            maps.push(ConvMap {
+                forward,
+                transposed,
+            });
         }
-        BatchGeometry { level_sizes, level_offsets, maps }
+        BatchGeometry {
+            level_sizes,
+            level_offsets,
+            maps,
+        }
     }
 }
 
@@ -337,7 +404,9 @@ mod tests {
 
     #[test]
     fn stride_one_transpose_shortcut_equals_sorting() {
-        let coords: Vec<Coord> = (0..200).map(|i| [(i * 7) % 9 - 4, (i * 5) % 7 - 3, (i * 3) % 11 - 5]).collect();
+        let coords: Vec<Coord> = (0..200)
+            .map(|i| [(i * 7) % 9 - 4, (i * 5) % 7 - 3, (i * 3) % 11 - 5])
+            .collect();
         let mut uniq: Vec<Coord> = Vec::new();
         for c in coords {
             if !uniq.contains(&c) {
@@ -348,7 +417,11 @@ mod tests {
             let scaled: Vec<Coord> = uniq.iter().map(|c| c.map(|v| v * s)).collect();
             let r = build_rulebook(&scaled, &scaled, s);
             assert!(r.same_rows);
-            let generic = Rulebook { same_rows: false, ..r.clone() }.transposed();
+            let generic = Rulebook {
+                same_rows: false,
+                ..r.clone()
+            }
+            .transposed();
             let fast = r.transposed();
             assert_eq!(fast.pairs, generic.pairs);
             assert_eq!(fast.starts, generic.starts);

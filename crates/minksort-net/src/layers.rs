@@ -24,7 +24,11 @@ pub struct BatchNormCache<F> {
 
 impl BatchNorm {
     pub fn new(channels: usize) -> Self {
-        Self { channels, eps: 1e-5, momentum: 0.1 }
+        Self {
+            channels,
+            eps: 1e-5,
+            momentum: 0.1,
+        }
     }
 
     /// Per-channel sums of `x` and `x^2` in f64, summed chunk by chunk in a fixed order.
@@ -69,16 +73,28 @@ impl BatchNorm {
         let n = x.len() / c;
         let (s, q) = self.moments(x);
         let mean: Vec<f64> = s.iter().map(|v| v / n as f64).collect();
-        let var: Vec<f64> = q.iter().zip(&mean).map(|(q, m)| (q / n as f64 - m * m).max(0.0)).collect();
+        let var: Vec<f64> = q
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| (q / n as f64 - m * m).max(0.0))
+            .collect();
         // One more exact pass for the variance would cost a full read; the E[x^2]-E[x]^2 form
         // in f64 is accurate for activations of order 1 at these batch sizes.
-        let inv_std: Vec<F> = var.iter().map(|v| F::from_f64(1.0 / (v + self.eps).sqrt())).collect();
+        let inv_std: Vec<F> = var
+            .iter()
+            .map(|v| F::from_f64(1.0 / (v + self.eps).sqrt()))
+            .collect();
         let meanf: Vec<F> = mean.iter().map(|&m| F::from_f64(m)).collect();
         let mom = self.momentum;
-        let unbias = if n > 1 { n as f64 / (n as f64 - 1.0) } else { 1.0 };
+        let unbias = if n > 1 {
+            n as f64 / (n as f64 - 1.0)
+        } else {
+            1.0
+        };
         for j in 0..c {
             running_mean[j] = F::from_f64((1.0 - mom) * running_mean[j].to_f64() + mom * mean[j]);
-            running_var[j] = F::from_f64((1.0 - mom) * running_var[j].to_f64() + mom * var[j] * unbias);
+            running_var[j] =
+                F::from_f64((1.0 - mom) * running_var[j].to_f64() + mom * var[j] * unbias);
         }
         let mut xhat = vec![F::ZERO; x.len()];
         let mut y = vec![F::ZERO; x.len()];
@@ -86,7 +102,11 @@ impl BatchNorm {
             .zip(y.par_chunks_mut(ROWS_PER_TASK * c))
             .zip(x.par_chunks(ROWS_PER_TASK * c))
             .for_each(|((xh, yy), xx)| {
-                for ((xr, hr), yr) in xx.chunks_exact(c).zip(xh.chunks_exact_mut(c)).zip(yy.chunks_exact_mut(c)) {
+                for ((xr, hr), yr) in xx
+                    .chunks_exact(c)
+                    .zip(xh.chunks_exact_mut(c))
+                    .zip(yy.chunks_exact_mut(c))
+                {
                     for j in 0..c {
                         let h = (xr[j] - meanf[j]) * inv_std[j];
                         hr[j] = h;
@@ -98,11 +118,21 @@ impl BatchNorm {
     }
 
     /// Evaluation forward with the running statistics.
-    pub fn forward_eval<F: Float>(&self, x: &[F], gamma: &[F], beta: &[F], running_mean: &[F], running_var: &[F]) -> Vec<F> {
+    pub fn forward_eval<F: Float>(
+        &self,
+        x: &[F],
+        gamma: &[F],
+        beta: &[F],
+        running_mean: &[F],
+        running_var: &[F],
+    ) -> Vec<F> {
         let c = self.channels;
-        let scale: Vec<F> =
-            (0..c).map(|j| gamma[j] * F::from_f64(1.0 / (running_var[j].to_f64() + self.eps).sqrt())).collect();
-        let shift: Vec<F> = (0..c).map(|j| beta[j] - running_mean[j] * scale[j]).collect();
+        let scale: Vec<F> = (0..c)
+            .map(|j| gamma[j] * F::from_f64(1.0 / (running_var[j].to_f64() + self.eps).sqrt()))
+            .collect();
+        let shift: Vec<F> = (0..c)
+            .map(|j| beta[j] - running_mean[j] * scale[j])
+            .collect();
         let mut y = x.to_vec();
         y.par_chunks_mut(ROWS_PER_TASK * c).for_each(|ch| {
             for r in ch.chunks_exact_mut(c) {
@@ -115,7 +145,12 @@ impl BatchNorm {
     }
 
     /// Training backward: returns (dx, dgamma, dbeta).
-    pub fn backward<F: Float>(&self, dy: &[F], gamma: &[F], cache: &BatchNormCache<F>) -> (Vec<F>, Vec<F>, Vec<F>) {
+    pub fn backward<F: Float>(
+        &self,
+        dy: &[F],
+        gamma: &[F],
+        cache: &BatchNormCache<F>,
+    ) -> (Vec<F>, Vec<F>, Vec<F>) {
         let c = self.channels;
         let n = dy.len() / c;
         let parts: Vec<(Vec<f64>, Vec<f64>)> = dy
@@ -150,13 +185,21 @@ impl BatchNorm {
             .zip(dy.par_chunks(ROWS_PER_TASK * c))
             .zip(cache.xhat.par_chunks(ROWS_PER_TASK * c))
             .for_each(|((dxc, dyc), hc)| {
-                for ((o, d), h) in dxc.chunks_exact_mut(c).zip(dyc.chunks_exact(c)).zip(hc.chunks_exact(c)) {
+                for ((o, d), h) in dxc
+                    .chunks_exact_mut(c)
+                    .zip(dyc.chunks_exact(c))
+                    .zip(hc.chunks_exact(c))
+                {
                     for j in 0..c {
                         o[j] = k1[j] * (d[j] - mb[j] - h[j] * mg[j]);
                     }
                 }
             });
-        (dx, dgamma.into_iter().map(F::from_f64).collect(), dbeta.into_iter().map(F::from_f64).collect())
+        (
+            dx,
+            dgamma.into_iter().map(F::from_f64).collect(),
+            dbeta.into_iter().map(F::from_f64).collect(),
+        )
     }
 }
 
@@ -173,13 +216,15 @@ pub fn relu_forward<F: Float>(x: &mut [F]) {
 
 /// ReLU backward from its output `y`: the gradient passes where `y > 0`.
 pub fn relu_backward<F: Float>(dy: &mut [F], y: &[F]) {
-    dy.par_chunks_mut(ROWS_PER_TASK * 8).zip(y.par_chunks(ROWS_PER_TASK * 8)).for_each(|(d, yy)| {
-        for (g, v) in d.iter_mut().zip(yy) {
-            if *v <= F::ZERO {
-                *g = F::ZERO;
+    dy.par_chunks_mut(ROWS_PER_TASK * 8)
+        .zip(y.par_chunks(ROWS_PER_TASK * 8))
+        .for_each(|(d, yy)| {
+            for (g, v) in d.iter_mut().zip(yy) {
+                if *v <= F::ZERO {
+                    *g = F::ZERO;
+                }
             }
-        }
-    });
+        });
 }
 
 /// Global pooling over each cloud's rows.
@@ -278,7 +323,13 @@ pub fn linear_forward<F: Float>(x: &[F], w: &[F], b: &[F], n_in: usize, n_out: u
 }
 
 /// Returns (dx, dW, db).
-pub fn linear_backward<F: Float>(x: &[F], w: &[F], dy: &[F], n_in: usize, n_out: usize) -> (Vec<F>, Vec<F>, Vec<F>) {
+pub fn linear_backward<F: Float>(
+    x: &[F],
+    w: &[F],
+    dy: &[F],
+    n_in: usize,
+    n_out: usize,
+) -> (Vec<F>, Vec<F>, Vec<F>) {
     let rows = x.len() / n_in;
     let mut dx = vec![F::ZERO; rows * n_in];
     gemm(Trans::B, rows, n_out, n_in, dy, w, F::ZERO, &mut dx);
@@ -311,7 +362,12 @@ pub fn l2_normalize_forward<F: Float>(x: &[F], c: usize) -> (Vec<F>, Vec<F>) {
 /// `dx = (dy - y (y . dy)) / |x|`.
 pub fn l2_normalize_backward<F: Float>(y: &[F], norms: &[F], dy: &[F], c: usize) -> Vec<F> {
     let mut dx = vec![F::ZERO; y.len()];
-    for (i, ((o, yr), dr)) in dx.chunks_exact_mut(c).zip(y.chunks_exact(c)).zip(dy.chunks_exact(c)).enumerate() {
+    for (i, ((o, yr), dr)) in dx
+        .chunks_exact_mut(c)
+        .zip(y.chunks_exact(c))
+        .zip(dy.chunks_exact(c))
+        .enumerate()
+    {
         let dot: F = yr.iter().zip(dr).map(|(a, b)| *a * *b).sum();
         for j in 0..c {
             o[j] = (dr[j] - yr[j] * dot) / norms[i];

@@ -5,7 +5,11 @@
 use crate::float::Float;
 
 /// Softmax cross-entropy over `(B x C)` logits; returns (loss, dlogits, #correct top-1).
-pub fn cross_entropy<F: Float>(logits: &[F], labels: &[usize], classes: usize) -> (F, Vec<F>, usize) {
+pub fn cross_entropy<F: Float>(
+    logits: &[F],
+    labels: &[usize],
+    classes: usize,
+) -> (F, Vec<F>, usize) {
     let b = labels.len();
     let mut grad = vec![F::ZERO; logits.len()];
     let mut loss = 0.0f64;
@@ -37,7 +41,12 @@ pub fn cross_entropy<F: Float>(logits: &[F], labels: &[usize], classes: usize) -
 
 /// Centre loss `1/(2B) sum_i |f_i - c_{y_i}|^2`; returns (loss, dfeatures, dcentres).
 /// The centres are parameters, learned with the rest of the network.
-pub fn centre_loss<F: Float>(feats: &[F], labels: &[usize], centres: &[F], dim: usize) -> (F, Vec<F>, Vec<F>) {
+pub fn centre_loss<F: Float>(
+    feats: &[F],
+    labels: &[usize],
+    centres: &[F],
+    dim: usize,
+) -> (F, Vec<F>, Vec<F>) {
     let b = labels.len();
     let inv_b = F::from_f64(1.0 / b as f64);
     let mut df = vec![F::ZERO; feats.len()];
@@ -57,14 +66,21 @@ pub fn centre_loss<F: Float>(feats: &[F], labels: &[usize], centres: &[F], dim: 
 /// Batch-hard triplet loss (Hermans et al. 2017): for each anchor with at least one positive
 /// and one negative in the batch, `max(0, margin + max_p d(a,p) - min_n d(a,n))` with
 /// Euclidean distances; mean over those anchors. Returns (loss, dfeatures, #anchors used).
-pub fn triplet_loss<F: Float>(feats: &[F], labels: &[usize], dim: usize, margin: F) -> (F, Vec<F>, usize) {
+pub fn triplet_loss<F: Float>(
+    feats: &[F],
+    labels: &[usize],
+    dim: usize,
+    margin: F,
+) -> (F, Vec<F>, usize) {
     let b = labels.len();
     let eps = F::from_f64(1e-12);
     let dist = |i: usize, j: usize| -> F {
-        let s: F = (0..dim).map(|k| {
-            let d = feats[i * dim + k] - feats[j * dim + k];
-            d * d
-        }).sum();
+        let s: F = (0..dim)
+            .map(|k| {
+                let d = feats[i * dim + k] - feats[j * dim + k];
+                d * d
+            })
+            .sum();
         (s + eps).sqrt()
     };
     let mut terms: Vec<(usize, usize, usize, F, F)> = Vec::new();

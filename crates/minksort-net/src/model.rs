@@ -7,8 +7,8 @@ use crate::error::{invalid, Result};
 use crate::float::Float;
 use crate::kernel_map::{BatchGeometry, CloudGeometry, KERNEL_VOLUME};
 use crate::layers::{
-    l2_normalize_backward, l2_normalize_forward, linear_backward, linear_forward, relu_backward, relu_forward,
-    BatchNorm, BatchNormCache, Pooling,
+    l2_normalize_backward, l2_normalize_forward, linear_backward, linear_forward, relu_backward,
+    relu_forward, BatchNorm, BatchNormCache, Pooling,
 };
 use crate::rng::{normal, stream, uniform_in};
 use crate::voxel::{voxelize, VoxelCloud, POINT_CHANNELS};
@@ -59,13 +59,23 @@ impl Architecture {
             return Err(invalid("architecture: widths and hidden must be positive"));
         }
         if self.strides.iter().any(|&s| s != 1 && s != 2) {
-            return Err(invalid(format!("architecture: strides must be 1 or 2, got {:?}", self.strides)));
+            return Err(invalid(format!(
+                "architecture: strides must be 1 or 2, got {:?}",
+                self.strides
+            )));
         }
         if self.pooling_kind().is_none() {
-            return Err(invalid(format!("architecture: pooling must be \"avg\" or \"max\", got {:?}", self.pooling)));
+            return Err(invalid(format!(
+                "architecture: pooling must be \"avg\" or \"max\", got {:?}",
+                self.pooling
+            )));
         }
-        if !(self.voxel_size > 0.0 && self.voxel_size.is_finite()) || !(self.coord_scale > 0.0 && self.coord_scale.is_finite()) {
-            return Err(invalid("architecture: voxel_size and coord_scale must be positive and finite"));
+        if !(self.voxel_size > 0.0 && self.voxel_size.is_finite())
+            || !(self.coord_scale > 0.0 && self.coord_scale.is_finite())
+        {
+            return Err(invalid(
+                "architecture: voxel_size and coord_scale must be positive and finite",
+            ));
         }
         Ok(())
     }
@@ -117,7 +127,9 @@ impl<F: Float> Params<F> {
             .iter()
             .map(|l| {
                 let std = (2.0 / (KERNEL_VOLUME * l.cin) as f64).sqrt();
-                (0..KERNEL_VOLUME * l.cin * l.cout).map(|_| F::from_f64(std * normal(&mut rng))).collect()
+                (0..KERNEL_VOLUME * l.cin * l.cout)
+                    .map(|_| F::from_f64(std * normal(&mut rng)))
+                    .collect()
             })
             .collect();
         let ones = |c: usize| vec![F::ONE; c];
@@ -146,7 +158,9 @@ impl<F: Float> Params<F> {
         let h = arch.hidden;
         let mut unif = |n: usize, fan_in: usize| -> Vec<F> {
             let b = 1.0 / (fan_in as f64).sqrt();
-            (0..n).map(|_| F::from_f64(uniform_in(&mut rng, -b, b))).collect()
+            (0..n)
+                .map(|_| F::from_f64(uniform_in(&mut rng, -b, b)))
+                .collect()
         };
         self.fc1_w = unif(d * h, d);
         self.fc1_b = unif(h, d);
@@ -158,7 +172,11 @@ impl<F: Float> Params<F> {
 
     /// The same parameters in another float type (f32 <-> f64 for gradient checks).
     pub fn cast<G: Float>(&self) -> Params<G> {
-        let c = |v: &Vec<F>| v.iter().map(|x| G::from_f64(x.to_f64())).collect::<Vec<G>>();
+        let c = |v: &Vec<F>| {
+            v.iter()
+                .map(|x| G::from_f64(x.to_f64()))
+                .collect::<Vec<G>>()
+        };
         let cc = |v: &Vec<Vec<F>>| v.iter().map(c).collect::<Vec<_>>();
         Params {
             conv: cc(&self.conv),
@@ -254,9 +272,14 @@ impl Prepared {
 }
 
 /// Stacks prepared clouds into one input: features `(N0 x 6)` and the batch geometry.
-pub fn stack<'a, F: Float>(items: impl IntoIterator<Item = &'a Prepared>) -> (Vec<F>, BatchGeometry) {
+pub fn stack<'a, F: Float>(
+    items: impl IntoIterator<Item = &'a Prepared>,
+) -> (Vec<F>, BatchGeometry) {
     let items: Vec<&Prepared> = items.into_iter().collect();
-    let x0 = items.iter().flat_map(|p| p.vox.feats.iter().map(|&v| F::from_f64(v as f64))).collect();
+    let x0 = items
+        .iter()
+        .flat_map(|p| p.vox.feats.iter().map(|&v| F::from_f64(v as f64)))
+        .collect();
     let geos: Vec<&CloudGeometry> = items.iter().map(|p| &p.geo).collect();
     (x0, BatchGeometry::concat(&geos))
 }
@@ -279,18 +302,31 @@ pub fn forward<F: Float>(
         let bn = BatchNorm::new(l.cout);
         let mut y = match mode {
             Mode::Train => {
-                let (y, cache) = bn.forward_train(&z, &p.bn_gamma[i], &p.bn_beta[i], &mut p.bn_mean[i], &mut p.bn_var[i]);
+                let (y, cache) = bn.forward_train(
+                    &z,
+                    &p.bn_gamma[i],
+                    &p.bn_beta[i],
+                    &mut p.bn_mean[i],
+                    &mut p.bn_var[i],
+                );
                 bns.push(cache);
                 y
             }
-            Mode::Eval => bn.forward_eval(&z, &p.bn_gamma[i], &p.bn_beta[i], &p.bn_mean[i], &p.bn_var[i]),
+            Mode::Eval => bn.forward_eval(
+                &z,
+                &p.bn_gamma[i],
+                &p.bn_beta[i],
+                &p.bn_mean[i],
+                &p.bn_var[i],
+            ),
         };
         relu_forward(&mut y);
         outs.push(y);
     }
     let d = arch.feature_dim();
     let pool = arch.pooling_kind().expect("validated architecture");
-    let (pooled, pool_arg) = pool.forward(outs.last().unwrap(), d, geo.level_offsets.last().unwrap());
+    let (pooled, pool_arg) =
+        pool.forward(outs.last().unwrap(), d, geo.level_offsets.last().unwrap());
     let (feat, norms) = l2_normalize_forward(&pooled, d);
     let (mut hidden, mut logits) = (Vec::new(), Vec::new());
     if classify && p.num_classes > 0 {
@@ -298,7 +334,17 @@ pub fn forward<F: Float>(
         relu_forward(&mut hidden);
         logits = linear_forward(&hidden, &p.fc2_w, &p.fc2_b, arch.hidden, p.num_classes);
     }
-    Forward { x0, outs, bn: bns, pooled, pool_arg, feat, norms, hidden, logits }
+    Forward {
+        x0,
+        outs,
+        bn: bns,
+        pooled,
+        pool_arg,
+        feat,
+        norms,
+        hidden,
+        logits,
+    }
 }
 
 /// Backward pass of a training-mode forward, given the loss gradients with respect to the
@@ -317,7 +363,8 @@ pub fn backward<F: Float>(
     let b = fwd.pooled.len() / d;
     let mut dpooled = vec![F::ZERO; b * d];
     if let Some(dl) = dlogits {
-        let (mut dh, dw2, db2) = linear_backward(&fwd.hidden, &p.fc2_w, dl, arch.hidden, p.num_classes);
+        let (mut dh, dw2, db2) =
+            linear_backward(&fwd.hidden, &p.fc2_w, dl, arch.hidden, p.num_classes);
         g.fc2_w = dw2;
         g.fc2_b = db2;
         relu_backward(&mut dh, &fwd.hidden);
@@ -341,7 +388,12 @@ pub fn backward<F: Float>(
     }
     let pool = arch.pooling_kind().expect("validated architecture");
     let layers = arch.conv_layers();
-    let mut dy = pool.backward(&dpooled, d, geo.level_offsets.last().unwrap(), &fwd.pool_arg);
+    let mut dy = pool.backward(
+        &dpooled,
+        d,
+        geo.level_offsets.last().unwrap(),
+        &fwd.pool_arg,
+    );
     for i in (0..layers.len()).rev() {
         let l = &layers[i];
         relu_backward(&mut dy, &fwd.outs[i]);
@@ -361,14 +413,20 @@ pub fn backward<F: Float>(
 pub fn forward_macs(arch: &Architecture, geo: &BatchGeometry, num_classes: usize) -> u64 {
     let layers = arch.conv_layers();
     let b = geo.level_offsets[0].len() as u64 - 1;
-    let conv: u64 = layers.iter().zip(&geo.maps).map(|(l, m)| m.forward.macs(l.cin, l.cout)).sum();
+    let conv: u64 = layers
+        .iter()
+        .zip(&geo.maps)
+        .map(|(l, m)| m.forward.macs(l.cin, l.cout))
+        .sum();
     conv + b * (arch.feature_dim() * arch.hidden + arch.hidden * num_classes) as u64
 }
 
 /// Checks that a list of class indices is usable with `n` classes.
 pub fn check_labels(labels: &[usize], n: usize) -> Result<()> {
     if let Some(l) = labels.iter().find(|&&l| l >= n) {
-        return Err(invalid(format!("label index {l} out of range for {n} classes")));
+        return Err(invalid(format!(
+            "label index {l} out of range for {n} classes"
+        )));
     }
     Ok(())
 }

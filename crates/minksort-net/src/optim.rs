@@ -29,8 +29,18 @@ impl AdamW {
 
     /// One update. `decay[i]` says whether tensor i gets weight decay (weights yes; biases,
     /// batch-norm affine parameters and loss centres no).
-    pub fn step(&mut self, params: &mut [&mut Vec<f32>], grads: &[&Vec<f32>], decay: &[bool], lr: f64) {
-        assert_eq!(params.len(), self.m.len(), "optimizer: parameter count changed");
+    pub fn step(
+        &mut self,
+        params: &mut [&mut Vec<f32>],
+        grads: &[&Vec<f32>],
+        decay: &[bool],
+        lr: f64,
+    ) {
+        assert_eq!(
+            params.len(),
+            self.m.len(),
+            "optimizer: parameter count changed"
+        );
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - self.beta1.powi(t);
@@ -41,7 +51,11 @@ impl AdamW {
         let eps = self.eps as f32;
         for (i, p) in params.iter_mut().enumerate() {
             let g = grads[i];
-            let wd = if decay[i] { (lr * self.weight_decay) as f32 } else { 0.0 };
+            let wd = if decay[i] {
+                (lr * self.weight_decay) as f32
+            } else {
+                0.0
+            };
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
             for j in 0..p.len() {
                 let gj = g[j];
@@ -77,7 +91,10 @@ mod tests {
             let g = vec![2.0 * (x[0] - 1.0), 2.0 * (x[1] + 0.5)];
             opt.step(&mut [&mut x], &[&g], &[true], 0.01);
         }
-        assert!((x[0] - 1.0).abs() < 1e-3 && (x[1] + 0.5).abs() < 1e-3, "{x:?}");
+        assert!(
+            (x[0] - 1.0).abs() < 1e-3 && (x[1] + 0.5).abs() < 1e-3,
+            "{x:?}"
+        );
     }
 
     #[test]

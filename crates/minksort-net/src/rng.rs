@@ -34,7 +34,7 @@ pub fn normal(rng: &mut ChaCha8Rng) -> f64 {
 
 /// Uniform integer in [0, n), n > 0 (rejection-free multiply-shift; bias < 2^-32 for our n).
 pub fn below(rng: &mut ChaCha8Rng, n: usize) -> usize {
-    ((rng.next_u64() >> 32) * n as u64 >> 32) as usize
+    (((rng.next_u64() >> 32) * n as u64) >> 32) as usize
 }
 
 /// Fisher-Yates shuffle.

@@ -18,7 +18,11 @@ impl TomatoLook {
         let mut r = stream(id, 900);
         TomatoLook {
             radius: uniform_in(&mut r, 0.02, 0.04) as f32,
-            rgb: [uniform_in(&mut r, 0.5, 1.0) as f32, uniform_in(&mut r, 0.1, 0.7) as f32, uniform_in(&mut r, 0.0, 0.3) as f32],
+            rgb: [
+                uniform_in(&mut r, 0.5, 1.0) as f32,
+                uniform_in(&mut r, 0.1, 0.7) as f32,
+                uniform_in(&mut r, 0.0, 0.3) as f32,
+            ],
             stripes: (uniform(&mut r) * 4.0) as u32,
         }
     }
@@ -44,7 +48,11 @@ pub fn tomato_cloud(look: TomatoLook, centre: [f32; 3], n: usize, view_seed: u64
         }
         let rad = look.radius as f64 + 0.001 * normal(&mut r);
         let phi = u[1].atan2(u[0]);
-        let stripe = if look.stripes > 0 && (phi * look.stripes as f64).sin() > 0.6 { 0.6 } else { 1.0 };
+        let stripe = if look.stripes > 0 && (phi * look.stripes as f64).sin() > 0.6 {
+            0.6
+        } else {
+            1.0
+        };
         let shade = 0.75 + 0.25 * u[2];
         for a in 0..3 {
             out.push(centre[a] + (rad * u[a]) as f32);

@@ -57,9 +57,17 @@ pub fn centroid(points: &[f32]) -> [f32; 3] {
 ///
 /// Colours are read as 0-1 unless the cloud's largest colour value exceeds 1, in which case
 /// they are read as 0-255 (both conventions occur in RGB-D tooling).
-pub fn voxelize(points: &[f32], centre: [f32; 3], voxel_size: f32, coord_scale: f32, what: &str) -> Result<VoxelCloud> {
+pub fn voxelize(
+    points: &[f32],
+    centre: [f32; 3],
+    voxel_size: f32,
+    coord_scale: f32,
+    what: &str,
+) -> Result<VoxelCloud> {
     validate_cloud(points, what)?;
-    let rgb_max = points.chunks_exact(POINT_CHANNELS).fold(0.0f32, |m, p| m.max(p[3]).max(p[4]).max(p[5]));
+    let rgb_max = points
+        .chunks_exact(POINT_CHANNELS)
+        .fold(0.0f32, |m, p| m.max(p[3]).max(p[4]).max(p[5]));
     let rgb_div = if rgb_max > 1.0 { 255.0 } else { 1.0 };
     let n = points.len() / POINT_CHANNELS;
     let mut table = CoordTable::with_capacity(n);
@@ -86,8 +94,18 @@ pub fn voxelize(points: &[f32], centre: [f32; 3], voxel_size: f32, coord_scale: 
             counts.push(0);
         }
         let r = row as usize;
-        let f = [d[0] / coord_scale, d[1] / coord_scale, d[2] / coord_scale, p[3] / rgb_div, p[4] / rgb_div, p[5] / rgb_div];
-        for (s, v) in sums[r * POINT_CHANNELS..(r + 1) * POINT_CHANNELS].iter_mut().zip(f) {
+        let f = [
+            d[0] / coord_scale,
+            d[1] / coord_scale,
+            d[2] / coord_scale,
+            p[3] / rgb_div,
+            p[4] / rgb_div,
+            p[5] / rgb_div,
+        ];
+        for (s, v) in sums[r * POINT_CHANNELS..(r + 1) * POINT_CHANNELS]
+            .iter_mut()
+            .zip(f)
+        {
             *s += v as f64;
         }
         counts[r] += 1;
@@ -122,13 +140,27 @@ mod tests {
 
     #[test]
     fn bad_clouds_are_rejected_with_their_reason() {
-        let e = voxelize(&[], [0.0; 3], 0.01, 0.1, "cloud 2").unwrap_err().to_string();
+        let e = voxelize(&[], [0.0; 3], 0.01, 0.1, "cloud 2")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cloud 2") && e.contains("empty"), "{e}");
-        let e = voxelize(&[0.0; 5], [0.0; 3], 0.01, 0.1, "c").unwrap_err().to_string();
+        let e = voxelize(&[0.0; 5], [0.0; 3], 0.01, 0.1, "c")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("6 channels"), "{e}");
-        let e = voxelize(&[0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0], [0.0; 3], 0.01, 0.1, "c").unwrap_err().to_string();
+        let e = voxelize(
+            &[0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0],
+            [0.0; 3],
+            0.01,
+            0.1,
+            "c",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("non-finite") && e.contains("channel 1"), "{e}");
-        let e = voxelize(&[1e5, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0; 3], 0.001, 0.1, "c").unwrap_err().to_string();
+        let e = voxelize(&[1e5, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0; 3], 0.001, 0.1, "c")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("too far"), "{e}");
     }
 }

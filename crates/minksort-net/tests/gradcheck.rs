@@ -36,9 +36,16 @@ fn check(name: &str, x: &[f64], analytic: &[f64], f: &mut dyn FnMut(&[f64]) -> f
         let num = (fp - fm) / (2.0 * H);
         let err = (num - analytic[i]).abs() / (1.0 + num.abs().max(analytic[i].abs()));
         worst = worst.max(err);
-        assert!(err < tol, "{name}[{i}]: numeric {num} vs analytic {}", analytic[i]);
+        assert!(
+            err < tol,
+            "{name}[{i}]: numeric {num} vs analytic {}",
+            analytic[i]
+        );
     }
-    assert!(analytic.iter().any(|v| v.abs() > 1e-8), "{name}: gradient identically zero, test is vacuous");
+    assert!(
+        analytic.iter().any(|v| v.abs() > 1e-8),
+        "{name}: gradient identically zero, test is vacuous"
+    );
     eprintln!("{name}: worst relative error {worst:.2e}");
 }
 
@@ -61,7 +68,11 @@ fn sparse_conv_gradients_stride_1_and_2() {
             .into_iter()
             .map(|c| c.map(|v| v * s_in))
             .collect();
-        let outputs = if stride == 2 { downsample(&inputs, s_in) } else { inputs.clone() };
+        let outputs = if stride == 2 {
+            downsample(&inputs, s_in)
+        } else {
+            inputs.clone()
+        };
         let fwd = build_rulebook(&inputs, &outputs, s_in);
         let tr = fwd.transposed();
         let (cin, cout) = (3, 4);
@@ -72,8 +83,20 @@ fn sparse_conv_gradients_stride_1_and_2() {
         let dx = conv.backward_input(&r, &w, &tr);
         let dw = conv.backward_weight(&x, &r, &fwd);
         let name = format!("conv stride {stride} at tensor stride {s_in}");
-        check(&format!("{name} dx"), &x, &dx, &mut |xx| dot(&conv.forward(xx, &w, &fwd), &r), 1e-6);
-        check(&format!("{name} dw"), &w, &dw, &mut |ww| dot(&conv.forward(&x, ww, &fwd), &r), 1e-6);
+        check(
+            &format!("{name} dx"),
+            &x,
+            &dx,
+            &mut |xx| dot(&conv.forward(xx, &w, &fwd), &r),
+            1e-6,
+        );
+        check(
+            &format!("{name} dw"),
+            &w,
+            &dw,
+            &mut |ww| dot(&conv.forward(&x, ww, &fwd), &r),
+            1e-6,
+        );
     }
 }
 
@@ -100,7 +123,10 @@ fn batch_norm_gradients() {
 fn batch_norm_eval_uses_running_statistics() {
     let bn = BatchNorm::new(1);
     let y = bn.forward_eval(&[3.0f64, 5.0], &[2.0], &[1.0], &[1.0], &[4.0 - 1e-5]);
-    assert!((y[0] - 3.0).abs() < 1e-9 && (y[1] - 5.0).abs() < 1e-9, "{y:?}");
+    assert!(
+        (y[0] - 3.0).abs() < 1e-9 && (y[1] - 5.0).abs() < 1e-9,
+        "{y:?}"
+    );
     // training updates the running statistics with momentum 0.1 and the unbiased variance
     let (mut m, mut v) = (vec![0.0f64], vec![1.0f64]);
     bn.forward_train(&[1.0f64, 3.0], &[1.0], &[0.0], &mut m, &mut v);
@@ -110,7 +136,10 @@ fn batch_norm_eval_uses_running_statistics() {
 #[test]
 fn relu_gradient() {
     // inputs kept away from the kink
-    let x: Vec<f64> = randn(20, 6).into_iter().map(|v| if v.abs() < 0.1 { v + 0.3 } else { v }).collect();
+    let x: Vec<f64> = randn(20, 6)
+        .into_iter()
+        .map(|v| if v.abs() < 0.1 { v + 0.3 } else { v })
+        .collect();
     let r = randn(20, 7);
     let f = |x: &[f64]| {
         let mut y = x.to_vec();
@@ -133,7 +162,13 @@ fn pooling_gradients() {
     for pool in [Pooling::Average, Pooling::Max] {
         let (_, arg) = pool.forward(&x, c, &offsets);
         let dx = pool.backward(&r, c, &offsets, &arg);
-        check(&format!("{} pool", pool.name()), &x, &dx, &mut |xx| dot(&pool.forward(xx, c, &offsets).0, &r), 1e-6);
+        check(
+            &format!("{} pool", pool.name()),
+            &x,
+            &dx,
+            &mut |xx| dot(&pool.forward(xx, c, &offsets).0, &r),
+            1e-6,
+        );
     }
 }
 
@@ -145,13 +180,37 @@ fn linear_and_l2_gradients() {
     let b = randn(o, 12);
     let r = randn(n * o, 13);
     let (dx, dw, db) = linear_backward(&x, &w, &r, i, o);
-    check("linear dx", &x, &dx, &mut |xx| dot(&linear_forward(xx, &w, &b, i, o), &r), 1e-6);
-    check("linear dw", &w, &dw, &mut |ww| dot(&linear_forward(&x, ww, &b, i, o), &r), 1e-6);
-    check("linear db", &b, &db, &mut |bb| dot(&linear_forward(&x, &w, bb, i, o), &r), 1e-6);
+    check(
+        "linear dx",
+        &x,
+        &dx,
+        &mut |xx| dot(&linear_forward(xx, &w, &b, i, o), &r),
+        1e-6,
+    );
+    check(
+        "linear dw",
+        &w,
+        &dw,
+        &mut |ww| dot(&linear_forward(&x, ww, &b, i, o), &r),
+        1e-6,
+    );
+    check(
+        "linear db",
+        &b,
+        &db,
+        &mut |bb| dot(&linear_forward(&x, &w, bb, i, o), &r),
+        1e-6,
+    );
     let r2 = randn(n * i, 14);
     let (y, norms) = l2_normalize_forward(&x, i);
     let d = l2_normalize_backward(&y, &norms, &r2, i);
-    check("l2 normalise", &x, &d, &mut |xx| dot(&l2_normalize_forward(xx, i).0, &r2), 1e-6);
+    check(
+        "l2 normalise",
+        &x,
+        &d,
+        &mut |xx| dot(&l2_normalize_forward(xx, i).0, &r2),
+        1e-6,
+    );
 }
 
 #[test]
@@ -160,18 +219,45 @@ fn loss_gradients() {
     let labels = vec![0, 1, 2, 0, 1, 3];
     let logits = randn(b * c, 15);
     let (_, dl, _) = cross_entropy(&logits, &labels, c);
-    check("cross-entropy", &logits, &dl, &mut |z| cross_entropy(z, &labels, c).0, 1e-6);
+    check(
+        "cross-entropy",
+        &logits,
+        &dl,
+        &mut |z| cross_entropy(z, &labels, c).0,
+        1e-6,
+    );
 
     let feats = randn(b * d, 16);
     let centres = randn(c * d, 17);
     let (_, df, dc) = centre_loss(&feats, &labels, &centres, d);
-    check("centre dfeat", &feats, &df, &mut |f| centre_loss(f, &labels, &centres, d).0, 1e-6);
-    check("centre dcentres", &centres, &dc, &mut |cc| centre_loss(&feats, &labels, cc, d).0, 1e-6);
+    check(
+        "centre dfeat",
+        &feats,
+        &df,
+        &mut |f| centre_loss(f, &labels, &centres, d).0,
+        1e-6,
+    );
+    check(
+        "centre dcentres",
+        &centres,
+        &dc,
+        &mut |cc| centre_loss(&feats, &labels, cc, d).0,
+        1e-6,
+    );
 
     // margin large enough that every anchor's hinge is active
     let (_, dt, used) = triplet_loss(&feats, &labels, d, 5.0);
-    assert_eq!(used, 4, "anchors with a positive: labels 0 and 1 (two each)");
-    check("triplet", &feats, &dt, &mut |f| triplet_loss(f, &labels, d, 5.0).0, 1e-5);
+    assert_eq!(
+        used, 4,
+        "anchors with a positive: labels 0 and 1 (two each)"
+    );
+    check(
+        "triplet",
+        &feats,
+        &dt,
+        &mut |f| triplet_loss(f, &labels, d, 5.0).0,
+        1e-5,
+    );
 }
 
 fn tiny_clouds() -> Vec<Prepared> {
@@ -183,7 +269,14 @@ fn tiny_clouds() -> Vec<Prepared> {
                 .flat_map(|i| {
                     let (t, z) = (i as f32 * 2.4, i as f32 / 60.0 - 1.0);
                     let s = (1.0 - z * z).sqrt();
-                    [r * s * t.cos(), r * s * t.sin(), r * z, 0.5 + 0.1 * k as f32, 0.3, 0.2]
+                    [
+                        r * s * t.cos(),
+                        r * s * t.sin(),
+                        r * z,
+                        0.5 + 0.1 * k as f32,
+                        0.3,
+                        0.2,
+                    ]
                 })
                 .collect();
             Prepared::new(&pts, [0.0; 3], &arch, "c").unwrap()
@@ -192,22 +285,46 @@ fn tiny_clouds() -> Vec<Prepared> {
 }
 
 fn tiny_arch() -> Architecture {
-    Architecture { widths: vec![3, 4, 3, 4, 3, 4], hidden: 5, voxel_size: 0.005, ..Default::default() }
+    Architecture {
+        widths: vec![3, 4, 3, 4, 3, 4],
+        hidden: 5,
+        voxel_size: 0.005,
+        ..Default::default()
+    }
 }
 
 #[test]
 fn whole_network_gradients_for_each_loss() {
     let prepared = tiny_clouds();
     let labels = vec![0, 1, 0, 1];
-    for (loss, pooling) in [(LossKind::Ce, "avg"), (LossKind::CeCentre, "max"), (LossKind::CeTriplet, "avg")] {
-        let arch = Architecture { pooling: pooling.into(), ..tiny_arch() };
+    for (loss, pooling) in [
+        (LossKind::Ce, "avg"),
+        (LossKind::CeCentre, "max"),
+        (LossKind::CeTriplet, "avg"),
+    ] {
+        let arch = Architecture {
+            pooling: pooling.into(),
+            ..tiny_arch()
+        };
         let mut p: Params<f64> = Params::init(&arch, 2, 3);
         // non-zero centres so the centre loss has a gradient in every coordinate
-        p.centres = randn(p.centres.len(), 18).into_iter().map(|v| 0.3 * v).collect();
-        let cfg = TrainConfig { loss, centre_weight: 0.7, triplet_margin: 2.0, ..Default::default() };
+        p.centres = randn(p.centres.len(), 18)
+            .into_iter()
+            .map(|v| 0.3 * v)
+            .collect();
+        let cfg = TrainConfig {
+            loss,
+            centre_weight: 0.7,
+            triplet_margin: 2.0,
+            ..Default::default()
+        };
         let (_, g, _) = loss_and_gradients(&arch, &mut p, &prepared, &labels, &cfg);
         let mut g = g;
-        let grads: Vec<Vec<f64>> = g.trainable_mut().into_iter().map(|(t, _)| t.clone()).collect();
+        let grads: Vec<Vec<f64>> = g
+            .trainable_mut()
+            .into_iter()
+            .map(|(t, _)| t.clone())
+            .collect();
         let n_t = grads.len();
         for ti in 0..n_t {
             let mut base = p.clone();
@@ -229,11 +346,18 @@ fn whole_network_gradients_for_each_loss() {
                 let num = (fp - fm) / (2.0 * H);
                 let err = (num - grads[ti][i]).abs() / (1.0 + num.abs());
                 worst = worst.max(err);
-                assert!(err < 1e-5, "{loss:?}/{pooling}: tensor {ti}[{i}] numeric {num} vs analytic {}", grads[ti][i]);
+                assert!(
+                    err < 1e-5,
+                    "{loss:?}/{pooling}: tensor {ti}[{i}] numeric {num} vs analytic {}",
+                    grads[ti][i]
+                );
             }
             let _ = &mut base;
             eprintln!("{loss:?}/{pooling} tensor {ti}: worst {worst:.1e}");
         }
-        assert!(grads[0].iter().any(|v| v.abs() > 1e-9), "first conv gets a gradient");
+        assert!(
+            grads[0].iter().any(|v| v.abs() > 1e-9),
+            "first conv gets a gradient"
+        );
     }
 }

@@ -11,7 +11,14 @@ use minksort_net::{Architecture, Augmentation, FeatureNet, LabelledClouds, LossK
 /// Dense 3x3x3 convolution on an `n^3` grid, zero padding 1, stride 1 or 2 (outputs at even
 /// positions, as a sparse stride-2 layer places them): written from the definition
 /// `y[o] = sum_d x[o + d] W_d`.
-fn dense_conv(x: &[f64], n: i32, cin: usize, cout: usize, w: &[f64], stride: i32) -> Vec<(Coord, Vec<f64>)> {
+fn dense_conv(
+    x: &[f64],
+    n: i32,
+    cin: usize,
+    cout: usize,
+    w: &[f64],
+    stride: i32,
+) -> Vec<(Coord, Vec<f64>)> {
     let idx = |c: Coord| ((c[2] * n + c[1]) * n + c[0]) as usize;
     let mut out = Vec::new();
     for z in (0..n).step_by(stride as usize) {
@@ -60,19 +67,34 @@ fn sparse_conv_equals_dense_conv_on_a_full_grid() {
     let sparse_coords: Vec<Coord> = order.iter().map(|&i| coords[i]).collect();
     let mut r = stream(2, 2);
     let x: Vec<f64> = (0..coords.len() * cin).map(|_| normal(&mut r)).collect();
-    let w: Vec<f64> = (0..KERNEL_VOLUME * cin * cout).map(|_| normal(&mut r)).collect();
-    let sparse_x: Vec<f64> = order.iter().flat_map(|&i| x[i * cin..(i + 1) * cin].to_vec()).collect();
+    let w: Vec<f64> = (0..KERNEL_VOLUME * cin * cout)
+        .map(|_| normal(&mut r))
+        .collect();
+    let sparse_x: Vec<f64> = order
+        .iter()
+        .flat_map(|&i| x[i * cin..(i + 1) * cin].to_vec())
+        .collect();
     assert_eq!(kernel_offset(0), [-1, -1, -1]);
     for stride in [1, 2] {
-        let outs = if stride == 1 { sparse_coords.clone() } else { downsample(&sparse_coords, 1) };
+        let outs = if stride == 1 {
+            sparse_coords.clone()
+        } else {
+            downsample(&sparse_coords, 1)
+        };
         let map = build_rulebook(&sparse_coords, &outs, 1);
         let y = SparseConv { cin, cout }.forward(&sparse_x, &w, &map);
         let dense = dense_conv(&x, n, cin, cout, &w, stride);
         assert_eq!(dense.len(), outs.len(), "stride {stride}: output count");
         for (c, want) in dense {
-            let row = outs.iter().position(|o| *o == c).expect("dense output site exists sparsely");
+            let row = outs
+                .iter()
+                .position(|o| *o == c)
+                .expect("dense output site exists sparsely");
             for o in 0..cout {
-                assert!((y[row * cout + o] - want[o]).abs() < 1e-10, "stride {stride} at {c:?}");
+                assert!(
+                    (y[row * cout + o] - want[o]).abs() < 1e-10,
+                    "stride {stride} at {c:?}"
+                );
             }
         }
     }
@@ -85,7 +107,12 @@ fn dataset(ids: u64, per_id: u64, seed: u64) -> (Vec<Vec<f32>>, Vec<i64>, Vec<[f
     for id in 0..ids {
         for k in 0..per_id {
             let c = [0.3 + 0.1 * id as f32, 0.5, 1.0 + 0.01 * k as f32];
-            clouds.push(tomato_cloud(TomatoLook::of_id(id + 10 * seed), c, 250, seed * 1000 + id * 100 + k));
+            clouds.push(tomato_cloud(
+                TomatoLook::of_id(id + 10 * seed),
+                c,
+                250,
+                seed * 1000 + id * 100 + k,
+            ));
             labels.push(id as i64 + 5); // arbitrary ids, not class indices
             centres.push(c);
         }
@@ -94,7 +121,12 @@ fn dataset(ids: u64, per_id: u64, seed: u64) -> (Vec<Vec<f32>>, Vec<i64>, Vec<[f
 }
 
 fn small_arch() -> Architecture {
-    Architecture { widths: vec![8, 8, 16, 16, 16, 16], hidden: 16, voxel_size: 0.005, ..Default::default() }
+    Architecture {
+        widths: vec![8, 8, 16, 16, 16, 16],
+        hidden: 16,
+        voxel_size: 0.005,
+        ..Default::default()
+    }
 }
 
 fn refs(v: &[Vec<f32>]) -> Vec<&[f32]> {
@@ -114,12 +146,32 @@ fn tiny_set_learned_with(loss: LossKind) {
     let mut net = FeatureNet::new(small_arch(), 1).unwrap();
     // triplet batches are P ids x K=4 clouds: 16 = all four ids in every batch
     let batch_size = if loss == LossKind::CeTriplet { 16 } else { 8 };
-    let cfg = TrainConfig { loss, epochs: 40, batch_size, lr: 5e-3, augment: Augmentation::none(), val_fraction: 0.0, ..Default::default() };
+    let cfg = TrainConfig {
+        loss,
+        epochs: 40,
+        batch_size,
+        lr: 5e-3,
+        augment: Augmentation::none(),
+        val_fraction: 0.0,
+        ..Default::default()
+    };
     let hist = net
-        .fit(LabelledClouds { clouds: &r, labels: &labels, centres: Some(&centres) }, None, &cfg, &mut |_| true)
+        .fit(
+            LabelledClouds {
+                clouds: &r,
+                labels: &labels,
+                centres: Some(&centres),
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
         .unwrap();
     let last = hist.epochs.last().unwrap();
-    assert!(hist.epochs[0].train_loss > last.train_loss, "loss decreases");
+    assert!(
+        hist.epochs[0].train_loss > last.train_loss,
+        "loss decreases"
+    );
     // evaluation-mode accuracy on the training set, through the public embedding path
     let mut train_hits = 0;
     let prepared = net.prepare(&r, Some(&centres), "cloud").unwrap();
@@ -139,8 +191,17 @@ fn tiny_set_learned_with(loss: LossKind) {
         }
         train_hits += (best.1 == labels[i]) as usize;
     }
-    assert_eq!(last.train_acc, 1.0, "{loss:?}: train top-1 after 40 epochs: {:?}", hist.epochs.iter().map(|e| e.train_acc).collect::<Vec<_>>());
-    assert!(train_hits >= labels.len() - 1, "{loss:?}: nearest neighbour in feature space: {train_hits}/{}", labels.len());
+    assert_eq!(
+        last.train_acc,
+        1.0,
+        "{loss:?}: train top-1 after 40 epochs: {:?}",
+        hist.epochs.iter().map(|e| e.train_acc).collect::<Vec<_>>()
+    );
+    assert!(
+        train_hits >= labels.len() - 1,
+        "{loss:?}: nearest neighbour in feature space: {train_hits}/{}",
+        labels.len()
+    );
     assert_eq!(hist.gate_source, "train");
     assert!(net.feature_gate.unwrap() > 0.0 && net.feature_gate.unwrap() < 2.0);
 }
@@ -151,8 +212,24 @@ fn same_seed_gives_identical_weights_and_different_seed_does_not() {
     let r = refs(&clouds);
     let train = |seed: u64| {
         let mut net = FeatureNet::new(small_arch(), seed).unwrap();
-        let cfg = TrainConfig { epochs: 2, batch_size: 6, loss: LossKind::CeTriplet, seed, ..Default::default() };
-        net.fit(LabelledClouds { clouds: &r, labels: &labels, centres: None }, None, &cfg, &mut |_| true).unwrap();
+        let cfg = TrainConfig {
+            epochs: 2,
+            batch_size: 6,
+            loss: LossKind::CeTriplet,
+            seed,
+            ..Default::default()
+        };
+        net.fit(
+            LabelledClouds {
+                clouds: &r,
+                labels: &labels,
+                centres: None,
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
+        .unwrap();
         net
     };
     let a = train(3);
@@ -160,7 +237,11 @@ fn same_seed_gives_identical_weights_and_different_seed_does_not() {
     let c = train(4);
     assert_eq!(a.params, b.params);
     assert_eq!(a.feature_gate, b.feature_gate);
-    assert_eq!(a.to_bytes().unwrap(), b.to_bytes().unwrap(), "same seed, same bytes");
+    assert_eq!(
+        a.to_bytes().unwrap(),
+        b.to_bytes().unwrap(),
+        "same seed, same bytes"
+    );
     assert_ne!(a.params, c.params);
 }
 
@@ -169,8 +250,24 @@ fn checkpoint_round_trip_gives_identical_embeddings_and_bad_files_are_errors() {
     let (clouds, labels, centres) = dataset(3, 5, 2);
     let r = refs(&clouds);
     let mut net = FeatureNet::new(small_arch(), 5).unwrap();
-    let cfg = TrainConfig { epochs: 2, batch_size: 8, loss: LossKind::CeCentre, ..Default::default() };
-    let hist = net.fit(LabelledClouds { clouds: &r, labels: &labels, centres: Some(&centres) }, None, &cfg, &mut |_| true).unwrap();
+    let cfg = TrainConfig {
+        epochs: 2,
+        batch_size: 8,
+        loss: LossKind::CeCentre,
+        ..Default::default()
+    };
+    let hist = net
+        .fit(
+            LabelledClouds {
+                clouds: &r,
+                labels: &labels,
+                centres: Some(&centres),
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
+        .unwrap();
     assert_eq!(hist.gate_source, "validation");
     assert_eq!(hist.val_size, 6, "2 of each id's 5 clouds held out");
     let dir = std::env::temp_dir().join(format!("minksort-net-ck-{}", std::process::id()));
@@ -181,12 +278,26 @@ fn checkpoint_round_trip_gives_identical_embeddings_and_bad_files_are_errors() {
     assert_eq!(back.arch, net.arch);
     assert_eq!(back.classes, vec![5, 6, 7]);
     assert_eq!(back.feature_gate, net.feature_gate);
-    assert_eq!(back.embed(&r, Some(&centres)).unwrap(), net.embed(&r, Some(&centres)).unwrap());
-    assert!(back.training.as_ref().unwrap()["history"]["epochs"].as_array().unwrap().len() == 2);
+    assert_eq!(
+        back.embed(&r, Some(&centres)).unwrap(),
+        net.embed(&r, Some(&centres)).unwrap()
+    );
+    assert!(
+        back.training.as_ref().unwrap()["history"]["epochs"]
+            .as_array()
+            .unwrap()
+            .len()
+            == 2
+    );
 
     // another architecture
-    let other = Architecture { widths: vec![8, 8, 16, 16, 16, 32], ..small_arch() };
-    let e = FeatureNet::load_expecting(&path, &other).unwrap_err().to_string();
+    let other = Architecture {
+        widths: vec![8, 8, 16, 16, 16, 32],
+        ..small_arch()
+    };
+    let e = FeatureNet::load_expecting(&path, &other)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("architecture differs"), "{e}");
     // header says one architecture, tensors are another's (same-length edit of the header)
     let mut wide = FeatureNet::new(other.clone(), 0).unwrap();
@@ -196,25 +307,48 @@ fn checkpoint_round_trip_gives_identical_embeddings_and_bad_files_are_errors() {
     let (from, to) = (b"[8,8,16,16,16,32]", b"[8,8,16,16,16,16]");
     let at = raw.windows(from.len()).position(|w| w == from).unwrap();
     raw[at..at + from.len()].copy_from_slice(to);
-    let e = FeatureNet::from_bytes(&raw, std::path::Path::new("edited.safetensors")).unwrap_err().to_string();
-    assert!(e.contains("edited.safetensors") && e.contains("feature_dim"), "{e}");
-    let (from, to) = (&b"\"feature_dim\":\"32\""[..], &b"\"feature_dim\":\"16\""[..]);
+    let e = FeatureNet::from_bytes(&raw, std::path::Path::new("edited.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("edited.safetensors") && e.contains("feature_dim"),
+        "{e}"
+    );
+    let (from, to) = (
+        &b"\"feature_dim\":\"32\""[..],
+        &b"\"feature_dim\":\"16\""[..],
+    );
     let at = raw.windows(from.len()).position(|w| w == from).unwrap();
     let mut raw2 = raw.clone();
     raw2[at..at + from.len()].copy_from_slice(to);
-    let e = FeatureNet::from_bytes(&raw2, std::path::Path::new("edited.safetensors")).unwrap_err().to_string();
+    let e = FeatureNet::from_bytes(&raw2, std::path::Path::new("edited.safetensors"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("conv5.weight") && e.contains("shape"), "{e}");
     // truncated and garbage files
     let bytes = std::fs::read(&path).unwrap();
     let trunc = dir.join("truncated.safetensors");
     std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
     let e = FeatureNet::load(&trunc).unwrap_err().to_string();
-    assert!(e.contains("truncated.safetensors") && e.contains("corrupt"), "{e}");
+    assert!(
+        e.contains("truncated.safetensors") && e.contains("corrupt"),
+        "{e}"
+    );
     std::fs::write(&trunc, b"hello world, not a checkpoint").unwrap();
-    assert!(FeatureNet::load(&trunc).unwrap_err().to_string().contains("corrupt"));
-    assert!(matches!(FeatureNet::load(dir.join("missing")), Err(minksort_net::NetError::Io { .. })));
+    assert!(FeatureNet::load(&trunc)
+        .unwrap_err()
+        .to_string()
+        .contains("corrupt"));
+    assert!(matches!(
+        FeatureNet::load(dir.join("missing")),
+        Err(minksort_net::NetError::Io { .. })
+    ));
     // no temporary file left behind
-    let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains(".tmp")).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
     assert!(leftovers.is_empty());
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -231,35 +365,101 @@ fn bad_inputs_are_errors_naming_the_cloud_and_change_nothing() {
     assert!(e.contains("cloud 1") && e.contains("empty"), "{e}");
     let e = net.embed(&[&good[..10]], None).unwrap_err().to_string();
     assert!(e.contains("6 channels"), "{e}");
-    let e = net.embed(&[&good], Some(&[[0.0, f32::INFINITY, 0.0]])).unwrap_err().to_string();
+    let e = net
+        .embed(&[&good], Some(&[[0.0, f32::INFINITY, 0.0]]))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("centre 0"), "{e}");
     let e = net.embed(&[&good], Some(&[])).unwrap_err().to_string();
     assert!(e.contains("centres"), "{e}");
 
     let mut net2 = net.clone();
     let r: Vec<&[f32]> = vec![&good, &good];
-    let cfg = TrainConfig { epochs: 1, ..Default::default() };
-    let e = net2.fit(LabelledClouds { clouds: &r, labels: &[1, 1], centres: None }, None, &cfg, &mut |_| true).unwrap_err();
+    let cfg = TrainConfig {
+        epochs: 1,
+        ..Default::default()
+    };
+    let e = net2
+        .fit(
+            LabelledClouds {
+                clouds: &r,
+                labels: &[1, 1],
+                centres: None,
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
+        .unwrap_err();
     assert!(e.to_string().contains("2 distinct ids"), "{e}");
-    let e = net2.fit(LabelledClouds { clouds: &r, labels: &[1], centres: None }, None, &cfg, &mut |_| true).unwrap_err();
+    let e = net2
+        .fit(
+            LabelledClouds {
+                clouds: &r,
+                labels: &[1],
+                centres: None,
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
+        .unwrap_err();
     assert!(e.to_string().contains("labels"), "{e}");
     let bad: Vec<&[f32]> = vec![&good, &nan];
-    let e = net2.fit(LabelledClouds { clouds: &bad, labels: &[1, 2], centres: None }, None, &cfg, &mut |_| true).unwrap_err();
+    let e = net2
+        .fit(
+            LabelledClouds {
+                clouds: &bad,
+                labels: &[1, 2],
+                centres: None,
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
+        .unwrap_err();
     assert!(e.to_string().contains("train cloud 1"), "{e}");
     let mut far = good.clone();
     far[0] = 5000.0;
     let r2: Vec<&[f32]> = vec![&good, &far];
-    let e = net2.fit(LabelledClouds { clouds: &r2, labels: &[1, 2], centres: None }, None, &cfg, &mut |_| true).unwrap_err();
-    assert!(e.to_string().contains("train cloud 1") && e.to_string().contains("from its centre"), "{e}");
-    assert_eq!(net2.params, net.params, "failed fit leaves the network unchanged");
-    assert!(Architecture { strides: vec![1, 3, 1, 2, 1, 2], ..small_arch() }.validate().is_err());
-    assert!(LossKind::parse("mse").unwrap_err().to_string().contains("ce+triplet"));
+    let e = net2
+        .fit(
+            LabelledClouds {
+                clouds: &r2,
+                labels: &[1, 2],
+                centres: None,
+            },
+            None,
+            &cfg,
+            &mut |_| true,
+        )
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("train cloud 1") && e.to_string().contains("from its centre"),
+        "{e}"
+    );
+    assert_eq!(
+        net2.params, net.params,
+        "failed fit leaves the network unchanged"
+    );
+    assert!(Architecture {
+        strides: vec![1, 3, 1, 2, 1, 2],
+        ..small_arch()
+    }
+    .validate()
+    .is_err());
+    assert!(LossKind::parse("mse")
+        .unwrap_err()
+        .to_string()
+        .contains("ce+triplet"));
 }
 
 #[test]
 fn embedding_is_unit_norm_batched_consistently_and_independent_of_batch_mates() {
     let net = FeatureNet::new(small_arch(), 9).unwrap();
-    let clouds: Vec<Vec<f32>> = (0..70).map(|i| tomato_cloud(TomatoLook::of_id(i % 5), [0.1, 0.2, 0.3], 150, i)).collect();
+    let clouds: Vec<Vec<f32>> = (0..70)
+        .map(|i| tomato_cloud(TomatoLook::of_id(i % 5), [0.1, 0.2, 0.3], 150, i))
+        .collect();
     let r = refs(&clouds);
     let all = net.embed(&r, None).unwrap(); // 70 clouds: two internal batches
     let d = net.feature_dim();
@@ -269,6 +469,9 @@ fn embedding_is_unit_norm_batched_consistently_and_independent_of_batch_mates() 
     }
     let one = net.embed(&r[65..66], None).unwrap();
     for (a, b) in one.iter().zip(&all[65 * d..66 * d]) {
-        assert!((a - b).abs() < 1e-6, "eval mode: a cloud's feature does not depend on its batch");
+        assert!(
+            (a - b).abs() < 1e-6,
+            "eval mode: a cloud's feature does not depend on its batch"
+        );
     }
 }

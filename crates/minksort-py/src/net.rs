@@ -3,7 +3,8 @@
 //! runs with the GIL released (`py.detach`).
 
 use minksort_net::{
-    Architecture, Augmentation, EpochStats, FeatureNet, LabelledClouds, LossKind, NetError, TrainConfig,
+    Architecture, Augmentation, EpochStats, FeatureNet, LabelledClouds, LossKind, NetError,
+    TrainConfig,
 };
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -30,19 +31,31 @@ fn slices<'a>(arrays: &'a [PyReadonlyArray2<'_, f32>], what: &str) -> PyResult<V
                     s[0], s[1]
                 )));
             }
-            a.as_slice().map_err(|_| PyValueError::new_err(format!("{what} {i} is not C-contiguous")))
+            a.as_slice()
+                .map_err(|_| PyValueError::new_err(format!("{what} {i} is not C-contiguous")))
         })
         .collect()
 }
 
-fn centres_of(c: Option<PyReadonlyArray2<'_, f32>>, n: usize, what: &str) -> PyResult<Option<Vec<[f32; 3]>>> {
+fn centres_of(
+    c: Option<PyReadonlyArray2<'_, f32>>,
+    n: usize,
+    what: &str,
+) -> PyResult<Option<Vec<[f32; 3]>>> {
     let Some(c) = c else { return Ok(None) };
     let s = c.shape();
     if s[0] != n || s[1] != 3 {
-        return Err(PyValueError::new_err(format!("{what} has shape ({}, {}): expected ({n}, 3)", s[0], s[1])));
+        return Err(PyValueError::new_err(format!(
+            "{what} has shape ({}, {}): expected ({n}, 3)",
+            s[0], s[1]
+        )));
     }
-    let v = c.as_slice().map_err(|_| PyValueError::new_err(format!("{what} is not C-contiguous")))?;
-    Ok(Some(v.chunks_exact(3).map(|r| [r[0], r[1], r[2]]).collect()))
+    let v = c
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{what} is not C-contiguous")))?;
+    Ok(Some(
+        v.chunks_exact(3).map(|r| [r[0], r[1], r[2]]).collect(),
+    ))
 }
 
 /// The MinkSORT sparse-convolutional appearance network (native part).
@@ -74,7 +87,9 @@ impl PyFeatureNet {
             voxel_size: voxel_size.unwrap_or(d.voxel_size),
             coord_scale: coord_scale.unwrap_or(d.coord_scale),
         };
-        Ok(Self { net: FeatureNet::new(arch, seed).map_err(to_py)? })
+        Ok(Self {
+            net: FeatureNet::new(arch, seed).map_err(to_py)?,
+        })
     }
 
     /// Trains; returns the per-epoch history as a dict of lists.
@@ -111,7 +126,11 @@ impl PyFeatureNet {
             batch_size,
             lr: lr.unwrap_or(d.lr),
             weight_decay: weight_decay.unwrap_or(d.weight_decay),
-            augment: if augment { Augmentation::default() } else { Augmentation::none() },
+            augment: if augment {
+                Augmentation::default()
+            } else {
+                Augmentation::none()
+            },
             val_fraction: val_fraction.unwrap_or(d.val_fraction),
             seed: train_seed.unwrap_or(self.net.seed),
             centre_weight: centre_weight.unwrap_or(d.centre_weight),
@@ -166,11 +185,19 @@ impl PyFeatureNet {
                     }
                 })
             };
-            let train_set = LabelledClouds { clouds: &train, labels: &labels, centres: tc.as_deref() };
+            let train_set = LabelledClouds {
+                clouds: &train,
+                labels: &labels,
+                centres: tc.as_deref(),
+            };
             let val_set = if val.is_empty() {
                 None
             } else {
-                Some(LabelledClouds { clouds: &val, labels: &val_labels, centres: vc.as_deref() })
+                Some(LabelledClouds {
+                    clouds: &val,
+                    labels: &val_labels,
+                    centres: vc.as_deref(),
+                })
             };
             work.fit(train_set, val_set, &cfg, &mut progress)
         });
@@ -180,8 +207,13 @@ impl PyFeatureNet {
         let hist = result.map_err(to_py)?;
         self.net = work;
         let out = PyDict::new(py);
-        let col = |f: &dyn Fn(&EpochStats) -> Option<f64>| hist.epochs.iter().map(f).collect::<Vec<Option<f64>>>();
-        out.set_item("epoch", hist.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>())?;
+        let col = |f: &dyn Fn(&EpochStats) -> Option<f64>| {
+            hist.epochs.iter().map(f).collect::<Vec<Option<f64>>>()
+        };
+        out.set_item(
+            "epoch",
+            hist.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(),
+        )?;
         out.set_item("lr", col(&|e| Some(e.lr)))?;
         out.set_item("train_loss", col(&|e| Some(e.train_loss)))?;
         out.set_item("train_acc", col(&|e| Some(e.train_acc)))?;
