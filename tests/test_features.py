@@ -79,6 +79,11 @@ def test_checkpoint_round_trip(tmp_path, trained):
     assert back.feature_gate == net.feature_gate
     assert back.architecture == net.architecture
     assert np.array_equal(back.embed(clouds, centres), net.embed(clouds, centres))
+    assert FeatureNet.load(path, architecture={"widths": SMALL["widths"], "voxel_size": 0.005}).feature_dim == 16
+    with pytest.raises(ValueError, match="architecture widths"):
+        FeatureNet.load(path, architecture={"widths": [32, 32, 64, 64, 128, 128]})
+    with pytest.raises(ValueError, match="unknown architecture key"):
+        FeatureNet.load(path, architecture={"depth": 6})
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ValueError, match="bad.safetensors"):

@@ -217,10 +217,23 @@ class FeatureNet:
         self._net.save(os.fspath(path))
 
     @classmethod
-    def load(cls, path: "str | os.PathLike") -> "FeatureNet":
+    def load(cls, path: "str | os.PathLike", architecture: Optional[dict] = None) -> "FeatureNet":
         """Reads a checkpoint; a corrupt or foreign file raises ValueError, a missing one
-        OSError."""
-        return cls._wrap(_native.FeatureNet.load(os.fspath(path)))
+        OSError. With ``architecture`` (a dict of some of :attr:`architecture`'s keys, e.g.
+        ``{"widths": [...], "voxel_size": 0.003}``), a checkpoint of another architecture is
+        a ValueError naming the differing key."""
+        net = cls._wrap(_native.FeatureNet.load(os.fspath(path)))
+        if architecture is not None:
+            have = net.architecture
+            for key, want in architecture.items():
+                if key not in have:
+                    raise ValueError(f"unknown architecture key {key!r} (keys: {', '.join(sorted(have))})")
+                got = have[key]
+                same = (abs(float(got) - float(want)) <= 1e-6 * max(1.0, abs(float(want)))
+                        if isinstance(got, float) else got == want)
+                if not same:
+                    raise ValueError(f"checkpoint {os.fspath(path)}: architecture {key} is {got!r}, expected {want!r}")
+        return net
 
     def __repr__(self) -> str:
         a = self.architecture
