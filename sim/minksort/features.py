@@ -129,6 +129,9 @@ class FeatureNet:
         val_fraction: Optional[float] = None,
         train_seed: Optional[int] = None,
         callback: Optional[Callable[[dict], Optional[bool]]] = None,
+        centre_weight: Optional[float] = None,
+        triplet_weight: Optional[float] = None,
+        triplet_margin: Optional[float] = None,
     ) -> dict:
         """Trains the network as classification of ``labels`` (any integer ids).
 
@@ -136,7 +139,9 @@ class FeatureNet:
         seeded share (``val_fraction``, default 0.2) of each id's clouds is held out, so
         :attr:`feature_gate` is always set afterwards. ``callback(stats)`` runs after every
         epoch (``stats``: epoch, lr, train_loss, train_acc, val_loss, val_acc); returning
-        ``False`` stops training. The GIL is released while training.
+        ``False`` stops training. The GIL is released while training. ``centre_weight``
+        (default 0.5), ``triplet_weight`` (0.1) and ``triplet_margin`` (0.3) tune the extra
+        loss terms.
 
         Returns a dict of per-epoch lists ``epoch, lr, train_loss, train_acc, val_loss,
         val_acc`` (val_* are None without validation clouds of trained ids) plus
@@ -166,6 +171,9 @@ class FeatureNet:
             val_fraction=val_fraction,
             train_seed=train_seed,
             callback=callback,
+            centre_weight=centre_weight,
+            triplet_weight=triplet_weight,
+            triplet_margin=triplet_margin,
         )
 
     def embed(self, clouds: Sequence[Any], centres: Any = None) -> np.ndarray:
@@ -209,10 +217,23 @@ class FeatureNet:
         self._net.save(os.fspath(path))
 
     @classmethod
-    def load(cls, path: "str | os.PathLike") -> "FeatureNet":
+    def load(cls, path: "str | os.PathLike", architecture: Optional[dict] = None) -> "FeatureNet":
         """Reads a checkpoint; a corrupt or foreign file raises ValueError, a missing one
-        OSError."""
-        return cls._wrap(_native.FeatureNet.load(os.fspath(path)))
+        OSError. With ``architecture`` (a dict of some of :attr:`architecture`'s keys, e.g.
+        ``{"widths": [...], "voxel_size": 0.003}``), a checkpoint of another architecture is
+        a ValueError naming the differing key."""
+        net = cls._wrap(_native.FeatureNet.load(os.fspath(path)))
+        if architecture is not None:
+            have = net.architecture
+            for key, want in architecture.items():
+                if key not in have:
+                    raise ValueError(f"unknown architecture key {key!r} (keys: {', '.join(sorted(have))})")
+                got = have[key]
+                same = (abs(float(got) - float(want)) <= 1e-6 * max(1.0, abs(float(want)))
+                        if isinstance(got, float) else got == want)
+                if not same:
+                    raise ValueError(f"checkpoint {os.fspath(path)}: architecture {key} is {got!r}, expected {want!r}")
+        return net
 
     def __repr__(self) -> str:
         a = self.architecture
