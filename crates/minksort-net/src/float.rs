@@ -133,22 +133,6 @@ pub enum Trans {
     B,
 }
 
-/// Keeps matrixmultiply single-threaded: every GEMM here already runs inside a rayon task
-/// that occupies a core, and the workspace enables matrixmultiply's `threading` feature, whose
-/// own threads then oversubscribe the cores (measured: a batch-32 training step 122 -> 109 ms,
-/// embedding 2.3 -> 1.8 ms/cloud with one GEMM thread). matrixmultiply reads
-/// `MATMUL_NUM_THREADS` once, at its first GEMM; a value set by the user is left alone.
-/// (Setting an environment variable races with C code reading the environment at that
-/// instant; it happens once, before this crate's first GEMM.)
-fn single_threaded_gemm() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        if std::env::var_os("MATMUL_NUM_THREADS").is_none() {
-            std::env::set_var("MATMUL_NUM_THREADS", "1");
-        }
-    });
-}
-
 /// Row-major `C (m x n) = beta * C + A' * B'`, the operands read as `trans` says.
 ///
 /// Checks every slice length, so it is safe; the hot loops call it on exactly sized slices.
@@ -162,7 +146,6 @@ pub fn gemm<F: Float>(
     beta: F,
     c: &mut [F],
 ) {
-    single_threaded_gemm();
     assert_eq!(a.len(), m * k, "gemm: A has the wrong length");
     assert_eq!(b.len(), k * n, "gemm: B has the wrong length");
     assert_eq!(c.len(), m * n, "gemm: C has the wrong length");
