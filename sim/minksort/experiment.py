@@ -133,7 +133,8 @@ PRESETS: dict[str, ExperimentConfig] = {
         gt_experiment=False,
         test_sweep=False,
         epochs=20,
-        leaf_densities=(0.5, 1.0, 1.5, 2.0),
+        # the procedural leaves hide fruit less than a real crop: the sweep goes to 5x density
+        leaf_densities=(0.0, 1.0, 2.5, 5.0),
     ),
     # The regression benchmark (tests/regression/experiment_regression.json): small, seeded,
     # with enough frames that HOTA / AssA / IDSW move when association changes.
