@@ -228,8 +228,12 @@ def plot_lambda_sweep(results: dict, fig_dir: Path) -> list[Path]:
             vals = [next((e["HOTA"] for e in entries if e["model"] == m and e["lambda"] == lam
                           and e["order"] == order), np.nan) for lam in lambdas]
             ax.bar(np.arange(len(lambdas)) + i * width, vals, width, label=m)
+        shown = [e["HOTA"] for e in entries if e["order"] == order]
         if order in base and key == "lambda_sweep_test":
             ax.axhline(base[order]["HOTA"], color="k", ls="--", lw=1, label=BASELINE)
+            shown.append(base[order]["HOTA"])
+        if shown:  # bars start near the data, not at 0, so the differences are visible
+            ax.set_ylim(max(0.0, min(shown) - 5.0), min(100.0, max(shown) + 3.0))
         ax.set_xticks(np.arange(len(lambdas)) + width * (len(models) - 1) / 2)
         ax.set_xticklabels([f"{l:g}" for l in lambdas])
         ax.set(xlabel="appearance weight lambda", ylabel="HOTA",
