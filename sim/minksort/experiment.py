@@ -480,7 +480,7 @@ class Experiment:
     def run_config(self, plant_dirs: list[Path], detector: str, loss: str | None, lam: float,
                    order: str, subset: int, threshold: float | None = None,
                    keep_recall: float = 1.0, gt_ignore_bins: Sequence[float] | None = None,
-                   gates: dict | None = None) -> dict:
+                   gates: dict | None = None, tracker_options: dict | None = None) -> dict:
         """Track every plant on one subset/order, evaluate TrackEval-combined over the plants.
 
         Returns the combined metrics (and, with ``gt_ignore_bins``, metrics per visibility bin).
@@ -516,6 +516,7 @@ class Experiment:
                 rows = track_sequence(
                     dets_k, frame_order, appearance_weight=lam if feats_k is not None else 0.0,
                     features=feats_k, feature_gate=gates.get(loss) if loss else None,
+                    **(tracker_options or {}),
                 )
                 gt = renumber_gt(reader.gt_rows(), frame_order)
                 gt_path = Path(tmp) / f"gt-{p}.txt"
