@@ -89,6 +89,8 @@ class ExperimentConfig:
     # occlusion stress test: leaf-density levels (empty = no occlusion sweep)
     leaf_densities: tuple[float, ...] = ()
     leaf_density_key: str = "plant.leaf_density"
+    # scene-preset keys applied to every generated plant (e.g. larger pose errors)
+    sim_overrides: dict = field(default_factory=dict)
     visibility_bins: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0001)
     # test-bench extras
     test_sweep: bool = True  # report the lambda sweep on test plants (Figure 6)
@@ -135,6 +137,19 @@ PRESETS: dict[str, ExperimentConfig] = {
         epochs=20,
         # the procedural leaves hide fruit less than a real crop: the sweep goes to 5x density
         leaf_densities=(0.0, 1.0, 2.5, 5.0),
+    ),
+    # Stress test: the paper's protocol (CE only) with 5 x the default camera pose errors
+    # (hand-eye calibration offset and joint-encoder noise): viewpoint-dependent position
+    # errors, the suspected cause of the paper's random-order collapse.
+    "pose-error": ExperimentConfig(
+        name="pose-error",
+        losses=("ce",),
+        thresholds=(0.5,),
+        gt_recalls=(1.0,),
+        test_sweep=False,
+        sim_overrides={"realism.hand_eye_translation": 0.01,
+                       "realism.hand_eye_rotation_deg": 1.5,
+                       "realism.joint_noise_deg": 0.1},
     ),
     # The regression benchmark (tests/regression/experiment_regression.json): small, seeded,
     # with enough frames that HOTA / AssA / IDSW move when association changes.
@@ -358,7 +373,9 @@ class Experiment:
                     return False
             return True
 
-        overrides = {} if density is None else {self.cfg.leaf_density_key: density}
+        overrides = dict(self.cfg.sim_overrides)
+        if density is not None:
+            overrides[self.cfg.leaf_density_key] = density
         self._stage(
             f"generate:{self._data_root(split, density).name}",
             complete(),
