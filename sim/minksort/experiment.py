@@ -635,7 +635,6 @@ class Experiment:
             self.generate("test", dens)
         train_dirs, test_dirs = self.plant_dirs("train"), self.plant_dirs("test")
         occl_dirs = {dens: self.plant_dirs("test", dens) for dens in densities}
-        all_test = test_dirs + [d for ds in occl_dirs.values() for d in ds]
         test_detectors = ["paper"] + (["gt"] if cfg.gt_experiment else [])
         self.detect(train_dirs, ["paper", "gt"])
         self.detect(test_dirs, test_detectors)

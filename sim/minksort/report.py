@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -21,7 +20,6 @@ from .experiment import (
     TABLE_METRICS,
     ExperimentConfig,
     atomic_write_text,
-    model_name,
 )
 
 
