@@ -81,6 +81,27 @@ def test_resume_skips_finished_stages(tiny_run):
     assert main_table(again) == main_table(results)
 
 
+def test_changed_model_reruns_embedding_and_tracking(tiny_run):
+    # a model file that changed (here: trained with another seed) invalidates every stage
+    # computed from the old one, while the unchanged stages before it are resumed
+    from minksort.features import FeatureNet
+
+    out, _ = tiny_run
+    exp = Experiment(get_preset("tiny"), out, seed=0, progress=False, log=lambda _: None)
+    clouds, labels, centres = exp.training_set()
+    net = FeatureNet(seed=5)
+    net.fit(clouds, labels, epochs=1, centres=centres)
+    net.save(str(exp.model_path("ce")))
+    exp.run()
+    status = {}
+    for s in json.loads((out / "stages.json").read_text())["stages"]:
+        status.setdefault(s["stage"], []).append(s["status"])
+    assert status["train"] == ["skipped (outputs present)"]
+    assert status["embed"] == ["done", "done"]
+    for stage in ("sweep:train", "track+eval", "gt-masks", "feature-diagnostics"):
+        assert status[stage] == ["done"], stage
+
+
 def test_resume_refuses_other_configuration(tiny_run):
     out, _ = tiny_run
     with pytest.raises(ValueError, match="another configuration"):

@@ -86,3 +86,9 @@ def test_unknown_preset_and_option_are_errors():
         get_preset("nope")
     with pytest.raises(ValueError, match="option 'nope'"):
         get_preset("quick", nope=1)
+
+
+def test_constant_nonzero_difference_is_significant():
+    # scipy: t = inf, p = 0; the table must star it rather than drop it
+    assert paired_ttest([12, 13, 14], [10, 11, 12]) == 0.0
+    assert significance_stars(paired_ttest([12, 13, 14], [10, 11, 12])) == "***"

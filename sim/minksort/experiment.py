@@ -25,6 +25,7 @@ shared, so the samples are paired), two-sided, stars at p < 0.05 / 0.01 / 0.001 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import tempfile
@@ -242,7 +243,8 @@ def significance_stars(p: float) -> str:
 def paired_ttest(values: Sequence[float], baseline: Sequence[float]) -> float:
     """Two-sided paired t-test p-value of ``values`` against ``baseline`` (same subsets).
 
-    Identical samples (no variance in the differences) give nan: no evidence either way.
+    Identical samples give nan (no evidence either way); the same non-zero difference in every
+    subset gives 0 (scipy's t = inf).
     """
     from scipy import stats
 
@@ -251,8 +253,10 @@ def paired_ttest(values: Sequence[float], baseline: Sequence[float]) -> float:
     if a.shape != b.shape or a.size < 2:
         raise ValueError("paired t-test needs two samples of the same length >= 2")
     d = a - b
-    if np.allclose(d, d[0]):
+    if np.allclose(d, 0.0):
         return float("nan")
+    if np.allclose(d, d[0]):  # the same non-zero difference in every subset: t is infinite
+        return 0.0
     return float(stats.ttest_rel(a, b).pvalue)
 
 
@@ -395,7 +399,7 @@ class Experiment:
         return self.out / "detections" / rel.parent / f"{rel.name}.{detector}.npz"
 
     def detect(self, plant_dirs: list[Path], detectors: Iterable[str]) -> None:
-        from .detector import detect_sequence, save_detections
+        from .detector import GroundTruthDetector, detect_sequence, save_detections
 
         jobs = [(d, det) for d in plant_dirs for det in detectors]
         todo = [(d, det) for d, det in jobs if not self.detections_path(d, det).exists()]
@@ -404,7 +408,12 @@ class Experiment:
             threshold = min(self.cfg.thresholds) if self.cfg.thresholds else 0.5
             for d, det in _progress(todo, desc="detect") if self.progress else todo:
                 plant = int(d.name.split("-")[-1])
-                dets = detect_sequence(d, detector=det,
+                # On test plants, ground-truth masks get the same pixel floor as gt.txt, so that
+                # a tomato the ground truth leaves out is not scored as a false positive; the
+                # training set keeps every masked tomato (exact labels, more views).
+                floor = self.cfg.min_pixels if d.parent.name.startswith("test") else 1
+                spec = GroundTruthDetector(min_pixels=floor) if det == "gt" else det
+                dets = detect_sequence(d, detector=spec,
                                        threshold=threshold if det == "paper" else 0.0,
                                        seed=self._seed_of(d, 11 + plant))
                 path = self.detections_path(d, det)
@@ -457,9 +466,10 @@ class Experiment:
                                centres=centres)
                 path = self.model_path(loss)
                 path.parent.mkdir(parents=True, exist_ok=True)
-                net.save(str(path))
+                # history first: the model file's presence is what marks this loss as trained
                 atomic_write_text(path.with_suffix(".history.json"),
                                   json.dumps(_jsonable(hist), indent=1))
+                net.save(str(path))
 
         self._stage("train", not todo, run, detail=", ".join(todo) or "all models present")
 
@@ -470,7 +480,19 @@ class Experiment:
 
     def embed(self, plant_dirs: list[Path], detectors: Iterable[str]) -> None:
         jobs = [(d, det, loss) for d in plant_dirs for det in detectors for loss in self.cfg.losses]
-        todo = [j for j in jobs if not self.features_path(*j).exists()]
+        model_hash = {loss: _file_digest(self.model_path(loss)) for loss in self.cfg.losses}
+
+        def current(job) -> bool:
+            # features are valid only for the model (and detections) they were computed from
+            path = self.features_path(*job)
+            side = path.with_suffix(".json")
+            if not path.exists() or not side.exists():
+                return False
+            meta = json.loads(side.read_text())
+            return (meta.get("model") == model_hash[job[2]]
+                    and meta.get("detections") == _file_digest(self.detections_path(*job[:2])))
+
+        todo = [j for j in jobs if not current(j)]
 
         def run():
             from .features import FeatureNet
@@ -484,7 +506,11 @@ class Experiment:
                     feats = nets[loss].embed(dets["clouds"], centres=dets["mean"])
                 else:
                     feats = np.zeros((0, 1), np.float32)
-                _atomic_save_npy(self.features_path(d, det, loss), np.asarray(feats, np.float32))
+                path = self.features_path(d, det, loss)
+                _atomic_save_npy(path, np.asarray(feats, np.float32))
+                atomic_write_text(path.with_suffix(".json"), json.dumps(
+                    {"model": model_hash[loss],
+                     "detections": _file_digest(self.detections_path(d, det))}))
 
         self._stage("embed", not todo, run, detail=f"{len(todo)} of {len(jobs)} files")
 
@@ -663,14 +689,19 @@ class Experiment:
             return [{"loss": loss, "lambda": lam, "order": order, "subset": s,
                      "metrics": r["combined"]} for (loss, lam, order, s), r in zip(combos, res)]
 
+        # what every tracking stage below reads; a change re-runs them instead of resuming
+        inputs_fp = self.inputs_fingerprint({"gates": gates})
+
         # 5. lambda selection on the training plants (never on test plants)
         results["lambda_sweep_train"] = self._stage_result(
-            "sweep:train", lambda: sweep(train_dirs, "lambda sweep (train)"))
+            "sweep:train", lambda: sweep(train_dirs, "lambda sweep (train)"), inputs_fp)
         chosen = choose_lambdas(results["lambda_sweep_train"], cfg.losses, cfg.lambdas)
         results["chosen_lambda"] = chosen
         if cfg.test_sweep:
             results["lambda_sweep_test"] = self._stage_result(
-                "sweep:test", lambda: sweep(test_dirs, "lambda sweep (test)"))
+                "sweep:test", lambda: sweep(test_dirs, "lambda sweep (test)"), inputs_fp)
+        chosen_fp = hashlib.sha256(
+            (inputs_fp + json.dumps(chosen, sort_keys=True)).encode()).hexdigest()
 
         # 6. the main tables: models x orders x thresholds x subsets on the test plants
         models = [None] + list(cfg.losses)
@@ -689,7 +720,7 @@ class Experiment:
                      "threshold": t, "subset": s, "metrics": r["combined"]}
                     for (m, order, t, s), r in zip(combos, res)]
 
-        results["runs"] = self._stage_result("track+eval", main_runs)
+        results["runs"] = self._stage_result("track+eval", main_runs, chosen_fp)
 
         if cfg.gt_experiment:
             def gt_runs():
@@ -703,7 +734,7 @@ class Experiment:
                          "order": order, "recall": rec, "subset": s, "metrics": r["combined"]}
                         for (m, order, rec, s), r in zip(combos, res)]
 
-            results["gt_runs"] = self._stage_result("gt-masks", gt_runs)
+            results["gt_runs"] = self._stage_result("gt-masks", gt_runs, chosen_fp)
 
         if densities:
             def occl_runs():
@@ -725,13 +756,13 @@ class Experiment:
                          "visibility_bins": r["visibility_bins"]}
                         for (dens, m, order, s), r in zip(combos, res)]
 
-            results["occlusion_runs"] = self._stage_result("occlusion", occl_runs)
+            results["occlusion_runs"] = self._stage_result("occlusion", occl_runs, chosen_fp)
 
         if cfg.losses:
             results["feature_diagnostics"] = self._stage_result(
                 "feature-diagnostics",
                 lambda: {loss: self.feature_diagnostics(test_dirs, loss, gates[loss])
-                         for loss in cfg.losses})
+                         for loss in cfg.losses}, inputs_fp)
 
         results["summary"] = summarise(results, cfg)
         results["seconds"] = round(time.perf_counter() - t_start, 1)
@@ -742,16 +773,32 @@ class Experiment:
         report.write_report(self, results)
         return results
 
-    def _stage_result(self, name: str, fn: Callable[[], Any]):
-        """Cached stage whose result is JSON: DIR/stages/<name>.json."""
+    def inputs_fingerprint(self, extra: Any = None) -> str:
+        """Digest of what the tracking stages read: models, detections, features, ``extra``."""
+        h = hashlib.sha256(json.dumps(_jsonable(extra), sort_keys=True).encode())
+        files = sorted((self.out / "models").glob("*.safetensors")) + sorted(
+            (self.out / "detections").rglob("*.np[yz]"))
+        for f in files:
+            h.update(str(f.relative_to(self.out)).encode())
+            h.update(_file_digest(f).encode())
+        return h.hexdigest()
+
+    def _stage_result(self, name: str, fn: Callable[[], Any], fingerprint: str = ""):
+        """Cached stage whose result is JSON: DIR/stages/<name>.json, valid for ``fingerprint``.
+
+        A stage whose inputs changed (a retrained model, new detections, other lambdas) runs
+        again instead of being resumed.
+        """
         path = self.out / "stages" / (name.replace(":", "-").replace("+", "_") + ".json")
         if path.exists():
-            self.stages.record(name, "skipped (resumed)", 0.0)
-            return json.loads(path.read_text())
+            saved = json.loads(path.read_text())
+            if isinstance(saved, dict) and saved.get("fingerprint") == fingerprint:
+                self.stages.record(name, "skipped (resumed)", 0.0)
+                return saved["value"]
         t0 = time.perf_counter()
         self.log(f"[{name}]")
         value = _jsonable(fn())
-        atomic_write_text(path, json.dumps(value))
+        atomic_write_text(path, json.dumps({"fingerprint": fingerprint, "value": value}))
         self.stages.record(name, "done", time.perf_counter() - t0)
         return value
 
@@ -864,6 +911,18 @@ def _write_rows(path: Path, rows: np.ndarray, gt: bool) -> None:
 
 def _clean_metrics(m: dict) -> dict:
     return {k: v for k, v in m.items() if not isinstance(v, (list, tuple, np.ndarray))}
+
+
+def _file_digest(path: Path) -> str:
+    """sha256 of a file's bytes ("" when it does not exist)."""
+    path = Path(path)
+    if not path.exists():
+        return ""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:

@@ -117,6 +117,10 @@ def write_report(exp, results: dict) -> None:
 
     if "gt_masks" in summary:
         md.append("## Ground-truth masks as detections, recall reduced by random removal\n")
+        md.append("`recall` is the share of ground-truth masks kept; the DetRe column is the "
+                  "recall achieved, lower because a mask without valid depth (fruit nearer than "
+                  "the camera's minimum range, or fully dropped by depth noise) gives no 3D "
+                  "detection.\n")
         es = sorted(summary["gt_masks"], key=lambda e: (e["order"], -e["recall"],
                                                         _model_order(e["model"])))
         md.append(_table(es, ["order", "recall", "model"]))
@@ -134,6 +138,9 @@ def write_report(exp, results: dict) -> None:
                          f"{_fmt(e, 'AssA')} | {_fmt(e, 'IDSW')} |")
         md.append("\n".join(lines))
         md.append("\n### Metrics by visible-fraction bin of the ground truth\n")
+        md.append("Ground truth outside the bin is ignored with TrackEval's distractor rule "
+                  "(tracker boxes matched to it are removed too); unmatched false positives "
+                  "count in every bin, so read DetRe and AssA per bin, not DetPr or MOTA.\n")
         lines = ["| order | leaf density | model | bin | " + " | ".join(TABLE_METRICS) + " |",
                  "|" + "---|" * (4 + len(TABLE_METRICS))]
         for e in es:

@@ -8,6 +8,9 @@ use crate::error::{EvalError, Result};
 use crate::mot_file::{FileKind, MotTable, DISTRACTOR_CLASSES, EVALUATED_CLASS};
 use crate::similarity::{box_iou, centre_similarity, Similarity, EPS};
 
+/// Largest sequence length evaluated (frames are indexed densely).
+pub const MAX_FRAMES: u64 = 10_000_000;
+
 /// A ground-truth table and a tracker table to be compared as one sequence.
 #[derive(Clone, Debug)]
 pub struct Sequence {
@@ -167,6 +170,13 @@ pub fn prepare(seq: &Sequence, similarity: Similarity) -> Result<PreparedSequenc
     }
     let max_frame = seq.gt.max_frame().max(seq.tracker.max_frame());
     let seq_length = seq.seq_length.unwrap_or(max_frame);
+    // per-frame tables are allocated for every frame number: refuse absurd lengths with an
+    // error instead of an allocation failure that would abort the process
+    if seq_length as u64 > MAX_FRAMES {
+        return Err(EvalError::Invalid(format!(
+            "sequence length {seq_length} (seq_length or the largest frame number) exceeds {MAX_FRAMES} frames"
+        )));
+    }
     check_frames(&seq.gt, seq_length)?;
     check_frames(&seq.tracker, seq_length)?;
     let frames = seq_length as usize;

@@ -308,8 +308,21 @@ impl FeatureNet {
         if cfg.batch_size < 2 || cfg.epochs == 0 {
             return Err(invalid("batch_size must be >= 2 and epochs >= 1"));
         }
-        if !(cfg.lr > 0.0 && cfg.lr.is_finite()) || !(0.0..1.0).contains(&cfg.val_fraction) {
-            return Err(invalid("lr must be positive and val_fraction in [0, 1)"));
+        if !(cfg.lr > 0.0 && cfg.lr.is_finite()) {
+            return Err(invalid(format!("lr must be positive and finite, got {}", cfg.lr)));
+        }
+        if !(0.0..1.0).contains(&cfg.val_fraction) {
+            return Err(invalid(format!("val_fraction must be in [0, 1), got {}", cfg.val_fraction)));
+        }
+        for (name, v) in [
+            ("weight_decay", cfg.weight_decay),
+            ("centre_weight", cfg.centre_weight),
+            ("triplet_weight", cfg.triplet_weight),
+            ("triplet_margin", cfg.triplet_margin),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(invalid(format!("{name} must be finite and >= 0, got {v}")));
+            }
         }
         let mut classes: Vec<i64> = train.labels.to_vec();
         classes.sort_unstable();

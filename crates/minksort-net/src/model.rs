@@ -14,6 +14,13 @@ use crate::rng::{normal, stream, uniform_in};
 use crate::voxel::{voxelize, VoxelCloud, POINT_CHANNELS};
 use serde::{Deserialize, Serialize};
 
+/// Largest channel count of a layer.
+pub const MAX_WIDTH: usize = 4096;
+/// Most convolution layers.
+pub const MAX_LAYERS: usize = 32;
+/// Most stride-2 layers (each doubles the tensor stride).
+pub const MAX_STRIDE2_LAYERS: usize = 16;
+
 /// The shape of the network and of its input; stored in every checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Architecture {
@@ -58,6 +65,22 @@ impl Architecture {
         if self.widths.iter().any(|&w| w == 0) || self.hidden == 0 {
             return Err(invalid("architecture: widths and hidden must be positive"));
         }
+        // bounds that keep every buffer size and the tensor stride (doubled per stride-2
+        // layer, an i32) far from overflow: errors instead of aborts
+        if self.widths.iter().any(|&w| w > MAX_WIDTH) || self.hidden > MAX_WIDTH {
+            return Err(invalid(format!(
+                "architecture: widths and hidden must be <= {MAX_WIDTH}, got {:?} and {}",
+                self.widths, self.hidden
+            )));
+        }
+        if self.widths.len() > MAX_LAYERS
+            || self.strides.iter().filter(|&&s| s == 2).count() > MAX_STRIDE2_LAYERS
+        {
+            return Err(invalid(format!(
+                "architecture: at most {MAX_LAYERS} layers of which {MAX_STRIDE2_LAYERS} with stride 2, got strides {:?}",
+                self.strides
+            )));
+        }
         if self.strides.iter().any(|&s| s != 1 && s != 2) {
             return Err(invalid(format!(
                 "architecture: strides must be 1 or 2, got {:?}",
@@ -70,8 +93,8 @@ impl Architecture {
                 self.pooling
             )));
         }
-        if !(self.voxel_size > 0.0 && self.voxel_size.is_finite())
-            || !(self.coord_scale > 0.0 && self.coord_scale.is_finite())
+        if !(self.voxel_size >= 1e-6 && self.voxel_size.is_finite())
+            || !(self.coord_scale >= 1e-6 && self.coord_scale.is_finite())
         {
             return Err(invalid(
                 "architecture: voxel_size and coord_scale must be positive and finite",

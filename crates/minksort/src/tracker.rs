@@ -83,9 +83,25 @@ impl TrackerConfig {
         if self.gallery_budget == Some(0) {
             return bad("gallery_budget", "must be >= 1 (or None for no limit)".into());
         }
+        // the gallery reserves budget x feature_dim floats up front: bound it so that a typo
+        // is an error, not an allocation failure that aborts the process
+        if let Some(b) = self.gallery_budget {
+            if b > MAX_GALLERY_BUDGET {
+                return bad(
+                    "gallery_budget",
+                    format!("must be <= {MAX_GALLERY_BUDGET} (or None for no limit), got {b}"),
+                );
+            }
+        }
+        if q > 1e6 {
+            return bad("process_noise", format!("must be <= 1e6 m^2 per step, got {q}"));
+        }
         Ok(())
     }
 }
+
+/// Largest accepted `gallery_budget` (features kept per object).
+pub const MAX_GALLERY_BUDGET: usize = 100_000;
 
 /// The MinkSORT tracker: a world model of static objects, updated one frame at a time.
 ///
