@@ -353,6 +353,9 @@ class Experiment:
         mine = {"config": self.cfg.to_json(), "seed": self.seed}
         if path.exists():
             theirs = json.loads(path.read_text())
+            # an option added to ExperimentConfig since that run counts as its default value
+            defaults = json.loads(json.dumps(ExperimentConfig(name=self.cfg.name).to_json()))
+            theirs["config"] = {**defaults, **theirs.get("config", {})}
             if theirs != json.loads(json.dumps(mine)):
                 raise ValueError(
                     f"{self.out} holds an experiment with another configuration or seed "
