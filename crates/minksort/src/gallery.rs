@@ -98,10 +98,15 @@ impl FeatureGallery {
     }
 }
 
-/// `best[q] = max_k rows_k . features[q]`, rows outermost so each is read from memory once.
+/// `best[q] = max(best[q], max_k rows_k . features[q])`.
 fn max_dots(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            unsafe { simd::max_dots_avx512(rows, dim, features, best) };
+            return;
+        }
         if std::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX, checked just above.
             unsafe { simd::max_dots_avx(rows, dim, features, best) };
@@ -126,6 +131,10 @@ fn max_dots(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
 fn max_dot(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            return unsafe { simd::max_dot_avx512(rows, dim, f) };
+        }
         if std::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX, checked just above.
             return unsafe { simd::max_dot_avx(rows, dim, f) };
@@ -252,14 +261,36 @@ mod simd {
     /// The CPU must support AVX.
     #[target_feature(enable = "avx")]
     pub unsafe fn max_dot_avx(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
+        // SAFETY: same target features as this function (for `dot2_avx` and `dot_avx`).
+        unsafe { max_dot_rows(rows, dim, f, |a0, a1, b| dot2_avx(a0, a1, b)) }
+    }
+
+    /// [`max_dot_avx`] with the paired dots in 16-lane AVX-512 registers (half the
+    /// instructions, the same sums).
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn max_dot_avx512(rows: &[f32], dim: usize, f: &[f32]) -> f32 {
+        // SAFETY: same target features as this function; AVX-512F implies AVX.
+        unsafe { max_dot_rows(rows, dim, f, |a0, a1, b| dot2_avx512(a0, a1, b)) }
+    }
+
+    /// The body of the `max_dot_*` functions, inlined into each so that it is compiled for
+    /// their instruction set; `dot2` is a `dot2_*` function of that set.
+    ///
+    /// # Safety
+    /// The CPU must support AVX (and whatever `dot2` needs).
+    #[inline(always)]
+    unsafe fn max_dot_rows(rows: &[f32], dim: usize, f: &[f32], dot2: impl Fn(&[f32], &[f32], &[f32]) -> (f32, f32)) -> f32 {
         let mut best = f32::NEG_INFINITY;
         let mut pairs = rows.chunks_exact(2 * dim);
-        if dim % LANES == 0 && dim == f.len() {
+        if dim > 0 && dim % LANES == 0 && dim == f.len() {
             // two rows at a time: one row's dot is a chain of dependent adds; two
             // interleaved chains keep the adders busy (same arithmetic, same bits)
             for pair in &mut pairs {
-                // SAFETY: same target features as this function; lengths checked above.
-                let (x, y) = unsafe { dot2_avx(&pair[..dim], &pair[dim..], f) };
+                // lengths checked above
+                let (x, y) = dot2(&pair[..dim], &pair[dim..], f);
                 best = larger(larger(best, x), y);
             }
         } else {
@@ -278,33 +309,103 @@ mod simd {
     }
 
     /// `(dot_avx(a0, b), dot_avx(a1, b))` computed together, for lengths that are a multiple
-    /// of the lane count (no tail).
+    /// of the lane count (no tail), non-zero.
+    ///
+    /// Same products, same sums in the same order as [`dot_avx`], with two shortcuts that
+    /// only this caller (a maximum turned into `1 - max`) may take:
+    /// - the first block's products *are* the accumulators (no `0 + p`). `0 + p == p` except
+    ///   for `p == -0.0`, so a lane can only differ by the sign of a zero, and so can the
+    ///   result; `1 - (+0) == 1 - (-0)`, and the gallery maximum keeps the first of equal
+    ///   values, so distances are bit-identical.
+    /// - both pairwise reductions share their vector adds (lanes `0..4` hold the first dot's
+    ///   partial sums, `4..8` the second's): each lane adds the same two numbers as before.
     ///
     /// # Safety
-    /// The CPU must support AVX; `a0`, `a1` and `b` have the same length, a multiple of 32.
+    /// The CPU must support AVX; `a0`, `a1` and `b` have the same length, a non-zero multiple
+    /// of 32.
     #[target_feature(enable = "avx")]
     #[inline]
     unsafe fn dot2_avx(a0: &[f32], a1: &[f32], b: &[f32]) -> (f32, f32) {
-        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len() % LANES == 0);
+        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len() % LANES == 0 && !b.is_empty());
         let blocks = b.len() / LANES;
-        // SAFETY: every load reads inside the three slices (block i covers 32 i .. 32 i + 32).
+        // SAFETY: every load reads inside the three slices (block i covers 32 i .. 32 i + 32),
+        // and there is at least one block.
         unsafe {
+            let (p0, p1, pb) = (a0.as_ptr(), a1.as_ptr(), b.as_ptr());
             let mut acc0 = [_mm256_setzero_ps(); 4];
             let mut acc1 = [_mm256_setzero_ps(); 4];
-            for i in 0..blocks {
-                let (p0, p1, pb) = (a0.as_ptr().add(i * LANES), a1.as_ptr().add(i * LANES), b.as_ptr().add(i * LANES));
+            for q in 0..4 {
+                let fb = _mm256_loadu_ps(pb.add(8 * q));
+                acc0[q] = _mm256_mul_ps(_mm256_loadu_ps(p0.add(8 * q)), fb);
+                acc1[q] = _mm256_mul_ps(_mm256_loadu_ps(p1.add(8 * q)), fb);
+            }
+            for i in 1..blocks {
+                let (p0, p1, pb) = (p0.add(i * LANES), p1.add(i * LANES), pb.add(i * LANES));
                 for q in 0..4 {
                     let fb = _mm256_loadu_ps(pb.add(8 * q));
                     acc0[q] = _mm256_add_ps(acc0[q], _mm256_mul_ps(_mm256_loadu_ps(p0.add(8 * q)), fb));
                     acc1[q] = _mm256_add_ps(acc1[q], _mm256_mul_ps(_mm256_loadu_ps(p1.add(8 * q)), fb));
                 }
             }
-            let reduce = |acc: [__m256; 4]| {
-                let w16 = [_mm256_add_ps(acc[0], acc[2]), _mm256_add_ps(acc[1], acc[3])];
-                let w8 = _mm256_add_ps(w16[0], w16[1]);
-                reduce4(_mm_add_ps(_mm256_castps256_ps128(w8), _mm256_extractf128_ps::<1>(w8)))
+            // widths 16 and 8 of the pairwise reduction, per dot
+            let w8_0 = _mm256_add_ps(_mm256_add_ps(acc0[0], acc0[2]), _mm256_add_ps(acc0[1], acc0[3]));
+            let w8_1 = _mm256_add_ps(_mm256_add_ps(acc1[0], acc1[2]), _mm256_add_ps(acc1[1], acc1[3]));
+            // width 4: low halves + high halves, both dots in one add
+            let lows = _mm256_permute2f128_ps::<0x20>(w8_0, w8_1);
+            let highs = _mm256_permute2f128_ps::<0x31>(w8_0, w8_1);
+            let w4 = _mm256_add_ps(lows, highs);
+            // width 2: x0 + x2, x1 + x3 in each half
+            let w2 = _mm256_add_ps(w4, _mm256_permute_ps::<0b11_10_11_10>(w4));
+            // width 1: x0 + x1 in each half
+            let w1 = _mm256_add_ps(w2, _mm256_permute_ps::<0b01_01_01_01>(w2));
+            (_mm256_cvtss_f32(w1), _mm_cvtss_f32(_mm256_extractf128_ps::<1>(w1)))
+        }
+    }
+
+    /// [`dot2_avx`] with 16-lane registers: lanes `0..16` of the 32 in `acc[0]`, `16..32` in
+    /// `acc[1]`, so each lane still sums the same products in the same order, and the first
+    /// add of the reduction (`acc[0] + acc[1]`) is its width-16 step; the rest is
+    /// [`dot2_avx`]'s.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F; lengths as for [`dot2_avx`].
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn dot2_avx512(a0: &[f32], a1: &[f32], b: &[f32]) -> (f32, f32) {
+        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len() % LANES == 0 && !b.is_empty());
+        let blocks = b.len() / LANES;
+        // SAFETY: every load reads inside the three slices (block i covers 32 i .. 32 i + 32),
+        // and there is at least one block.
+        unsafe {
+            let (p0, p1, pb) = (a0.as_ptr(), a1.as_ptr(), b.as_ptr());
+            let mut acc0 = [_mm512_setzero_ps(); 2];
+            let mut acc1 = [_mm512_setzero_ps(); 2];
+            for q in 0..2 {
+                let fb = _mm512_loadu_ps(pb.add(16 * q));
+                acc0[q] = _mm512_mul_ps(_mm512_loadu_ps(p0.add(16 * q)), fb);
+                acc1[q] = _mm512_mul_ps(_mm512_loadu_ps(p1.add(16 * q)), fb);
+            }
+            for i in 1..blocks {
+                let (p0, p1, pb) = (p0.add(i * LANES), p1.add(i * LANES), pb.add(i * LANES));
+                for q in 0..2 {
+                    let fb = _mm512_loadu_ps(pb.add(16 * q));
+                    acc0[q] = _mm512_add_ps(acc0[q], _mm512_mul_ps(_mm512_loadu_ps(p0.add(16 * q)), fb));
+                    acc1[q] = _mm512_add_ps(acc1[q], _mm512_mul_ps(_mm512_loadu_ps(p1.add(16 * q)), fb));
+                }
+            }
+            // width 16, then width 8 (low 256 bits + high 256 bits), per dot
+            let (w16_0, w16_1) = (_mm512_add_ps(acc0[0], acc0[1]), _mm512_add_ps(acc1[0], acc1[1]));
+            let half = |x: __m512, hi: bool| {
+                let bits = _mm512_castps_si512(x);
+                _mm256_castsi256_ps(if hi { _mm512_extracti64x4_epi64::<1>(bits) } else { _mm512_castsi512_si256(bits) })
             };
-            (reduce(acc0), reduce(acc1))
+            let w8_0 = _mm256_add_ps(half(w16_0, false), half(w16_0, true));
+            let w8_1 = _mm256_add_ps(half(w16_1, false), half(w16_1, true));
+            // widths 4, 2, 1 exactly as in `dot2_avx`
+            let w4 = _mm256_add_ps(_mm256_permute2f128_ps::<0x20>(w8_0, w8_1), _mm256_permute2f128_ps::<0x31>(w8_0, w8_1));
+            let w2 = _mm256_add_ps(w4, _mm256_permute_ps::<0b11_10_11_10>(w4));
+            let w1 = _mm256_add_ps(w2, _mm256_permute_ps::<0b01_01_01_01>(w2));
+            (_mm256_cvtss_f32(w1), _mm_cvtss_f32(_mm256_extractf128_ps::<1>(w1)))
         }
     }
 
@@ -314,23 +415,64 @@ mod simd {
     /// The CPU must support AVX.
     #[target_feature(enable = "avx")]
     pub unsafe fn max_dots_avx(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
-        let paired = dim % LANES == 0 && features.iter().all(|f| f.len() == dim);
-        for g in rows.chunks_exact(dim) {
-            let mut q = 0;
-            if paired {
-                // two features against the row at once (a . b == b . a bit for bit)
-                while q + 1 < features.len() {
-                    // SAFETY: same target features as this function; lengths checked above.
-                    let (x, y) = unsafe { dot2_avx(features[q], features[q + 1], g) };
-                    best[q] = larger(best[q], x);
-                    best[q + 1] = larger(best[q + 1], y);
-                    q += 2;
+        // SAFETY: same target features as this function (for `dot2_avx` and `dot_avx`).
+        unsafe { max_dots_rows(rows, dim, features, best, |a0, a1, b| dot2_avx(a0, a1, b)) }
+    }
+
+    /// [`super::max_dots`] with AVX-512 for the paired dots.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn max_dots_avx512(rows: &[f32], dim: usize, features: &[&[f32]], best: &mut [f32]) {
+        // SAFETY: same target features as this function; AVX-512F implies AVX.
+        unsafe { max_dots_rows(rows, dim, features, best, |a0, a1, b| dot2_avx512(a0, a1, b)) }
+    }
+
+    /// The body of the `max_dots_*` functions (see [`max_dot_rows`]).
+    ///
+    /// # Safety
+    /// The CPU must support AVX (and whatever `dot2` needs).
+    #[inline(always)]
+    unsafe fn max_dots_rows(
+        rows: &[f32],
+        dim: usize,
+        features: &[&[f32]],
+        best: &mut [f32],
+        dot2: impl Fn(&[f32], &[f32], &[f32]) -> (f32, f32),
+    ) {
+        let paired = dim > 0 && dim % LANES == 0 && features.iter().all(|f| f.len() == dim);
+        if !paired {
+            for g in rows.chunks_exact(dim) {
+                for (b, f) in best.iter_mut().zip(features) {
+                    // SAFETY: same target features as this function.
+                    *b = larger(*b, unsafe { dot_avx(g, f) });
                 }
             }
-            for (b, f) in best[q..].iter_mut().zip(&features[q..]) {
-                // SAFETY: same target features as this function.
-                *b = larger(*b, unsafe { dot_avx(g, f) });
+            return;
+        }
+        // Two features against each row at once (a . b == b . a bit for bit), pairs of
+        // features outermost: the two maxima stay in registers instead of making a
+        // store-and-reload chain through `best` for every row. Each feature still sees the
+        // rows in storage order, so every maximum is taken in the same order as before. With
+        // more than two features the gallery is re-read per pair, from the L1 cache by then.
+        let mut pairs = features.chunks_exact(2);
+        let mut q = 0;
+        for pair in &mut pairs {
+            let (mut b0, mut b1) = (best[q], best[q + 1]);
+            for g in rows.chunks_exact(dim) {
+                // lengths checked above
+                let (x, y) = dot2(pair[0], pair[1], g);
+                b0 = larger(b0, x);
+                b1 = larger(b1, y);
             }
+            (best[q], best[q + 1]) = (b0, b1);
+            q += 2;
+        }
+        if let [f] = pairs.remainder() {
+            // the odd one out: two rows at a time, as for a single feature
+            // SAFETY: same target features as this function; lengths checked above.
+            best[q] = larger(best[q], unsafe { max_dot_rows(rows, dim, f, &dot2) });
         }
     }
 
@@ -450,6 +592,54 @@ mod tests {
         let expect: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
         assert!((dot(&a, &b) as f64 - expect).abs() < 1e-5);
         assert_eq!(dot(&a, &b), dot_portable(&a, &b));
+    }
+
+    /// The dispatch picks the widest instruction set, so the narrower paths are called
+    /// directly here: every one must give the portable distances, bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn every_gallery_path_gives_the_portable_distances() {
+        let unit = |seed: usize, dim: usize| -> Vec<f32> {
+            let v: Vec<f32> = (0..dim).map(|i| ((i * 7919 + seed * 104729) % 1000) as f32 / 500.0 - 1.0).collect();
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.into_iter().map(|x| x / n).collect()
+        };
+        let distance = |best: f32| (1.0 - best as f64).to_bits();
+        for dim in [32usize, 128, 40] {
+            for rows in [1usize, 2, 5, 50] {
+                let data: Vec<f32> = (0..rows).flat_map(|k| unit(k, dim)).collect();
+                let feats: Vec<Vec<f32>> = (0..5).map(|k| unit(1000 + k, dim)).collect();
+                let refs: Vec<&[f32]> = feats.iter().map(|f| f.as_slice()).collect();
+                let portable: Vec<f32> = refs
+                    .iter()
+                    .map(|f| data.chunks_exact(dim).map(|r| dot_portable(r, f)).fold(f32::NEG_INFINITY, f32::max))
+                    .collect();
+                let mut paths: Vec<(&str, Vec<f32>, Vec<f32>)> = Vec::new();
+                if std::is_x86_feature_detected!("avx") {
+                    let mut many = vec![f32::NEG_INFINITY; refs.len()];
+                    // SAFETY: AVX support checked
+                    unsafe { simd::max_dots_avx(&data, dim, &refs, &mut many) };
+                    // SAFETY: as above
+                    let one = refs.iter().map(|f| unsafe { simd::max_dot_avx(&data, dim, f) }).collect();
+                    paths.push(("avx", one, many));
+                }
+                if std::is_x86_feature_detected!("avx512f") {
+                    let mut many = vec![f32::NEG_INFINITY; refs.len()];
+                    // SAFETY: AVX-512F support checked
+                    unsafe { simd::max_dots_avx512(&data, dim, &refs, &mut many) };
+                    // SAFETY: as above
+                    let one = refs.iter().map(|f| unsafe { simd::max_dot_avx512(&data, dim, f) }).collect();
+                    paths.push(("avx512", one, many));
+                }
+                for (name, one, many) in paths {
+                    for q in 0..refs.len() {
+                        let want = distance(portable[q]);
+                        assert_eq!(distance(one[q]), want, "{name} one, dim {dim}, rows {rows}, q {q}");
+                        assert_eq!(distance(many[q]), want, "{name} many, dim {dim}, rows {rows}, q {q}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

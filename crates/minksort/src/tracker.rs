@@ -287,7 +287,11 @@ impl Tracker {
                     }
                     // (a reciprocal and products rather than D divisions: divisions are slow)
                     let scale = 1.0 / norm;
-                    features.extend(f.iter().map(|&v| (v as f64 * scale) as f32));
+                    if features.is_empty() {
+                        // room for every detection's feature at once (no regrowing)
+                        features.reserve_exact(detections.len() * f.len());
+                    }
+                    append_scaled(&mut features, f, scale);
                     rows += 1;
                     Some(rows - 1)
                 }
@@ -305,9 +309,51 @@ impl Tracker {
     }
 }
 
+/// `sum v^2` (see [`sum_of_squares_portable`]), compiled for AVX where the CPU has it.
+///
+/// The baseline x86-64 build converts and multiplies two floats at a time; the same code
+/// compiled with AVX does four. The lanes are independent sums, so vectorising changes no
+/// rounding (the compiler never reorders float arithmetic): the result is the same bits.
+fn sum_of_squares(f: &[f32]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx")]
+        unsafe fn avx(f: &[f32]) -> f64 {
+            sum_of_squares_portable(f)
+        }
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            return unsafe { avx(f) };
+        }
+    }
+    sum_of_squares_portable(f)
+}
+
+/// Appends `(v as f64 * scale) as f32` for every `v` of `f` (element-wise, so the AVX build
+/// rounds exactly like the baseline one; see [`sum_of_squares`]).
+fn append_scaled(out: &mut Vec<f32>, f: &[f32], scale: f64) {
+    #[inline(always)]
+    fn portable(out: &mut Vec<f32>, f: &[f32], scale: f64) {
+        out.extend(f.iter().map(|&v| (v as f64 * scale) as f32));
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx")]
+        unsafe fn avx(out: &mut Vec<f32>, f: &[f32], scale: f64) {
+            portable(out, f, scale)
+        }
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX, checked just above.
+            return unsafe { avx(out, f, scale) };
+        }
+    }
+    portable(out, f, scale)
+}
+
 /// `sum v^2` in float64 with eight interleaved partial sums (a fixed order, and eight
 /// independent add chains instead of one long one).
-fn sum_of_squares(f: &[f32]) -> f64 {
+#[inline(always)]
+fn sum_of_squares_portable(f: &[f32]) -> f64 {
     let mut acc = [0.0f64; 8];
     let chunks = f.chunks_exact(8);
     let tail = chunks.remainder();
