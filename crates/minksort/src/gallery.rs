@@ -285,7 +285,7 @@ mod simd {
     unsafe fn max_dot_rows(rows: &[f32], dim: usize, f: &[f32], dot2: impl Fn(&[f32], &[f32], &[f32]) -> (f32, f32)) -> f32 {
         let mut best = f32::NEG_INFINITY;
         let mut pairs = rows.chunks_exact(2 * dim);
-        if dim > 0 && dim % LANES == 0 && dim == f.len() {
+        if dim > 0 && dim.is_multiple_of(LANES) && dim == f.len() {
             // two rows at a time: one row's dot is a chain of dependent adds; two
             // interleaved chains keep the adders busy (same arithmetic, same bits)
             for pair in &mut pairs {
@@ -326,7 +326,7 @@ mod simd {
     #[target_feature(enable = "avx")]
     #[inline]
     unsafe fn dot2_avx(a0: &[f32], a1: &[f32], b: &[f32]) -> (f32, f32) {
-        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len() % LANES == 0 && !b.is_empty());
+        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len().is_multiple_of(LANES) && !b.is_empty());
         let blocks = b.len() / LANES;
         // SAFETY: every load reads inside the three slices (block i covers 32 i .. 32 i + 32),
         // and there is at least one block.
@@ -372,7 +372,7 @@ mod simd {
     #[target_feature(enable = "avx512f")]
     #[inline]
     unsafe fn dot2_avx512(a0: &[f32], a1: &[f32], b: &[f32]) -> (f32, f32) {
-        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len() % LANES == 0 && !b.is_empty());
+        debug_assert!(a0.len() == b.len() && a1.len() == b.len() && b.len().is_multiple_of(LANES) && !b.is_empty());
         let blocks = b.len() / LANES;
         // SAFETY: every load reads inside the three slices (block i covers 32 i .. 32 i + 32),
         // and there is at least one block.
@@ -441,7 +441,7 @@ mod simd {
         best: &mut [f32],
         dot2: impl Fn(&[f32], &[f32], &[f32]) -> (f32, f32),
     ) {
-        let paired = dim > 0 && dim % LANES == 0 && features.iter().all(|f| f.len() == dim);
+        let paired = dim > 0 && dim.is_multiple_of(LANES) && features.iter().all(|f| f.len() == dim);
         if !paired {
             for g in rows.chunks_exact(dim) {
                 for (b, f) in best.iter_mut().zip(features) {
