@@ -183,6 +183,11 @@ pub fn cloud_from_depth(
     for &(i, z) in kept.iter().zip(keep.iter()).filter(|(_, k)| **k).map(|(p, _)| p) {
         let (u, v) = ((i % width) as f64, (i / width) as f64);
         let p = pose.apply(&intrinsics.backproject(u, v, z));
+        // absurd intrinsics or poses give points beyond f32 (the output type): no measurement
+        let representable = |c: f64| c.is_finite() && c.abs() < f32::MAX as f64;
+        if !(representable(p.x) && representable(p.y) && representable(p.z)) {
+            continue;
+        }
         cloud.xyz.push([p.x, p.y, p.z]);
         if let (Some(out), Some(c)) = (cloud.rgb.as_mut(), rgb) {
             out.push([c[3 * i] as f32 / 255.0, c[3 * i + 1] as f32 / 255.0, c[3 * i + 2] as f32 / 255.0]);

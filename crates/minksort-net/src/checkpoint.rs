@@ -224,10 +224,14 @@ impl FeatureNet {
         let feature_gate = if gate == "null" {
             None
         } else {
-            Some(
-                gate.parse::<f64>()
-                    .map_err(|_| ck_err(path, format!("feature_gate {gate:?} is not a number")))?,
-            )
+            let tau = gate
+                .parse::<f64>()
+                .map_err(|_| ck_err(path, format!("feature_gate {gate:?} is not a number")))?;
+            // a cosine distance lies in [0, 2]; anything else is a corrupt or edited file
+            if !(0.0..=2.0).contains(&tau) {
+                return Err(ck_err(path, format!("feature_gate {gate} is not in [0, 2]")));
+            }
+            Some(tau)
         };
         let seed: u64 = get("seed")?
             .parse()

@@ -269,7 +269,21 @@ impl FeatureNet {
     /// sphere centres; `None` centres each cloud on its centroid).
     pub fn embed(&self, clouds: &[&[f32]], centres: Option<&[[f32; 3]]>) -> Result<Vec<f32>> {
         let prepared = self.prepare(clouds, centres, "cloud")?;
-        Ok(self.embed_prepared(&prepared))
+        let out = self.embed_prepared(&prepared);
+        // the promise is unit rows: a degenerate input (e.g. every voxel feature zero) pools to
+        // a zero or non-finite vector, which is an error rather than a feature
+        let d = self.feature_dim().max(1);
+        for (i, row) in out.chunks(d).enumerate() {
+            let n2: f32 = row.iter().map(|x| x * x).sum();
+            if !n2.is_finite() || n2 < 0.25 {
+                return Err(invalid(format!(
+                    "cloud {i}: the network gives no usable feature for it (norm {}); \
+                     check its coordinates and colours",
+                    n2.sqrt()
+                )));
+            }
+        }
+        Ok(out)
     }
 
     /// Class logits in evaluation mode plus the cross-entropy / top-1 on labelled clouds.
