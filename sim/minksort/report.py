@@ -182,6 +182,14 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Lay out, write (PNG, 110 dpi) and close one figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_training_curves(exp, fig_dir: Path) -> list[Path]:
     """Figure 5: training/validation loss and top-1 accuracy per epoch, one line per loss."""
     hists = {}
@@ -205,11 +213,7 @@ def plot_training_curves(exp, fig_dir: Path) -> list[Path]:
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = fig_dir / "fig5_training_curves.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return [_save(plt, fig, fig_dir / "fig5_training_curves.png")]
 
 
 def plot_lambda_sweep(results: dict, fig_dir: Path) -> list[Path]:
@@ -245,11 +249,7 @@ def plot_lambda_sweep(results: dict, fig_dir: Path) -> list[Path]:
                title=f"{order} order ({'test' if key.endswith('test') else 'training'} plants)")
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = fig_dir / "fig6_lambda_sweep.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return [_save(plt, fig, fig_dir / "fig6_lambda_sweep.png")]
 
 
 def plot_occlusion(results: dict, fig_dir: Path) -> list[Path]:
@@ -269,11 +269,7 @@ def plot_occlusion(results: dict, fig_dir: Path) -> list[Path]:
            title="HOTA vs occlusion (leaf density sweep)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = fig_dir / "occlusion_hota.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return [path]
+    return [_save(plt, fig, fig_dir / "occlusion_hota.png")]
 
 
 def draw_test_frame(exp, results: dict, fig_dir: Path) -> list[Path]:
