@@ -95,19 +95,7 @@ fn bench(c: &mut Criterion) {
                 .map(|(i, c)| {
                     let mut r = minksort_net::rng::stream(it, i as u64);
                     let ctr = minksort_net::voxel::centroid(c);
-                    let centred: Vec<f32> = c
-                        .chunks_exact(6)
-                        .flat_map(|p| {
-                            [
-                                p[0] - ctr[0],
-                                p[1] - ctr[1],
-                                p[2] - ctr[2],
-                                p[3],
-                                p[4],
-                                p[5],
-                            ]
-                        })
-                        .collect();
+                    let centred = minksort_net::voxel::centred(c, ctr);
                     Prepared::new(&aug.apply(&centred, &mut r), [0.0; 3], &arch, "c").unwrap()
                 })
                 .collect();

@@ -504,19 +504,7 @@ impl FeatureNet {
                                 ((epoch as u64) << 40) | ((bi as u64) << 20) | i as u64,
                             );
                             let (c, _, ctr) = train_items[i];
-                            let centred: Vec<f32> = c
-                                .chunks_exact(POINT_CHANNELS)
-                                .flat_map(|p| {
-                                    [
-                                        p[0] - ctr[0],
-                                        p[1] - ctr[1],
-                                        p[2] - ctr[2],
-                                        p[3],
-                                        p[4],
-                                        p[5],
-                                    ]
-                                })
-                                .collect();
+                            let centred = crate::voxel::centred(c, ctr);
                             let aug = cfg.augment.apply(&centred, &mut r);
                             Prepared::new(&aug, [0.0; 3], &arch, &format!("train cloud {i}"))
                         })
