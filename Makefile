@@ -33,8 +33,11 @@ $(STAMP): | $(VENV)/bin/activate
 	$(VPIP) install -q "maturin>=1.9,<2"
 	touch $(STAMP)
 
+# the optional extras are installed too, so that their tests run (the core works without them)
+EXTRAS ?= dev,rosbag,coco,viewer
+
 setup: apt-deps $(STAMP)
-	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -E dev -q
+	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -E $(EXTRAS) -q
 
 # Formatting and lints, any finding fails: rustfmt, clippy (all targets, warnings are errors), ruff.
 lint: setup
