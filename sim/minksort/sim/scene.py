@@ -81,6 +81,7 @@ class Scene:
     sun_light: int
     info: dict = field(default_factory=dict)
     mocap_names: list = field(default_factory=list)  # body name of every mocap index
+    spec: mujoco.MjSpec | None = None                # the spec compiled into `model` (sim export-scene writes it as MJCF)
 
 
 def geom_materials(model: mujoco.MjModel) -> np.ndarray:
@@ -277,6 +278,7 @@ def build_scene(plants: list[dict], scene_params: dict | None, arm_params: dict 
         info={"fovy_deg": fovy, "ngeom": int(model.ngeom), "nmesh": int(model.nmesh),
               "triangles": int(model.nmeshface)},
         mocap_names=_mocap_names(model),
+        spec=spec,
     )
 
 
