@@ -8,10 +8,12 @@ Updating the file is a deliberate act: run with MINKSORT_UPDATE_REGRESSION=1 and
 reason in the commit message.
 """
 
+import hashlib
 import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from minksort import evaluate
@@ -24,15 +26,24 @@ TRACKED = ("HOTA", "AssA", "IDSW")
 TOLERANCE = {"HOTA": 1.0, "AssA": 1.0, "IDSW": 2.0}
 
 
-def _run(preset, out):
-    exp = Experiment(get_preset(preset), out, seed=0, progress=False, log=lambda _: None)
+def _run(preset, out, workers=0):
+    exp = Experiment(get_preset(preset), out, seed=0, workers=workers, progress=False, log=lambda _: None)
     return exp.run()
+
+
+DIGEST_PATTERNS = ("rgb.png", "depth.png", "gt.txt", "*.npz", "*.npy", "*.safetensors")
+_FIXTURE_DIGESTS: dict = {}
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("exp-tiny")
-    return out, _run("tiny", out)
+    # two worker processes: plants render and detect in parallel (the same-seed test below
+    # runs everything in this process and compares)
+    results = _run("tiny", out, workers=2)
+    # the run's files as they came out (later tests change the model in this folder)
+    _FIXTURE_DIGESTS[str(out)] = {p: _digests(out, p) for p in DIGEST_PATTERNS}
+    return out, results
 
 
 def main_table(results):
@@ -111,9 +122,23 @@ def test_resume_refuses_other_configuration(tiny_run):
         Experiment(get_preset("tiny"), out, seed=1, progress=False).run()
 
 
+def _digests(root, pattern):
+    def digest(p):
+        if p.suffix != ".npz":
+            return hashlib.sha256(p.read_bytes()).hexdigest()
+        # detection files: every array (their meta names the run folder's absolute path)
+        with np.load(p) as z:
+            return {k: hashlib.sha256(z[k].tobytes()).hexdigest() for k in z.files if k != "meta"}
+    return {str(p.relative_to(root)): digest(p) for p in sorted(Path(root).rglob(pattern))}
+
+
 def test_same_seed_same_numbers(tiny_run, tmp_path):
-    _, results = tiny_run
-    assert main_table(_run("tiny", tmp_path)) == main_table(results)
+    out, results = tiny_run
+    # one process for everything against the fixture's two workers: same files, same numbers
+    assert main_table(_run("tiny", tmp_path, workers=1)) == main_table(results)
+    for pattern in DIGEST_PATTERNS:
+        mine, theirs = _digests(tmp_path, pattern), _FIXTURE_DIGESTS[str(out)][pattern]
+        assert mine and mine == theirs, pattern
 
 
 def test_regression_check_names_the_metric_that_moved():

@@ -81,7 +81,9 @@ def test_gt_boxes_equal_mask_boxes_and_visibility(tiny):
 
 def test_same_seed_same_bytes(tiny, tmp_path):
     out, _ = tiny
-    generate_dataset(tmp_path, preset="tiny", plants=2, seed=0, progress=False)
+    # and the same bytes when the plants render in two processes at once
+    summaries = generate_dataset(tmp_path, preset="tiny", plants=2, seed=0, progress=False, workers=2)
+    assert [s["plant"] for s in summaries] == [0, 1] and not any(s["skipped"] for s in summaries)
     a, b = files_of(out), files_of(tmp_path)
     a = {k: v for k, v in a.items() if not k.endswith("summary.json")}  # timings live there
     b = {k: v for k, v in b.items() if not k.endswith("summary.json")}
@@ -189,6 +191,8 @@ def test_bad_preset_key_names_the_key(tmp_path):
         generate_dataset(tmp_path / "x", preset="tiny", seed=-1, progress=False)
     with pytest.raises(ValueError, match="plants"):
         generate_dataset(tmp_path / "x", preset="tiny", plants=0, progress=False)
+    with pytest.raises(ValueError, match="workers"):
+        generate_dataset(tmp_path / "x", preset="tiny", workers=0, progress=False)
     with pytest.raises(ValueError, match="views"):
         generate_dataset(tmp_path / "x", preset="tiny", views=(2,), progress=False)
     with pytest.raises(ValueError, match="unknown preset 'nosuch'"):

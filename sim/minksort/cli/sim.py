@@ -46,6 +46,7 @@ def _cmd_generate(args) -> int:
         width=args.width, height=args.height, min_pixels=args.min_pixels, resume=args.resume,
         overwrite=args.overwrite, clean_depth=args.clean_depth, overrides=overrides,
         plant_model=args.plant_model, progress=not args.no_progress,
+        workers=args.workers or (os.cpu_count() or 1),
     )
     print(f"{'plant':<12} {'tomatoes':>8} {'seen':>5} {'views':>9} {'gt rows':>8} {'mean vis':>8} {'s/view':>7}")
     for s in summaries:
@@ -94,6 +95,9 @@ def register_cli(subparsers) -> None:
     g.add_argument("--clean-depth", action="store_true", help="no depth-sensor noise")
     g.add_argument("--plant-model", default="procedural", choices=["procedural", "helios"])
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--workers", type=int, default=0,
+                   help="plants rendered at once, one process each (default 0: one per core; "
+                        "the files do not depend on it)")
     g.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("preview", help="render an overview picture of arm, plant and path")

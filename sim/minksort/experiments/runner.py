@@ -125,7 +125,7 @@ class Experiment:
                 plants=len(dirs), seed=self.train_seed if split == "train" else self.test_seed,
                 views=self.cfg.views, width=self.cfg.width, height=self.cfg.height,
                 min_pixels=self.cfg.min_pixels, resume=True, overrides=overrides or None,
-                progress=self.progress,
+                progress=self.progress, workers=self.workers,
             ),
             detail=f"{len(dirs)} plants, {self.cfg.views[0]}x{self.cfg.views[1]} views",
         )
@@ -136,22 +136,35 @@ class Experiment:
         todo = [(d, det) for d, det in jobs if not self.layout.detections_path(d, det).exists()]
 
         def run():
-            threshold = min(self.cfg.thresholds) if self.cfg.thresholds else 0.5
-            for d, det in progress_bar(todo, desc="detect", enabled=self.progress):
-                plant = int(d.name.split("-")[-1])
-                # On test plants, ground-truth masks get the same pixel floor as gt.txt, so that
-                # a tomato the ground truth leaves out is not scored as a false positive; the
-                # training set keeps every masked tomato (exact labels, more views).
-                floor = self.cfg.min_pixels if d.parent.name.startswith("test") else 1
-                seed = split_seed(self.seed, d.parent.name, plant)
-                spec = (GroundTruthDetector(min_pixels=floor) if det == "gt"
-                        else SimulatedDetector(det, seed=seed, **self.cfg.detector_overrides))
-                dets = detect_sequence(d, detector=spec,
-                                       threshold=threshold if det == "paper" else 0.0,
-                                       seed=seed, **self.cfg.detect_options)
-                save_detections(self.layout.detections_path(d, det), dets)
+            if self.workers > 1 and len(todo) > 1:
+                # one file per job, written by the worker (atomically); the bytes depend only on
+                # the job's seed, not on which process ran it
+                pool = self._worker_pool()
+                args = [(self.cfg, self.out, self.seed, d, det) for d, det in todo]
+                done = pool.map(_detect_job, args)
+                for _ in progress_bar(done, total=len(todo), desc="detect", enabled=self.progress):
+                    pass
+            else:
+                for d, det in progress_bar(todo, desc="detect", enabled=self.progress):
+                    self.detect_one(d, det)
 
         self.stages.run("detect", not todo, run, detail=f"{len(todo)} of {len(jobs)} files")
+
+    def detect_one(self, d: Path, det: str) -> None:
+        """Detections of one plant with one detector, written to their file."""
+        threshold = min(self.cfg.thresholds) if self.cfg.thresholds else 0.5
+        plant = int(d.name.split("-")[-1])
+        # On test plants, ground-truth masks get the same pixel floor as gt.txt, so that
+        # a tomato the ground truth leaves out is not scored as a false positive; the
+        # training set keeps every masked tomato (exact labels, more views).
+        floor = self.cfg.min_pixels if d.parent.name.startswith("test") else 1
+        seed = split_seed(self.seed, d.parent.name, plant)
+        spec = (GroundTruthDetector(min_pixels=floor) if det == "gt"
+                else SimulatedDetector(det, seed=seed, **self.cfg.detector_overrides))
+        dets = detect_sequence(d, detector=spec,
+                               threshold=threshold if det == "paper" else 0.0,
+                               seed=seed, **self.cfg.detect_options)
+        save_detections(self.layout.detections_path(d, det), dets)
 
     # -- 3. train --------------------------------------------------------------------------------
     def training_set(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
@@ -165,10 +178,11 @@ class Experiment:
             clouds, labels, centres = self.training_set()
             if len(clouds) == 0:
                 raise ValueError("no ground-truth detections on the training plants")
-            for loss in todo:
+
+            def fit(k: int, loss: str) -> None:
                 net = FeatureNet(seed=self.seed, **self.cfg.net_options)
                 bar = progress_bar(total=self.cfg.epochs, desc=f"train {loss}", unit="epoch",
-                                   enabled=self.progress)
+                                   enabled=self.progress, position=k)
 
                 def on_epoch(e: dict, bar=bar) -> None:
                     post = {"loss": f"{e['train_loss']:.3f}", "acc": f"{100 * e['train_acc']:.1f}"}
@@ -187,6 +201,20 @@ class Experiment:
                 # history first: the model file's presence is what marks this loss as trained
                 atomic_write_text(self.layout.history_path(loss), json.dumps(jsonable(hist), indent=1))
                 net.save(str(path))
+
+            # The networks train at once, one thread each (the GIL is released while training):
+            # each step's parallel regions share the one Rust thread pool, which fills the
+            # cores that a single training leaves idle between them (1.15x over one after
+            # the other on 2 cores, benches/bench_train.py). Weights are bit-identical
+            # either way: a network's arithmetic does not depend on what else runs.
+            if len(todo) == 1:
+                fit(0, todo[0])
+            else:
+                from concurrent.futures import ThreadPoolExecutor
+
+                with ThreadPoolExecutor(max_workers=len(todo)) as pool:
+                    for f in [pool.submit(fit, k, loss) for k, loss in enumerate(todo)]:
+                        f.result()
 
         self.stages.run("train", not todo, run, detail=", ".join(todo) or "all models present")
 
@@ -530,6 +558,12 @@ class Experiment:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_mot(path, rows)
         return str(path.relative_to(self.out))
+
+
+def _detect_job(args: tuple) -> None:
+    """Worker-process entry of :meth:`Experiment.detect`: ``(cfg, out, seed, plant_dir, detector)``."""
+    cfg, out, seed, d, det = args
+    Experiment(cfg, out, seed=seed, workers=1, progress=False, log=lambda _: None).detect_one(d, det)
 
 
 def _run_config_job(args: tuple) -> dict:

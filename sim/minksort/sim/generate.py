@@ -355,17 +355,165 @@ def _contact_sheet(seq_dir: str, reader_frames: list[tuple[np.ndarray, list]], c
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _generate_plant(cfg: dict, preset_name: str, out_dir: str, i: int, seed: int, W: int, H: int,
+                    plant_model: str, min_pixels: int, clean_depth: bool, resume: bool, overwrite: bool,
+                    progress: bool, gl: "_GL") -> dict:
+    """One plant of :func:`generate_dataset` into ``out_dir/plant-{i:04d}``; its summary dict."""
+    seq_dir = os.path.join(out_dir, f"plant-{i:04d}")
+    t0 = time.perf_counter()
+    run = PlantRun(cfg, seed, i, W, H, plant_model)
+    frames_vp = [
+        {"frame": n + 1, "viewpoint": vp["index"], "height_index": vp["height_index"],
+         "angle_index": vp["angle_index"]}
+        for n, (vp, _) in enumerate(run.reached)
+    ]
+    source = {
+        "generator": GENERATOR,
+        "preset": preset_name,
+        "config": cfg,
+        "seed": int(seed),
+        "plant_index": i,
+        "plant_seed": run.seed,
+        "plant_model": plant_model,
+        "views": [int(cfg["views"]["heights"]), int(cfg["views"]["angles"])],
+        "min_pixels": min_pixels,
+        "clean_depth": bool(clean_depth),
+        "order": "serpentine",
+        "frames": frames_vp,
+        "unreachable": run.unreachable,
+        "hand_eye_offset": run.hand_eye.round(9).tolist(),
+        "main_plant_fruit_ids": run.main_fruit_ids(),
+    }
+    writer = ds.SequenceWriter(seq_dir, run.intrinsics, 0.001, source=source, resume=resume, overwrite=overwrite)
+    summary_path = os.path.join(seq_dir, "summary.json")
+    if writer.complete:
+        try:
+            with open(summary_path) as f:
+                import json
+
+                s = json.load(f)
+            s["skipped"] = True
+            return s
+        except (OSError, ValueError):
+            pass  # no readable summary: recompute it from the sequence below
+    from .render import WristRenderer  # (render sets MUJOCO_GL=egl if unset)
+
+
+    all_rows, all_vis, sheet = [], [], []
+    rendered = 0
+    bar = progress_bar(total=len(run.reached), desc=f"plant-{i:04d}", unit="view", leave=True,
+                       enabled=progress and not writer.complete)
+    renderer = None
+    reader = None  # opened lazily when frames of an earlier run are reused
+    # frame n is encoded and written on a worker thread while frame n+1 renders (zlib and
+    # the renderer release the GIL); at most one write is pending, and it is always
+    # waited for, so an interruption leaves only whole frames behind
+    pool = ThreadPoolExecutor(max_workers=1) if WRITE_IN_BACKGROUND else None
+    pending = None
+    try:
+        for n, (vp, q) in enumerate(run.reached, start=1):
+            meta = writer.frame_meta(n) if writer.has_frame(n) else None
+            if writer.complete or meta is not None:
+                if reader is None:
+                    reader = ds.SequenceReader(seq_dir)
+                    old_rows = reader.gt_rows() if writer.complete else None
+                    old_vis = (reader.gt_objects() or {}).get("visibility", []) if writer.complete else None
+                if writer.complete:
+                    rows = [x.tolist() for x in (old_rows if old_rows is not None else []) if int(x[0]) == n]
+                    vis = [v for v in old_vis if v["frame"] == n]
+                else:
+                    rows, vis = meta["gt"], meta["visibility"]
+                rgb = reader.frame(n)["rgb"]
+            else:
+                if renderer is None:
+                    renderer = WristRenderer(run.scene, W, H, gl_context=gl.get(W, H))
+                st = run.apply_view_state(vp["index"], q)
+                out = renderer.render(run.scene.data)
+                centres = {f["id"]: st["fruit_centres"][k] for k, f in enumerate(run.scene.fruits)}
+                rows, vis = frame_ground_truth(n, out["instances"], out["unoccluded"], centres, min_pixels)
+                depth = out["depth"]
+                if not clean_depth and cfg["realism"]["depth_noise"]:
+                    model, params = sensor_of(cfg)
+                    depth = apply_sensor(depth, model, params, stream(run.seed, "view", vp["index"], "depth"),
+                                         material=out["material"], intrinsics=run.intrinsics)
+                job = (n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"], q,
+                       {"gt": rows, "visibility": vis})
+                if pending is not None:
+                    pending.result()
+                    pending = None
+                if pool is None:
+                    writer.write_frame(*job)
+                else:
+                    pending = pool.submit(writer.write_frame, *job)
+                rgb = out["rgb"]
+                rendered += 1
+            all_rows += rows
+            all_vis += vis
+            sheet.append((rgb, rows))
+            bar.update(1)
+        if pending is not None:
+            pending.result()
+            pending = None
+    finally:
+        if pending is not None:  # interrupted: let the frame being written complete
+            try:
+                pending.result()
+            except BaseException:  # the original error is the one to report
+                pass
+        if pool is not None:
+            pool.shutdown(wait=True)
+        bar.close()
+        if renderer is not None:
+            renderer.close()
+    objects = []
+    for f in run.scene.fruits:
+        objects.append({"id": f["id"], "centre": [round(c, 6) for c in f["centre"]], "radius": round(f["radius"], 6),
+                        "ripeness": round(f["ripeness"], 6), "plant": f["plant"], "truss": f["truss"],
+                        "oblateness": round(f["oblateness"], 6), "lobes": f["lobes"], "calyx": f["calyx"]})
+    if not writer.complete:
+        gt = np.asarray(all_rows, dtype=np.float64).reshape(-1, 12)
+        writer.finish(gt, {"objects": objects, "visibility": all_vis})
+    elapsed = time.perf_counter() - t0
+    _contact_sheet(seq_dir, sheet, max(1, int(cfg["views"]["angles"])), os.path.join(seq_dir, "contact-sheet.png"))
+    seen = {v["id"] for v in all_vis}
+    summary = {
+        "plant": i,
+        "dir": seq_dir,
+        "tomatoes": len(run.main_fruit_ids()),
+        "tomatoes_all_plants": len(run.scene.fruits),
+        "tomatoes_seen": len(seen),
+        "views_total": len(run.viewpoints),
+        "views_reached": len(run.reached),
+        "unreachable": [u["viewpoint"] for u in run.unreachable],
+        "gt_rows": len(all_rows),
+        "mean_visible_fraction": round(float(np.mean([v["visible_fraction"] for v in all_vis])), 4) if all_vis else 0.0,
+        "views_rendered": rendered,
+        "seconds": round(elapsed, 3),
+        "seconds_per_view": round(elapsed / max(1, rendered), 4) if rendered else None,
+        "skipped": False,
+    }
+    if cfg["realism"]["plant_motion"] and getattr(run, "_plant_motion", None) is not None:
+        summary["plant_motion"] = run.plant_motion_summary()
+    # timing is not part of the dataset: it lives in summary.json, outside the format
+    atomic_write_json(summary_path, summary)
+    return summary
+
+
 def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: int = 0, views=None,
                      width: int | None = None, height: int | None = None, min_pixels: int = 50,
                      resume: bool = False, overwrite: bool = False, clean_depth: bool = False,
                      overrides: dict | None = None, plant_model: str = "procedural",
-                     progress: bool = True) -> list[dict]:
+                     progress: bool = True, workers: int = 1) -> list[dict]:
     """Generate ``plants`` sequences into ``out_dir`` (see the module docstring).
 
     ``views`` (heights, angles) and ``width``/``height`` default to the preset's values
     (10 x 10 and 640 x 480 for ``default``). Returns one summary dict per plant: plant, dir,
     tomatoes, views_total, views_reached, unreachable, gt_rows, mean_visible_fraction,
     seconds, seconds_per_view, skipped (True when an already complete sequence was kept).
+
+    ``workers`` > 1 renders that many plants at once, each in its own process (MuJoCo's EGL
+    renderer and the sensor model are single-threaded per plant); every plant's files depend
+    only on (preset, overrides, seed, plant index), so the bytes do not depend on ``workers``.
     """
     ov = dict(overrides or {})
     if views is not None:
@@ -387,156 +535,70 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
         raise ValueError(f"min_pixels must be a positive integer, got {min_pixels!r}")
     if resume and overwrite:
         raise ValueError("resume and overwrite exclude each other")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
     W, H = int(cfg["camera"]["width"]), int(cfg["camera"]["height"])
     preset_name = load_preset(preset)[0]
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
+    jobs = [(cfg, preset_name, out_dir, i, int(seed), W, H, plant_model, min_pixels, bool(clean_depth),
+             bool(resume), bool(overwrite)) for i in range(plants)]
+    if workers > 1 and plants > 1:
+        return _generate_in_processes(jobs, min(workers, plants), progress)
     summaries = []
-    gl = None
-    for i in range(plants):
-        seq_dir = os.path.join(out_dir, f"plant-{i:04d}")
-        t0 = time.perf_counter()
-        run = PlantRun(cfg, seed, i, W, H, plant_model)
-        frames_vp = [
-            {"frame": n + 1, "viewpoint": vp["index"], "height_index": vp["height_index"],
-             "angle_index": vp["angle_index"]}
-            for n, (vp, _) in enumerate(run.reached)
-        ]
-        source = {
-            "generator": GENERATOR,
-            "preset": preset_name,
-            "config": cfg,
-            "seed": int(seed),
-            "plant_index": i,
-            "plant_seed": run.seed,
-            "plant_model": plant_model,
-            "views": [int(cfg["views"]["heights"]), int(cfg["views"]["angles"])],
-            "min_pixels": min_pixels,
-            "clean_depth": bool(clean_depth),
-            "order": "serpentine",
-            "frames": frames_vp,
-            "unreachable": run.unreachable,
-            "hand_eye_offset": run.hand_eye.round(9).tolist(),
-            "main_plant_fruit_ids": run.main_fruit_ids(),
-        }
-        writer = ds.SequenceWriter(seq_dir, run.intrinsics, 0.001, source=source, resume=resume, overwrite=overwrite)
-        summary_path = os.path.join(seq_dir, "summary.json")
-        if writer.complete:
-            try:
-                with open(summary_path) as f:
-                    import json
-
-                    s = json.load(f)
-                s["skipped"] = True
-                summaries.append(s)
-                continue
-            except (OSError, ValueError):
-                pass  # no readable summary: recompute it from the sequence below
-        from .render import WristRenderer  # (render sets MUJOCO_GL=egl if unset)
-
-        if gl is None:
-            import mujoco
-
-            gl = mujoco.GLContext(max(W, 640), max(H, 480))  # one GL context for all plants
-
-        all_rows, all_vis, sheet = [], [], []
-        rendered = 0
-        bar = progress_bar(total=len(run.reached), desc=f"plant-{i:04d}", unit="view", leave=True,
-                           enabled=progress and not writer.complete)
-        renderer = None
-        reader = None  # opened lazily when frames of an earlier run are reused
-        # frame n is encoded and written on a worker thread while frame n+1 renders (zlib and
-        # the renderer release the GIL); at most one write is pending, and it is always
-        # waited for, so an interruption leaves only whole frames behind
-        pool = ThreadPoolExecutor(max_workers=1) if WRITE_IN_BACKGROUND else None
-        pending = None
-        try:
-            for n, (vp, q) in enumerate(run.reached, start=1):
-                meta = writer.frame_meta(n) if writer.has_frame(n) else None
-                if writer.complete or meta is not None:
-                    if reader is None:
-                        reader = ds.SequenceReader(seq_dir)
-                        old_rows = reader.gt_rows() if writer.complete else None
-                        old_vis = (reader.gt_objects() or {}).get("visibility", []) if writer.complete else None
-                    if writer.complete:
-                        rows = [x.tolist() for x in (old_rows if old_rows is not None else []) if int(x[0]) == n]
-                        vis = [v for v in old_vis if v["frame"] == n]
-                    else:
-                        rows, vis = meta["gt"], meta["visibility"]
-                    rgb = reader.frame(n)["rgb"]
-                else:
-                    if renderer is None:
-                        renderer = WristRenderer(run.scene, W, H, gl_context=gl)
-                    st = run.apply_view_state(vp["index"], q)
-                    out = renderer.render(run.scene.data)
-                    centres = {f["id"]: st["fruit_centres"][k] for k, f in enumerate(run.scene.fruits)}
-                    rows, vis = frame_ground_truth(n, out["instances"], out["unoccluded"], centres, min_pixels)
-                    depth = out["depth"]
-                    if not clean_depth and cfg["realism"]["depth_noise"]:
-                        model, params = sensor_of(cfg)
-                        depth = apply_sensor(depth, model, params, stream(run.seed, "view", vp["index"], "depth"),
-                                             material=out["material"], intrinsics=run.intrinsics)
-                    job = (n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"], q,
-                           {"gt": rows, "visibility": vis})
-                    if pending is not None:
-                        pending.result()
-                        pending = None
-                    if pool is None:
-                        writer.write_frame(*job)
-                    else:
-                        pending = pool.submit(writer.write_frame, *job)
-                    rgb = out["rgb"]
-                    rendered += 1
-                all_rows += rows
-                all_vis += vis
-                sheet.append((rgb, rows))
-                bar.update(1)
-            if pending is not None:
-                pending.result()
-                pending = None
-        finally:
-            if pending is not None:  # interrupted: let the frame being written complete
-                try:
-                    pending.result()
-                except BaseException:  # the original error is the one to report
-                    pass
-            if pool is not None:
-                pool.shutdown(wait=True)
-            bar.close()
-            if renderer is not None:
-                renderer.close()
-        objects = []
-        for f in run.scene.fruits:
-            objects.append({"id": f["id"], "centre": [round(c, 6) for c in f["centre"]], "radius": round(f["radius"], 6),
-                            "ripeness": round(f["ripeness"], 6), "plant": f["plant"], "truss": f["truss"],
-                            "oblateness": round(f["oblateness"], 6), "lobes": f["lobes"], "calyx": f["calyx"]})
-        if not writer.complete:
-            gt = np.asarray(all_rows, dtype=np.float64).reshape(-1, 12)
-            writer.finish(gt, {"objects": objects, "visibility": all_vis})
-        elapsed = time.perf_counter() - t0
-        _contact_sheet(seq_dir, sheet, max(1, int(cfg["views"]["angles"])), os.path.join(seq_dir, "contact-sheet.png"))
-        seen = {v["id"] for v in all_vis}
-        summary = {
-            "plant": i,
-            "dir": seq_dir,
-            "tomatoes": len(run.main_fruit_ids()),
-            "tomatoes_all_plants": len(run.scene.fruits),
-            "tomatoes_seen": len(seen),
-            "views_total": len(run.viewpoints),
-            "views_reached": len(run.reached),
-            "unreachable": [u["viewpoint"] for u in run.unreachable],
-            "gt_rows": len(all_rows),
-            "mean_visible_fraction": round(float(np.mean([v["visible_fraction"] for v in all_vis])), 4) if all_vis else 0.0,
-            "views_rendered": rendered,
-            "seconds": round(elapsed, 3),
-            "seconds_per_view": round(elapsed / max(1, rendered), 4) if rendered else None,
-            "skipped": False,
-        }
-        if cfg["realism"]["plant_motion"] and getattr(run, "_plant_motion", None) is not None:
-            summary["plant_motion"] = run.plant_motion_summary()
-        # timing is not part of the dataset: it lives in summary.json, outside the format
-        atomic_write_json(summary_path, summary)
-        summaries.append(summary)
-    if gl is not None:
+    gl = _GL()
+    try:
+        for job in jobs:
+            summaries.append(_generate_plant(*job, progress=progress, gl=gl))
+    finally:
         gl.free()
     return summaries
+
+
+class _GL:
+    """One MuJoCo GL context for every plant a process renders, made on first use."""
+
+    def __init__(self):
+        self.context = None
+
+    def get(self, W: int, H: int):
+        if self.context is None:
+            import mujoco  # (render sets MUJOCO_GL=egl if unset)
+
+            self.context = mujoco.GLContext(max(W, 640), max(H, 480))
+        return self.context
+
+    def free(self) -> None:
+        if self.context is not None:
+            self.context.free()
+            self.context = None
+
+
+def _generate_plant_job(job: tuple) -> dict:
+    """Worker-process entry of :func:`_generate_in_processes`."""
+    gl = _GL()
+    try:
+        return _generate_plant(*job, progress=False, gl=gl)
+    finally:
+        gl.free()
+
+
+def _generate_in_processes(jobs: list[tuple], workers: int, progress: bool) -> list[dict]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # "spawn": a fresh interpreter per worker, never a fork of a process that holds a GL
+    # context or a running Rust thread pool
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(_generate_plant_job, job) for job in jobs]
+        bar = progress_bar(total=len(jobs), desc="generate", unit="plant", enabled=progress)
+        try:
+            from concurrent.futures import as_completed
+
+            for _ in as_completed(futures):
+                bar.update(1)
+        finally:
+            bar.close()
+        # in plant order; the first failure (if any) is raised here, after every plant ran
+        return [f.result() for f in futures]
