@@ -83,7 +83,8 @@ def test_command_parser_lists_every_command():
 
     full = cli.build_parser()
     sub = next(a for a in full._actions if a.dest == "command")
-    names = [m.rsplit(".", 1)[1] for m in cli.COMMAND_MODULES]
+    names = [cli.command_name(m) for m in cli.COMMAND_MODULES]
     assert list(sub.choices) == names  # each module adds the command named as the module
+    assert cli.command_name("minksort.cli.import_") == "import"  # a keyword: trailing _ dropped
     only = cli.build_parser({"eval"})
     assert list(next(a for a in only._actions if a.dest == "command").choices) == ["eval"]

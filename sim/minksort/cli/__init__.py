@@ -5,7 +5,9 @@ One module per command group (``minksort.cli.<group>``); each defines
 collects them, so that adding a command never touches another command's code. Command modules
 import the heavy layers (MuJoCo, matplotlib) only inside the command that needs them.
 
-A module's command is named as the module (``minksort.cli.eval`` adds ``eval``): ``minksort eval
+A module's command is named as the module (``minksort.cli.eval`` adds ``eval``; a trailing
+underscore, PEP 8's way around a keyword, is dropped: ``minksort.cli.import_`` adds ``import``;
+:func:`command_name`): ``minksort eval
 ...`` imports that one module, not its siblings and the layers they import at module level (numpy,
 the perception pipeline, ...), so a light command starts light. ``--help``, ``--version`` and
 unknown commands build the full parser.
@@ -27,7 +29,14 @@ COMMAND_MODULES = [
     "minksort.cli.train",       # train
     "minksort.cli.experiment",  # experiment
     "minksort.cli.sweep",       # sweep
+    "minksort.cli.import_",     # import rosbag
+    "minksort.cli.export",      # export coco
 ]
+
+
+def command_name(module: str) -> str:
+    """The command a module of :data:`COMMAND_MODULES` adds: its last name, less a trailing ``_``."""
+    return module.rsplit(".", 1)[1].rstrip("_")
 
 
 def build_parser(commands=None) -> argparse.ArgumentParser:
@@ -45,7 +54,7 @@ def _build(commands):
     parser.add_argument("--version", action="version", version=f"minksort {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        if commands is None or name.rsplit(".", 1)[1] in commands:
+        if commands is None or command_name(name) in commands:
             importlib.import_module(name).register_cli(sub)
     return parser, sub
 
@@ -53,7 +62,7 @@ def _build(commands):
 def _parser_for(argv: list) -> argparse.ArgumentParser:
     """Only the named command's module when argv starts with a command, else everything."""
     command = argv[0] if argv and not argv[0].startswith("-") else None
-    if command is not None and any(name.rsplit(".", 1)[1] == command for name in COMMAND_MODULES):
+    if command is not None and any(command_name(name) == command for name in COMMAND_MODULES):
         parser, sub = _build({command})
         if command in sub.choices:
             return parser

@@ -13,6 +13,7 @@
 * :class:`GroundTruthDetector`: every visible instance, exact mask, score 1.
 * :class:`FolderDetector`: an external detector's output on disk (docs/detections-format.md):
   per frame ``NNNNNN.png`` (uint16 instance ids, 0 = none) and ``NNNNNN.json`` (scores).
+* :class:`CocoDetector`: an external detector's COCO results file (RLE or polygon masks).
 
 Every detector has ``masks(frame, visibility) -> [(mask, score, gt_id)]``; the masks become
 detections in :mod:`minksort.perception.localise`.
@@ -35,6 +36,7 @@ __all__ = [
     "SimulatedDetector",
     "GroundTruthDetector",
     "FolderDetector",
+    "CocoDetector",
     "make_detector",
     "Mask",
     "SPILL_MODES",
@@ -608,3 +610,45 @@ def make_detector(spec: Any = "paper", seed: int = 0, **overrides: Any):
     if os.path.isdir(spec):
         return FolderDetector(spec)
     raise ValueError(f"detector {spec!r} is neither 'gt', a preset {sorted(DETECTOR_PRESETS)}, nor an existing folder")
+
+
+class CocoDetector:
+    """Masks and scores of an external detector's COCO results file (Detectron2,
+    MMDetection, YOLO...; :func:`minksort.io.coco.read_coco_results`): the masks of one
+    sequence, through the same cloud + sphere-fit pipeline as every other detector.
+
+    ``CocoDetector(results, height=, width=, num_frames=, sequence=None, image_map=None,
+    categories=None)``; ``sequence`` (the sequence folder's name) skips the entries of other
+    sequences when the file covers several. ``gt_id`` is the ground-truth instance covering
+    most of the mask where the frame has instances.png, else 0.
+    """
+
+    name = "coco"
+
+    def __init__(self, results: str, *, height: int, width: int, num_frames: int,
+                 sequence: Optional[str] = None, image_map: Optional[str] = None,
+                 categories: Optional[Iterable[int]] = None):
+        from ..io.coco import read_coco_results
+
+        self.results = os.fspath(results)
+        self.shape = (int(height), int(width))
+        self._by_frame = read_coco_results(self.results, height=height, width=width, num_frames=num_frames,
+                                           sequence=sequence, image_map=image_map,
+                                           categories=None if categories is None else list(categories))
+
+    def masks(self, frame: dict, visibility: Optional[dict] = None) -> list:
+        from ..io.coco import decode_segmentation
+
+        H, W = self.shape
+        if frame["depth"].shape != (H, W):
+            raise ValueError(f"{self.results}: masks are {W}x{H}, frame {frame['frame']}'s depth image "
+                             f"{frame['depth'].shape[1]}x{frame['depth'].shape[0]}")
+        inst = frame.get("instances")
+        out = []
+        for seg, score, where in self._by_frame.get(int(frame["frame"]), []):
+            m = Mask.from_full(decode_segmentation(seg, H, W, where))
+            if m.pixels() == 0:
+                continue  # an empty mask has no place in the image, let alone in 3D
+            crop = None if inst is None else inst[m.top:m.top + m.mask.shape[0], m.left:m.left + m.mask.shape[1]]
+            out.append((m, score, _majority_id(crop, m.mask)))
+        return out
