@@ -1,4 +1,4 @@
-"""``minksort sim generate`` and ``minksort sim preview``."""
+"""``minksort sim generate``, ``sim preview``, ``sim export-mesh`` and ``sim export-scene``."""
 
 from __future__ import annotations
 
@@ -68,9 +68,29 @@ def _cmd_preview(args) -> int:
     return 0
 
 
+def _cmd_export_mesh(args) -> int:
+    from ..sim.export import export_mesh
+
+    info = export_mesh(args.out, preset=args.preset, seed=args.seed, plant=args.plant, arm_view=args.arm_view,
+                       all_plants=args.all_plants, views=args.views, overrides=dict(args.set or []))
+    print(f"wrote {info['path']}: {info['meshes']} meshes ({info['fruits']} fruits), {info['triangles']} triangles")
+    return 0
+
+
+def _cmd_export_scene(args) -> int:
+    from ..sim.export import export_scene
+
+    info = export_scene(args.out, preset=args.preset, seed=args.seed, plant=args.plant, views=args.views,
+                        overrides=dict(args.set or []))
+    print(f"wrote {info['path']}: {info['bodies']} bodies, {info['cameras']} camera(s), {info['fruits']} fruits, "
+          f"{info['meshes']} meshes, {info['textures']} textures, {info['keyframes']} viewpoint keyframes; "
+          f"open it with: python -m mujoco.viewer --mjcf {info['path']}")
+    return 0
+
+
 def register_cli(subparsers) -> None:
     """Add ``sim`` with ``generate`` and ``preview``."""
-    sim = subparsers.add_parser("sim", help="MuJoCo simulation test bench: generate datasets, preview scenes",
+    sim = subparsers.add_parser("sim", help="MuJoCo simulation test bench: generate datasets, preview and export scenes",
                                 description="MuJoCo simulation test bench.")
     sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
 
@@ -107,6 +127,21 @@ def register_cli(subparsers) -> None:
     p.add_argument("--width", type=int, default=960)
     p.add_argument("--height", type=int, default=720)
     p.set_defaults(func=_cmd_preview)
+
+    m = sub.add_parser("export-mesh", help="the procedural plant (optionally with the arm) as a GLB file")
+    common(m)
+    m.add_argument("--plant", type=int, default=0, help="plant index")
+    m.add_argument("--out", required=True, metavar="PLANT.glb")
+    m.add_argument("--arm-view", type=int, default=None, metavar="V",
+                   help="include the arm, standing at viewpoint V (its index on the path)")
+    m.add_argument("--all-plants", action="store_true", help="the row's other plants too")
+    m.set_defaults(func=_cmd_export_mesh)
+
+    e = sub.add_parser("export-scene", help="the MuJoCo scene as MJCF with its mesh and texture files")
+    common(e)
+    e.add_argument("--plant", type=int, default=0, help="plant index")
+    e.add_argument("--out", required=True, metavar="DIR", help="folder: DIR/scene.xml, DIR/assets/")
+    e.set_defaults(func=_cmd_export_scene)
 
     def no_sub(args):
         sim.print_help(sys.stderr)

@@ -155,9 +155,9 @@ def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[st
     every step; with ``tracks`` too, the file's ids must be the replay's (else ValueError: the
     options differ from the ones the tracks were made with). ``tracks`` alone: the file's boxes,
     ids and centres (no covariances, no world model)."""
+    from ..evaluation import read_mot
     from ..io.dataset import SequenceReader
     from ..io.detections import filter_detections, load_detections
-    from ..io.mot import read_mot
     from ..pipeline.orders import SUBSET_FRACTION, frame_order
     from ..pipeline.tracking import embed_detections, renumber_gt
 
