@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import warnings
 from typing import Any, Optional, Sequence
 
 import numpy as np
@@ -31,7 +32,7 @@ __all__ = ["COCO_CATEGORY", "export_coco", "read_coco_results", "decode_segmenta
 
 #: The one category of our datasets.
 COCO_CATEGORY = {"id": 1, "name": "tomato", "supercategory": "fruit"}
-_FRAME_PATH = re.compile(r"(?:^|.*/)(?:([^/]+)/)?frames/(\d+)/rgb\.[A-Za-z]+$")
+_FRAME_PATH = re.compile(r"(?:^|/)([^/]+/)?frames/(\d+)/rgb\.[A-Za-z]+$")
 _LAST_NUMBER = re.compile(r"(\d+)(?!.*\d)")
 
 
@@ -50,9 +51,9 @@ def frame_of_file_name(name: str) -> tuple:
     listed by :func:`export_coco`, else the last number in the base name (``000012.png``,
     ``frame_12.jpg``); ``(None, None)`` when it has none."""
     name = str(name).replace("\\", "/")
-    m = _FRAME_PATH.match(name)
+    m = _FRAME_PATH.search(name)
     if m:
-        return m.group(1), int(m.group(2))
+        return (m.group(1)[:-1] if m.group(1) else None), int(m.group(2))
     m = _LAST_NUMBER.search(os.path.splitext(os.path.basename(name))[0])
     return (None, int(m.group(1))) if m else (None, None)
 
@@ -216,11 +217,19 @@ def decode_segmentation(seg: Any, H: int, W: int, where: str) -> np.ndarray:
         else:
             rle["counts"] = seg["counts"].encode("ascii")
         try:
-            return mask_utils.decode(rle).astype(bool)
+            return _decode(mask_utils, rle)
         except Exception as exc:  # pycocotools raises bare exceptions on malformed counts
             raise ValueError(f"{where}: cannot decode RLE ({exc})") from None
     rles = mask_utils.frPyObjects(seg, H, W)
-    return mask_utils.decode(mask_utils.merge(rles)).astype(bool)
+    return _decode(mask_utils, mask_utils.merge(rles))
+
+
+def _decode(mask_utils, rle) -> np.ndarray:
+    # pycocotools 2.0.x calls np.array(copy=False) on NumPy 2 and warns on every mask; the
+    # decoded mask is right, the warning only noise
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return mask_utils.decode(rle).astype(bool)
 
 
 def read_coco_results(path: str, *, height: int, width: int, num_frames: int, sequence: Optional[str] = None,
@@ -230,8 +239,9 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
     frame is detected, so a long sequence's masks are never all in memory at once).
 
     Images are matched through ``image_map`` (:func:`_image_map`), else an integer
-    ``image_id`` is the frame number and a string one a file name. Entries whose image names
-    another sequence than ``sequence`` are skipped (one results file may cover several);
+    ``image_id`` is the frame number and a string one a file name. When the images name
+    several sequences, only those of ``sequence`` are kept (one results file may cover a whole
+    dataset; none of that name is an error); when they name one, all entries are kept;
     ``categories`` keeps only those category ids. Errors name the file and the entry.
     """
     need_pycocotools()
@@ -242,7 +252,7 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
         raise ValueError(f"{path}: expected a COCO results list [{{image_id, category_id, segmentation, score}}, ...]")
     images = _image_map(image_map)
     keep = None if categories is None else {int(c) for c in categories}
-    out: dict = {}
+    located = []
     for k, e in enumerate(data):
         where = f"{path}: entry {k}"
         if not isinstance(e, dict):
@@ -263,12 +273,19 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
             seq, n = frame_of_file_name(img)
             if n is None:
                 raise ValueError(f"{where}: image_id {img!r} is no frame number; give an image map (--image-map)")
-        if seq is not None and sequence is not None and seq != sequence:
+        located.append((k, e, where, seq, n))
+    # a file naming several sequences is told apart by folder name; one naming a single
+    # sequence (or none) is all this sequence's, whatever the folder is called now
+    named = sorted({seq for _, _, _, seq, _ in located if seq is not None})
+    if len(named) > 1 and sequence is not None and sequence not in named:
+        raise ValueError(f"{path}: covers the sequences {named}, none named {sequence!r}")
+    out: dict = {}
+    for k, e, where, seq, n in located:
+        if len(named) > 1 and seq is not None and seq != sequence:
             continue
         if not 1 <= n <= num_frames:
-            raise ValueError(f"{where}: image_id {img!r} is frame {n}, outside 1..{num_frames}")
-        cat = e["category_id"]
-        if keep is not None and cat not in keep:
+            raise ValueError(f"{where}: image_id {e['image_id']!r} is frame {n}, outside 1..{num_frames}")
+        if keep is not None and e["category_id"] not in keep:
             continue
         score = e.get("score", 1.0)
         if isinstance(score, bool) or not isinstance(score, (int, float)) or not 0.0 <= score <= 1.0:
