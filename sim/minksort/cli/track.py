@@ -2,16 +2,56 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from ..io.dataset import SequenceReader
 from ..io.detections import filter_detections, load_detections
 from ..io.mot import write_mot, write_mot_gt
+from ..io.world import check_world_path, world_model, write_world
 from ..pipeline.orders import ORDERS, SUBSET_FRACTION, frame_order
 from ..pipeline.tracking import embed_detections, renumber_gt, track_sequence
+from ..tracking import Tracker
+
+
+def final_world_model(dets: dict, order, rows: np.ndarray, appearance_weight: float = 0.0,
+                      features=None, feature_gate=None) -> tuple:
+    """``(objects, frames_seen, radius)`` of the tracker after the run that gave ``rows``.
+
+    :func:`track_sequence` returns rows only, so its steps are taken again here on a second
+    tracker, with the same inputs in the same order (the tracker is deterministic). The ids
+    it gives are checked against ``rows``: a replay that ever diverged from the run would be
+    an error, never a silently different world model.
+    """
+    tracker = Tracker(appearance_weight=appearance_weight, feature_gate=feature_gate)
+    times = [float(f) for f in order] if tracker.process_noise_clock == "recording_time" else None
+    by_frame: dict = {}
+    for i, f in enumerate(np.asarray(dets["frame"], dtype=np.int64)):
+        by_frame.setdefault(int(f), []).append(i)
+    means, covs = np.asarray(dets["mean"], dtype=np.float64), np.asarray(dets["cov"], dtype=np.float64)
+    boxes, scores = np.asarray(dets["box"], dtype=np.float64), np.asarray(dets["score"], dtype=np.float64)
+    frames_seen: dict = {}
+    radii: dict = {}
+    replayed = []
+    for k, f in enumerate(order):
+        idx = np.asarray(by_frame.get(int(f), []), dtype=np.int64)
+        ids = tracker.step(means[idx].reshape(-1, 3), covs[idx].reshape(-1, 3, 3), boxes[idx].reshape(-1, 4),
+                           None if features is None else features[idx], scores[idx],
+                           time=None if times is None else times[k])
+        for i, oid in zip(idx.tolist(), np.asarray(ids).tolist()):
+            frames_seen.setdefault(int(oid), set()).add(int(f))
+            if bool(dets["fit_ok"][i]):
+                radii.setdefault(int(oid), []).append(float(dets["radius"][i]))
+        replayed.extend(np.asarray(ids).tolist())
+    if replayed != np.asarray(rows[:, 1], dtype=np.int64).tolist():
+        raise RuntimeError("the world model's replay of the run assigned different ids than the run")
+    return tracker.objects(), frames_seen, {oid: float(np.median(r)) for oid, r in radii.items()}
 
 
 def _cmd_track(args) -> int:
+    if args.world_out:
+        check_world_path(args.world_out)  # a wrong extension fails before the work
     reader = SequenceReader(args.dataset)
     dets = load_detections(args.detections)
     if args.threshold is not None:
@@ -28,6 +68,13 @@ def _cmd_track(args) -> int:
                           features=features, feature_gate=gate)
     write_mot(args.out, rows)
     msg = f"{len(rows)} rows, {len(np.unique(rows[:, 1])) if len(rows) else 0} objects -> {args.out}"
+    if args.world_out:
+        objects, seen, radius = final_world_model(dets, order, rows, args.appearance_weight, features, gate)
+        meta = {"dataset": os.path.abspath(args.dataset), "detections": os.path.abspath(args.detections),
+                "order": args.order, "seed": args.seed, "subset": args.subset,
+                "appearance_weight": args.appearance_weight, "frames_processed": [int(f) for f in order]}
+        write_world(args.world_out, world_model(objects, frames_seen=seen, radius=radius, meta=meta))
+        msg += f"; world model -> {args.world_out}"
     if args.gt_out:
         gt = reader.gt_rows()
         if gt is None:
@@ -60,4 +107,7 @@ def register_cli(subparsers) -> None:
     p.add_argument("--appearance-weight", type=float, default=0.0, metavar="L", help="lambda")
     p.add_argument("--out", required=True, metavar="TRACKS.txt")
     p.add_argument("--gt-out", default=None, metavar="GT.txt", help="write GT renumbered the same way")
+    p.add_argument("--world-out", default=None, metavar="WORLD.json|.ply|.glb",
+                   help="write the final world model: JSON (ids, means, covariances, hits, frames seen; "
+                        "schema in docs/real-data.md) or coloured spheres (.ply, .glb) for any 3D viewer")
     p.set_defaults(func=_cmd_track)
