@@ -287,11 +287,11 @@ def _object_labels(objs: dict) -> list:
     return labels
 
 
-def _log_world_model(rr, rec, path: str, objs: dict) -> None:
+def _log_world_model(rr, rec, path: str, objs: dict, static: bool = False) -> None:
     cols = track_colours(objs["id"])
     if "active" in objs:
         cols[~np.asarray(objs["active"], bool)] = _INACTIVE  # no longer taking part in association
-    rec.log(path, _ellipsoids(rr, objs["mean"], objs["cov"], cols, _object_labels(objs)))
+    rec.log(path, _ellipsoids(rr, objs["mean"], objs["cov"], cols, _object_labels(objs)), static=static)
 
 
 def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: bool = False,
@@ -344,13 +344,14 @@ def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: boo
 def _log_all(rr, rec, run: Run, images: bool, plant: bool, summary: dict) -> None:
     reader = run.reader
     intr = reader.intrinsics
+    rec.reset_time()  # a thread's times outlive a recording: start clean
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log(ENTITY_IMAGE, rr.Pinhole(focal_length=[intr["fx"], intr["fy"]], principal_point=[intr["cx"], intr["cy"]],
                                      width=intr["width"], height=intr["height"], camera_xyz=rr.ViewCoordinates.RDF,
                                      image_plane_distance=0.05), static=True)
     summary["plant_fruits"] = _log_plant(rr, rec, reader) if plant else None
     if run.world is not None:
-        _log_world_model(rr, rec, ENTITY_FINAL, run.world)
+        _log_world_model(rr, rec, ENTITY_FINAL, run.world, static=True)
     centres = []  # camera centres in processing order: the path, logged at the end
     dets = run.detections
     gt_radius = {}
