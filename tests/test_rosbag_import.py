@@ -398,3 +398,16 @@ def test_trajectory_interpolates_with_slerp_and_never_extrapolates():
     np.testing.assert_allclose(T[2][:3, :3], Rotation.from_euler("z", 0.3).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(T[1], A, atol=1e-12)
     np.testing.assert_allclose(T[3], B, atol=1e-12)
+
+
+def test_missing_extra_is_named(sim, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)  # as if not installed
+    with pytest.raises(ValueError, match=r"pip install 'minksort\[rosbag\]'"):
+        import_rosbag(sim / "sequence.json", tmp_path / "o")
+    monkeypatch.setitem(sys.modules, "pycocotools", None)
+    from minksort.io.coco import export_coco
+
+    with pytest.raises(ValueError, match=r"pip install 'minksort\[coco\]'"):
+        export_coco([sim], str(tmp_path / "a.json"))
