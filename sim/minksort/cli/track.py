@@ -8,6 +8,7 @@ import numpy as np
 
 from ..io.dataset import SequenceReader
 from ..io.detections import filter_detections, load_detections
+from ..io.lock import output_lock
 from ..io.mot import write_mot, write_mot_gt
 from ..io.world import check_world_path, world_model, write_world
 from ..pipeline.orders import ORDERS, SUBSET_FRACTION, frame_order
@@ -52,6 +53,12 @@ def final_world_model(dets: dict, order, rows: np.ndarray, appearance_weight: fl
 def _cmd_track(args) -> int:
     if args.world_out:
         check_world_path(args.world_out)  # a wrong extension fails before the work
+    # tracks, world model and renumbered GT are one set: two runs into OUT would mix theirs
+    with output_lock(args.out, is_file=True):
+        return _track(args)
+
+
+def _track(args) -> int:
     reader = SequenceReader(args.dataset)
     dets = load_detections(args.detections)
     if args.threshold is not None:

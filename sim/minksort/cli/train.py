@@ -8,6 +8,7 @@ from typing import Any
 from .._native import TRAIN_DEFAULTS
 from ..experiments.report import plot_training_curves, write_curves_csv
 from ..features import LOSSES, FeatureNet
+from ..io.lock import output_lock
 from ..perception.training import detect_training_set
 from ..progress import progress_bar
 
@@ -27,6 +28,12 @@ def _train_command(args: Any) -> int:
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
+    # the checkpoint and its curves are one set: two trainings into OUT would mix theirs
+    with output_lock(out, is_file=True):
+        return _train(args, plants, out)
+
+
+def _train(args: Any, plants: list, out: Path) -> int:
     clouds, labels, centres = detect_training_set(args.dataset, plants, seed=args.seed,
                                            detections_cache=args.detections_cache)
     kw = {}

@@ -39,6 +39,7 @@ from ..features import FeatureNet
 from ..io.atomic import atomic_save_npy, atomic_write_text, file_digest
 from ..io.dataset import SequenceReader
 from ..io.detections import load_detections, save_detections, select_detections
+from ..io.lock import output_lock
 from ..io.mot import write_mot
 from ..perception.detectors import GroundTruthDetector, SimulatedDetector
 from ..perception.localise import detect_sequence
@@ -402,10 +403,13 @@ class Experiment:
 
     def run(self) -> dict:
         """Every stage; returns the results dict (also written to results.json)."""
-        try:
-            return self._run()
-        finally:
-            self.close()
+        self.out.mkdir(parents=True, exist_ok=True)
+        # one run per folder: a second would compute the same stages from files this one rewrites
+        with output_lock(self.out, is_file=False):
+            try:
+                return self._run()
+            finally:
+                self.close()
 
     def _run(self) -> dict:
         cfg = self.cfg
@@ -534,8 +538,9 @@ class Experiment:
                                                                for d in test_dirs]))
         results["summary"] = summarise(results, cfg)
         results["seconds"] = round(time.perf_counter() - t_start, 1)
-        atomic_write_text(results_path, json.dumps(jsonable(results), indent=1))
+        # results.json marks the run complete: the report it describes is written first
         report.write_report(self.out, results)
+        atomic_write_text(results_path, json.dumps(jsonable(results), indent=1))
         return results
 
     def write_test_frame_tracks(self, results: dict) -> str:

@@ -38,6 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from ..io import dataset as ds
 from ..io.atomic import atomic_write_bytes, atomic_write_json
+from ..io.lock import output_lock
 from ..progress import progress_bar
 from ..seeds import plant_seed, stream
 from .arm import ArmIK
@@ -543,16 +544,18 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
     os.makedirs(out_dir, exist_ok=True)
     jobs = [(cfg, preset_name, out_dir, i, int(seed), W, H, plant_model, min_pixels, bool(clean_depth),
              bool(resume), bool(overwrite)) for i in range(plants)]
-    if workers > 1 and plants > 1:
-        return _generate_in_processes(jobs, min(workers, plants), progress)
-    summaries = []
-    gl = _GL()
-    try:
-        for job in jobs:
-            summaries.append(_generate_plant(*job, progress=progress, gl=gl))
-    finally:
-        gl.free()
-    return summaries
+    # one generator per folder: a second one would rewrite frames this one is resuming
+    with output_lock(out_dir, is_file=False):
+        if workers > 1 and plants > 1:
+            return _generate_in_processes(jobs, min(workers, plants), progress)
+        summaries = []
+        gl = _GL()
+        try:
+            for job in jobs:
+                summaries.append(_generate_plant(*job, progress=progress, gl=gl))
+        finally:
+            gl.free()
+        return summaries
 
 
 class _GL:
