@@ -220,7 +220,10 @@ def _blueprint(rr):
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="world", name="world (robot base frame)"),
+            # the depth image back-projected by its pinhole would bury the plant in the greenhouse's
+            # points: the 3D view leaves it (and the masks) to the 2D views
+            rrb.Spatial3DView(origin="world", name="world (robot base frame)",
+                              contents=["+ $origin/**", f"- /{ENTITY_DEPTH}", f"- /{ENTITY_INSTANCES}"]),
             rrb.Vertical(
                 rrb.Spatial2DView(origin=ENTITY_IMAGE, name="camera",
                                   contents=["$origin/rgb", "$origin/detections", "$origin/gt"]),
@@ -230,7 +233,9 @@ def _blueprint(rr):
             ),
             column_shares=[3, 2],
         ),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="step"),
     )
 
 
