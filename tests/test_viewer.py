@@ -209,11 +209,13 @@ def test_covariance_ellipsoids():
 
 def test_world_file_with_existence(seq, tmp_path):
     d, _, _ = seq
-    w = {"objects": [{"id": 3, "mean": [0.6, 0.0, 0.3], "covariance": (np.eye(3) * 1e-4).tolist(),
-                      "existence": 0.9, "active": True},
-                     {"id": 5, "mean": [0.7, 0.1, 0.2], "covariance": (np.eye(3) * 4e-4).tolist(),
-                      "existence": 0.1, "active": False}]}
-    (tmp_path / "w.json").write_text(json.dumps(w))
+    from minksort.io.world import world_model, write_world
+
+    # as `track --world-out` writes it, with the visibility-aware tracker's extra keys
+    w = world_model({"id": np.array([3, 5]), "mean": np.array([[0.6, 0.0, 0.3], [0.7, 0.1, 0.2]]),
+                     "cov": np.array([np.eye(3) * 1e-4, np.eye(3) * 4e-4]), "hits": np.array([4, 1]),
+                     "existence": np.array([0.9, 0.1]), "active": np.array([True, False])})
+    write_world(str(tmp_path / "w.json"), w)
     out = tmp_path / "w.rrd"
     assert cli_main(["view", "--dataset", str(d), "--world", str(tmp_path / "w.json"), "--no-images", "--no-plant",
                      "--out", str(out)]) == 0
@@ -226,6 +228,9 @@ def test_world_file_with_existence(seq, tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match=r"bad.json: objects\[0\]"):
         load_world(str(tmp_path / "bad.json"))
+    (tmp_path / "other.json").write_text(json.dumps(dict(w, format="something-else/2")))
+    with pytest.raises(ValueError, match="minksort-world/1"):
+        load_world(str(tmp_path / "other.json"))
     with pytest.raises(OSError, match="no such world-model file"):
         load_world(str(tmp_path / "none.json"))
 

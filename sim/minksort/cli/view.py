@@ -59,7 +59,7 @@ def register_cli(subparsers) -> None:
                    help="output of `minksort track`: with --detections its ids must be the replay's "
                         "(same options), alone its boxes and centres are drawn")
     p.add_argument("--world", default=None, metavar="WORLD.json",
-                   help='a final world model {"objects": [{"id", "mean", "covariance"}, ...]}, drawn static')
+                   help="a final world model (minksort-world/1 JSON, `track --world-out`), drawn static")
     p.add_argument("--order", choices=ORDERS, default="sequential")
     p.add_argument("--seed", type=int, default=0, help="seed of the random order / subset (as `track`)")
     p.add_argument("--subset", type=int, default=None, metavar="K", help="the experiments' subset K (as `track`)")

@@ -10,7 +10,6 @@ empty when there is nothing, so the viewer never shows a stale one.
 
 from __future__ import annotations
 
-import colorsys
 import json
 import os
 import warnings
@@ -72,14 +71,11 @@ _MISSED = (0, 200, 255)
 
 
 def track_colours(ids: Any) -> np.ndarray:
-    """(n, 3) uint8: a colour per id, far apart for neighbouring ids (golden-ratio hues), the
-    same in every run."""
+    """(n, 3) uint8: each id's colour, the one world-model files use (``io.world.id_colour``)."""
+    from ..io.world import id_colour
+
     ids = np.asarray(ids, dtype=np.int64).reshape(-1)
-    out = np.empty((len(ids), 3), np.uint8)
-    for k, i in enumerate(ids):
-        r, g, b = colorsys.hsv_to_rgb((int(i) * 0.6180339887498949) % 1.0, 0.75, 0.95)
-        out[k] = (round(r * 255), round(g * 255), round(b * 255))
-    return out
+    return np.array([id_colour(int(i)) for i in ids], dtype=np.uint8).reshape(-1, 3)
 
 
 def covariance_ellipsoids(covs: Any, scale: float = ELLIPSOID_SCALE) -> tuple[np.ndarray, np.ndarray]:
@@ -112,8 +108,11 @@ class Run:
 
 
 def load_world(path: str) -> dict:
-    """A world-model JSON file: {"objects": [{"id", "mean": [3], "covariance" (or "cov"): 3x3,
-    optional "existence", "active", "hits"}]} -> arrays id, mean, cov (+ the optional ones)."""
+    """A world-model JSON file (``minksort-world/1``, what ``minksort track --world-out`` writes:
+    {"objects": [{"id", "mean": [3], "covariance": 3x3, optional "existence", "active", "hits",
+    ...}]}) -> arrays id, mean, cov (+ the optional ones)."""
+    from ..io.world import WORLD_FORMAT
+
     try:
         with open(path) as f:
             doc = json.load(f)
@@ -121,6 +120,8 @@ def load_world(path: str) -> dict:
         raise OSError(f"{path}: no such world-model file") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON: {exc}") from None
+    if isinstance(doc, dict) and doc.get("format", WORLD_FORMAT) != WORLD_FORMAT:
+        raise ValueError(f"{path}: format must be {WORLD_FORMAT!r}, got {doc.get('format')!r}")
     objs = doc.get("objects") if isinstance(doc, dict) else None
     if not isinstance(objs, list):
         raise ValueError(f"{path}: a world-model file needs an 'objects' list")
