@@ -47,12 +47,18 @@ import tempfile
 import uuid
 from typing import Callable, Iterator, Optional, Union
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: the exclusive create alone, no guard
+    fcntl = None
+
 __all__ = ["LOCK_NAME", "LockedError", "OutputLock", "output_lock", "lock_path", "read_lock"]
 
 LOCK_NAME = ".minksort.lock"
 FORMAT = "minksort-lock/1"
 #: a lock record is a few hundred bytes; a bigger file there is not ours (and is not read whole)
 MAX_LOCK_BYTES = 64 * 1024
+_TMP_PREFIX = ".minksort-lock-"
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -182,7 +188,7 @@ def stale_reason(rec: Optional[dict]) -> Optional[str]:
 def _create_exclusive(path: str, data: bytes) -> None:
     """Create ``path`` holding ``data``; ``FileExistsError`` if it exists. Never half-written."""
     folder = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(prefix=".lock-", suffix=".tmp", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=".tmp", dir=folder)
     try:
         try:
             os.write(fd, data)
@@ -212,9 +218,7 @@ def _create_exclusive(path: str, data: bytes) -> None:
 @contextlib.contextmanager
 def _guard(folder: str) -> Iterator[None]:
     """``flock`` on ``folder`` for the few system calls of an acquire or release."""
-    try:
-        import fcntl
-    except ImportError:  # not POSIX: the exclusive create alone
+    if fcntl is None:
         yield
         return
     fd = os.open(folder, os.O_RDONLY)
@@ -249,6 +253,12 @@ class OutputLock:
         rec = _record(self.command)
         data = (json.dumps(rec, indent=1, sort_keys=True) + "\n").encode()
         with _guard(folder):
+            # every lock operation runs under the guard, so a temporary record file seen now
+            # belongs to a process that died creating its lock
+            for name in os.listdir(folder) if fcntl is not None else []:
+                if name.startswith(_TMP_PREFIX) and name.endswith(".tmp"):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(os.path.join(folder, name))
             try:
                 _create_exclusive(self.path, data)
             except FileExistsError:
