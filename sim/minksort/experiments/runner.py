@@ -205,9 +205,10 @@ class Experiment:
 
             # The networks train at once, one thread each (the GIL is released while training):
             # each step's parallel regions share the one Rust thread pool, which fills the
-            # cores that a single training leaves idle between them (1.15x over one after
-            # the other on 2 cores, benches/bench_train.py). Weights are bit-identical
-            # either way: a network's arithmetic does not depend on what else runs.
+            # cores that a single training leaves idle between them (0.99-1.15x over one
+            # after the other on a loaded 2-core machine, benches/bench_train.py: within the
+            # noise there). Weights are bit-identical either way: a network's arithmetic does
+            # not depend on what else runs.
             if len(todo) == 1:
                 fit(0, todo[0])
             else:
