@@ -184,6 +184,15 @@ def test_clear_errors_hand_made():
     assert e[3].id_switches == [] and list(e[3].missed) == [1] and list(e[3].false_positives) == [1]
     m = evaluate_arrays(gt, tr)
     assert (m["IDSW"], m["CLR_FP"], m["CLR_FN"]) == (2, 1, 1)
+    # a pair matched in the previous step is kept although another box overlaps better: no
+    # switch, the better box is a false positive (TrackEval's score + 1000)
+    gt = np.array([[f, 1, 10, 10, 20, 20, 1, 1, 1, 0, 0, 0] for f in (1, 2)], float)
+    tr = np.array([[1, 7, 10, 10, 20, 20], [2, 7, 13, 10, 20, 20], [2, 8, 10, 10, 20, 20]], float)
+    tr = np.hstack([tr, np.tile([1, -1, -1, -1, 0, 0, 0], (3, 1))])
+    e = clear_errors(gt, tr)
+    assert e[2].matches == [(1, 7)] and e[2].id_switches == [] and list(e[2].false_positives) == [1]
+    m = evaluate_arrays(gt, tr)
+    assert (m["IDSW"], m["CLR_FP"]) == (0, 1)
 
 
 def test_tracks_of_another_order_are_refused(seq, tmp_path):

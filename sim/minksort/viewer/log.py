@@ -56,6 +56,9 @@ ENTITY_STATS = "stats"                               # Scalars: objects, cumulat
 
 ENTITIES = {k: v for k, v in globals().items() if k.startswith("ENTITY_")}
 
+#: HTTP port of the web viewer of ``log_run(serve=True)`` (rerun's default).
+WEB_VIEWER_PORT = 9090
+
 #: Ellipsoids are drawn at the chi-square 0.95 quantile (3 dof): for an object's covariance the
 #: surface is the paper's position gate (C_pos = 7.8147), for a detection its 95 % region.
 ELLIPSOID_SCALE = float(np.sqrt(7.814727903251178))
@@ -327,9 +330,11 @@ def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: boo
     elif spawn:
         rec.spawn(default_blueprint=bp)
     else:
+        from urllib.parse import quote
+
         url = rec.serve_grpc(default_blueprint=bp)
-        rr.serve_web_viewer(connect_to=url, open_browser=False)
-        summary["url"] = url
+        rr.serve_web_viewer(web_port=WEB_VIEWER_PORT, connect_to=url, open_browser=False)
+        summary["url"] = f"http://localhost:{WEB_VIEWER_PORT}/?url={quote(url, safe='')}"
     try:
         _log_all(rr, rec, run, images, plant, summary)
         rec.flush()
