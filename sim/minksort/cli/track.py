@@ -73,7 +73,6 @@ def _track(args) -> int:
         raise ValueError("--appearance-weight > 0 needs --features MODEL")
     rows = track_sequence(dets, order, appearance_weight=args.appearance_weight,
                           features=features, feature_gate=gate)
-    write_mot(args.out, rows)
     msg = f"{len(rows)} rows, {len(np.unique(rows[:, 1])) if len(rows) else 0} objects -> {args.out}"
     if args.world_out:
         objects, seen, radius = final_world_model(dets, order, rows, args.appearance_weight, features, gate)
@@ -88,6 +87,8 @@ def _track(args) -> int:
             raise ValueError(f"{args.dataset}: no gt.txt to renumber for --gt-out")
         write_mot_gt(args.gt_out, renumber_gt(gt, order))
         msg += f"; renumbered GT -> {args.gt_out}"
+    # the tracks last: their presence means the world model and GT beside them are this run's
+    write_mot(args.out, rows)
     print(msg)
     return 0
 

@@ -56,12 +56,13 @@ def _train(args: Any, plants: list, out: Path) -> int:
                        batch_size=args.batch_size, train_seed=args.seed, callback=on_epoch)
     finally:
         bar.close()
-    net.save(out)
     stem = out.with_suffix("") if out.suffix else out
     csv_path = Path(f"{stem}.curves.csv")
     png_path = Path(f"{stem}.curves.png")
     write_curves_csv(hist, csv_path)
     plot_training_curves({args.loss: hist}, png_path, title=f"MinkSORT features, loss {args.loss}")
+    # the checkpoint last: its presence means the whole set (curves too) was written
+    net.save(out)
     va = hist["val_acc"][-1]
     print(f"wrote {out} (feature_gate tau = {net.feature_gate:.4f}, from {hist['gate_source']}; "
           f"train top-1 {100 * hist['train_acc'][-1]:.1f} %"

@@ -25,6 +25,7 @@ __all__ = [
     "atomic_save_npy",
     "json_bytes",
     "file_digest",
+    "named_os_error",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -52,10 +53,21 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None:
+            raise named_os_error(exc, path) from exc
         raise
+
+
+def named_os_error(exc: OSError, path: PathLike) -> OSError:
+    """``exc`` naming ``path``: a failed write or fsync of an open file (a full disk, an I/O
+    error) raises an OSError that names no file, and the message must say which one."""
+    if exc.filename is not None:
+        return exc
+    out = OSError(exc.errno, exc.strerror or str(exc), os.fspath(path))
+    return out
 
 
 def atomic_write_bytes(path: PathLike, data: bytes, *, make_parents: bool = False) -> None:

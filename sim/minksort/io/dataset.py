@@ -37,6 +37,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -46,7 +47,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .atomic import atomic_write_bytes, atomic_write_json, json_bytes
+from .atomic import atomic_write_bytes, atomic_write_json, json_bytes, named_os_error
 from .mot import format_mot_rows, parse_gt_text
 from .png import read_png, write_png
 
@@ -359,7 +360,11 @@ class SequenceWriter:
         d = self.seq_dir
         if os.path.exists(d) and not os.path.isdir(d):
             raise OSError(f"{d}: exists and is not a folder")
-        entries = [e for e in os.listdir(d)] if os.path.isdir(d) else []
+        # hidden names are not content: the temporaries of an interrupted write (a killed or
+        # out-of-space run) and a lock; an empty frames/ is what such a run made first
+        entries = [e for e in os.listdir(d) if not e.startswith(".")] if os.path.isdir(d) else []
+        if entries == [FRAMES_DIR] and not os.listdir(os.path.join(d, FRAMES_DIR)):
+            entries = []
         if entries and overwrite:
             self._remove_owned()
         elif entries:
@@ -385,10 +390,10 @@ class SequenceWriter:
             if not resume:
                 raise ValueError(f"{d}: already holds this dataset; use resume to continue or overwrite to redo it")
             self.complete = bool(old.get("complete", True))
-            if not self.complete:
-                self._clean_temporaries()
+            self._clean_temporaries()
             return
-        os.makedirs(os.path.join(d, FRAMES_DIR), exist_ok=True)
+        os.makedirs(d, exist_ok=True)
+        self._clean_temporaries()
         atomic_write_json(self._seq_path, self._header(0, False))
 
     def _remove_owned(self) -> None:
@@ -398,7 +403,7 @@ class SequenceWriter:
                 shutil.rmtree(p)
             elif os.path.exists(p):
                 os.unlink(p)
-        os.makedirs(os.path.join(self.seq_dir, FRAMES_DIR), exist_ok=True)
+        self._clean_temporaries()
         atomic_write_json(self._seq_path, self._header(0, False))
 
     def _clean_temporaries(self) -> None:
@@ -407,9 +412,12 @@ class SequenceWriter:
         for e in os.listdir(fd):
             if e.startswith(".tmp-"):
                 shutil.rmtree(os.path.join(fd, e), ignore_errors=True)
+        # atomic writes' temporaries of the files written here (".poses.json.XXXX.tmp")
+        mine = tuple(f".{name}." for name in _OWNED)
         for e in os.listdir(self.seq_dir):
-            if e.startswith(".tmp-"):
-                os.unlink(os.path.join(self.seq_dir, e))
+            if e.startswith(".tmp-") or (e.startswith(mine) and e.endswith(".tmp")):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(os.path.join(self.seq_dir, e))
 
     # -- frames
     def has_frame(self, n: int) -> bool:
@@ -490,8 +498,12 @@ class SequenceWriter:
             write_png(os.path.join(tmp, "depth.png"), raw)
             if inst is not None:
                 write_png(os.path.join(tmp, "instances.png"), inst.astype(np.uint16))
-            with open(os.path.join(tmp, JOURNAL_FILE), "wb") as f:
-                f.write(journal_bytes)
+            journal_path = os.path.join(tmp, JOURNAL_FILE)
+            try:
+                with open(journal_path, "wb") as f:
+                    f.write(journal_bytes)
+            except OSError as exc:
+                raise named_os_error(exc, journal_path) from None
             target = _frame_dir(self.seq_dir, n)
             if os.path.isdir(target):  # rewriting a frame: the old one goes first
                 shutil.rmtree(target)

@@ -58,8 +58,13 @@ def encode_png(array: np.ndarray) -> bytes:
 def write_png(path: str, array: np.ndarray) -> None:
     """Write an 8-bit RGB (H,W,3) or a 16-bit grey (H,W) PNG (see :func:`encode_png`)."""
     data = encode_png(array)
-    with open(path, "wb") as f:
-        f.write(data)
+    try:
+        with open(path, "wb") as f:
+            f.write(data)
+    except OSError as exc:
+        from .atomic import named_os_error
+
+        raise named_os_error(exc, path) from None
 
 
 def read_png(path: str, kind: str) -> np.ndarray:
