@@ -36,7 +36,7 @@ import numpy as np
 
 from ..evaluation import evaluate_sequences
 from ..features import FeatureNet
-from ..io.atomic import atomic_save_npy, atomic_write_text, file_digest
+from ..io.atomic import atomic_save_npy, atomic_write_text, file_digest, remove_temporaries
 from ..io.dataset import SequenceReader
 from ..io.detections import load_detections, save_detections, select_detections
 from ..io.lock import output_lock
@@ -407,6 +407,8 @@ class Experiment:
         self.out.mkdir(parents=True, exist_ok=True)
         # one run per folder: a second would compute the same stages from files this one rewrites
         with output_lock(self.out, is_file=False):
+            # the lock is ours: temporaries in the folder are a killed run's, never a live one's
+            remove_temporaries(self.out)
             try:
                 return self._run()
             finally:

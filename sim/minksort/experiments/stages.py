@@ -85,6 +85,8 @@ class Stages:
         files = sorted((self.out / "models").glob("*.safetensors")) + sorted(
             (self.out / "detections").rglob("*.np[yz]"))
         for f in files:
+            if f.name.startswith("."):  # a killed writer's temporary, not an input
+                continue
             h.update(str(f.relative_to(self.out)).encode())
             h.update(file_digest(f).encode())
         return h.hexdigest()

@@ -13,6 +13,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import IO, Any, Iterator, Union
@@ -26,9 +27,15 @@ __all__ = [
     "json_bytes",
     "file_digest",
     "named_os_error",
+    "remove_temporaries",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
+
+#: in every temporary's name (``.NAME.tmp-XXXXXXXX.SUFFIX``): what :func:`remove_temporaries`
+#: recognises as the leftover of a killed writer
+TEMP_MARK = "tmp-"
+_TEMP_NAME = re.compile(r"^\..+\." + TEMP_MARK + r"([a-z0-9_]{8}(\.[A-Za-z0-9]+)?|\d+)$")  # Rust's: .NAME.tmp-PID
 
 
 @contextlib.contextmanager
@@ -46,7 +53,7 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
     folder = path.parent if str(path.parent) else Path(".")
     if make_parents:
         folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{TEMP_MARK}", suffix=suffix, dir=folder)
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
@@ -110,3 +117,18 @@ def file_digest(path: PathLike) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def remove_temporaries(folder: PathLike) -> list:
+    """Remove the temporaries a killed :func:`atomic_open` left under ``folder`` (recursively);
+    returns their paths. Only for a folder no other writer is using (one whose lock is held):
+    a live writer's temporary looks the same."""
+    removed = []
+    for root, dirs, files in os.walk(folder):
+        for name in files:
+            if _TEMP_NAME.match(name):
+                p = os.path.join(root, name)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(p)
+                    removed.append(p)
+    return removed
