@@ -302,3 +302,35 @@ def test_experiment_survives_kills(server, work):
     assert _leftovers(out) == []
     total = sum(s["kills"] for s in STATS.values())
     print(f"kill points: {STATS} ({total} kills)")
+
+
+# --------------------------------------------------------------------------- leftovers of a kill
+
+def test_killed_writers_temporaries_are_recognised_and_ignored(tmp_path):
+    from minksort.experiments.stages import Stages
+    from minksort.io.atomic import atomic_open, remove_temporaries
+
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "ce.safetensors").write_bytes(b"model")
+    det = tmp_path / "detections" / "test"
+    det.mkdir(parents=True)
+    (det / "plant-0000-paper.npz").write_bytes(b"dets")
+    before = Stages(tmp_path).fingerprint({"gates": 1})
+    # a detect killed inside save_detections leaves its temporary (.npz suffix) behind: the
+    # name atomic_open gives it, copied while the write is under way
+    try:
+        with atomic_open(det / "plant-0001-paper.npz", "wb", suffix=".npz") as f:
+            f.write(b"half")
+            (live,) = [n for n in os.listdir(det) if n.startswith(".")]
+            shutil.copy(det / live, det / "copy")
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        pass
+    assert [n for n in os.listdir(det) if n.startswith(".")] == []  # an orderly interruption cleans up
+    os.rename(det / "copy", det / live)
+    (det / ".checkpoint.safetensors.tmp-4242").write_bytes(b"rust temporary")
+    (det / ".keep-me").write_bytes(b"not a temporary")
+    assert Stages(tmp_path).fingerprint({"gates": 1}) == before
+    removed = sorted(os.path.basename(p) for p in remove_temporaries(tmp_path))
+    assert removed == [".checkpoint.safetensors.tmp-4242", live]
+    assert sorted(os.listdir(det)) == [".keep-me", "plant-0000-paper.npz"]
