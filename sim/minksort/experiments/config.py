@@ -1,5 +1,6 @@
 """What an experiment run depends on (:class:`ExperimentConfig`) and the named experiment
-presets (:data:`EXPERIMENT_PRESETS`: paper, quick, occlusion, pose-error, regression, tiny).
+presets (:data:`EXPERIMENT_PRESETS`: paper, paper-ideal, quick, occlusion, pose-error, ablation,
+regression, tiny).
 
 An experiment preset names a *scene* preset (``sim_preset``, a TOML file of
 :mod:`minksort.sim.config`) for its plants; the simulated detector has presets of its own
@@ -62,11 +63,17 @@ class ExperimentConfig:
 
 
 EXPERIMENT_PRESETS: dict[str, ExperimentConfig] = {
-    # The paper's protocol: 2 training + 5 test plants, 10 x 10 viewpoints, 640 x 480.
-    "paper": ExperimentConfig(name="paper"),
+    # The paper's protocol: 2 training + 5 test plants, 10 x 10 viewpoints, 640 x 480, on the
+    # `realistic` bench (every real error source the bench models, chosen on training plants:
+    # sweeps/realistic-selection.toml, docs/results.md).
+    "paper": ExperimentConfig(name="paper", sim_preset="realistic"),
+    # The same protocol on the clean bench (ideal depth, 2 mm hand-eye error, per-view sway):
+    # what the bench gave before it was made realistic, kept for comparison.
+    "paper-ideal": ExperimentConfig(name="paper-ideal", sim_preset="default"),
     # `make demo`: the same protocol, small: fewer plants, lower resolution, few epochs, CE only.
     "quick": ExperimentConfig(
         name="quick",
+        sim_preset="realistic",
         train_plants=2,
         test_plants=3,
         views=(8, 10),
