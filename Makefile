@@ -34,7 +34,7 @@ $(STAMP): | $(VENV)/bin/activate
 	touch $(STAMP)
 
 # the optional extras are installed too, so that their tests run (the core works without them)
-EXTRAS ?= dev,rosbag,coco,viewer
+EXTRAS ?= dev,rosbag,coco,viewer,ray
 
 setup: apt-deps $(STAMP)
 	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -E $(EXTRAS) -q
