@@ -32,6 +32,7 @@ import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from typing import Callable
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -50,6 +51,7 @@ from .sensor import apply_sensor
 __all__ = [
     "GENERATOR",
     "generate_dataset",
+    "generate_plant_job",
     "PlantRun",
     "frame_ground_truth",
 ]
@@ -504,7 +506,8 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
                      width: int | None = None, height: int | None = None, min_pixels: int = 50,
                      resume: bool = False, overwrite: bool = False, clean_depth: bool = False,
                      overrides: dict | None = None, plant_model: str = "procedural",
-                     progress: bool = True, workers: int = 1) -> list[dict]:
+                     progress: bool = True, workers: int = 1,
+                     run_plants: "Callable[[list[tuple]], list[dict]] | None" = None) -> list[dict]:
     """Generate ``plants`` sequences into ``out_dir`` (see the module docstring).
 
     ``views`` (heights, angles) and ``width``/``height`` default to the preset's values
@@ -515,6 +518,10 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
     ``workers`` > 1 renders that many plants at once, each in its own process (MuJoCo's EGL
     renderer and the sensor model are single-threaded per plant); every plant's files depend
     only on (preset, overrides, seed, plant index), so the bytes do not depend on ``workers``.
+
+    ``run_plants`` runs the plants elsewhere (the experiment's Ray engine): given the plant jobs
+    (picklable tuples), it returns :func:`generate_plant_job` of each, in order. The folder's
+    lock stays with this process, which waits for them.
     """
     ov = dict(overrides or {})
     if views is not None:
@@ -546,6 +553,8 @@ def generate_dataset(out_dir, preset: str = "default", plants: int = 1, seed: in
              bool(resume), bool(overwrite)) for i in range(plants)]
     # one generator per folder: a second one would rewrite frames this one is resuming
     with output_lock(out_dir, is_file=False):
+        if run_plants is not None:
+            return list(run_plants(jobs))
         if workers > 1 and plants > 1:
             return _generate_in_processes(jobs, min(workers, plants), progress)
         summaries = []
@@ -577,8 +586,9 @@ class _GL:
             self.context = None
 
 
-def _generate_plant_job(job: tuple) -> dict:
-    """Worker-process entry of :func:`_generate_in_processes`."""
+def generate_plant_job(job: tuple) -> dict:
+    """One plant job of :func:`generate_dataset` in this process, with a GL context of its own;
+    its summary. The caller holds the folder's lock (``generate_dataset`` does)."""
     gl = _GL()
     try:
         return _generate_plant(*job, progress=False, gl=gl)
@@ -594,7 +604,7 @@ def _generate_in_processes(jobs: list[tuple], workers: int, progress: bool) -> l
     # context or a running Rust thread pool
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = [pool.submit(_generate_plant_job, job) for job in jobs]
+        futures = [pool.submit(generate_plant_job, job) for job in jobs]
         bar = progress_bar(total=len(jobs), desc="generate", unit="plant", enabled=progress)
         try:
             from concurrent.futures import as_completed
