@@ -99,3 +99,21 @@ def test_world_out_rejects_unknown_extension_and_keeps_extra_tracker_fields(run,
     assert [o["existence"] for o in doc["objects"]] == [0.25, 0.75]
     write_world(str(tmp_path / "x.json"), doc)
     assert json.loads((tmp_path / "x.json").read_text()) == doc
+
+
+def test_world_model_replay_must_give_the_runs_rows(run):
+    from minksort.cli.track import final_world_model
+    from minksort.io.detections import load_detections
+    from minksort.pipeline.tracking import track_sequence
+
+    _, dets_path, _ = run
+    dets = load_detections(str(dets_path))
+    order = [3, 1, 2, 6, 5, 4]
+    rows = track_sequence(dets, order)
+    objects, seen, _ = final_world_model(dets, order, rows)
+    assert sorted(int(i) for i in objects["id"]) == sorted(set(rows[:, 1].astype(int)))
+    assert {f for fs in seen.values() for f in fs} <= set(order)
+    other = rows.copy()
+    other[-1, 1] += 100  # a run whose last detection went elsewhere: not this replay's
+    with pytest.raises(RuntimeError, match="other rows than the run"):
+        final_world_model(dets, order, other)

@@ -14,40 +14,32 @@ from ..io.world import check_world_path, world_model, write_world
 from ..pipeline.orders import ORDERS, SUBSET_FRACTION, frame_order
 from ..pipeline.tracking import embed_detections, renumber_gt, track_sequence
 from ..tracking import Tracker
+from ..viewer.replay import replay_tracker, steps_to_rows
 
 
 def final_world_model(dets: dict, order, rows: np.ndarray, appearance_weight: float = 0.0,
                       features=None, feature_gate=None) -> tuple:
     """``(objects, frames_seen, radius)`` of the tracker after the run that gave ``rows``.
 
-    :func:`track_sequence` returns rows only, so its steps are taken again here on a second
-    tracker, with the same inputs in the same order (the tracker is deterministic). The ids
-    it gives are checked against ``rows``: a replay that ever diverged from the run would be
+    :func:`track_sequence` returns rows only, so the run is replayed by the one replay of the
+    package (:func:`minksort.viewer.replay.replay_tracker`, which ``minksort view`` draws), with
+    the same inputs in the same order (the tracker is deterministic). Its rows are checked
+    against ``rows`` (ids, boxes, positions): a replay that ever diverged from the run would be
     an error, never a silently different world model.
     """
-    tracker = Tracker(appearance_weight=appearance_weight, feature_gate=feature_gate)
-    times = [float(f) for f in order] if tracker.process_noise_clock == "recording_time" else None
-    by_frame: dict = {}
-    for i, f in enumerate(np.asarray(dets["frame"], dtype=np.int64)):
-        by_frame.setdefault(int(f), []).append(i)
-    means, covs = np.asarray(dets["mean"], dtype=np.float64), np.asarray(dets["cov"], dtype=np.float64)
-    boxes, scores = np.asarray(dets["box"], dtype=np.float64), np.asarray(dets["score"], dtype=np.float64)
+    steps = replay_tracker(dets, order, appearance_weight=appearance_weight, features=features,
+                           feature_gate=feature_gate)
+    if not np.array_equal(steps_to_rows(steps, dets), rows):
+        raise RuntimeError("the world model's replay of the run gave other rows than the run")
     frames_seen: dict = {}
     radii: dict = {}
-    replayed = []
-    for k, f in enumerate(order):
-        idx = np.asarray(by_frame.get(int(f), []), dtype=np.int64)
-        ids = tracker.step(means[idx].reshape(-1, 3), covs[idx].reshape(-1, 3, 3), boxes[idx].reshape(-1, 4),
-                           None if features is None else features[idx], scores[idx],
-                           time=None if times is None else times[k])
-        for i, oid in zip(idx.tolist(), np.asarray(ids).tolist()):
-            frames_seen.setdefault(int(oid), set()).add(int(f))
+    for s in steps:
+        for i, oid in zip(s.det_index.tolist(), s.ids.tolist()):
+            frames_seen.setdefault(int(oid), set()).add(s.frame)
             if bool(dets["fit_ok"][i]):
                 radii.setdefault(int(oid), []).append(float(dets["radius"][i]))
-        replayed.extend(np.asarray(ids).tolist())
-    if replayed != np.asarray(rows[:, 1], dtype=np.int64).tolist():
-        raise RuntimeError("the world model's replay of the run assigned different ids than the run")
-    return tracker.objects(), frames_seen, {oid: float(np.median(r)) for oid, r in radii.items()}
+    objects = steps[-1].objects if steps else Tracker().objects()
+    return objects, frames_seen, {oid: float(np.median(r)) for oid, r in radii.items()}
 
 
 def _cmd_track(args) -> int:

@@ -4,8 +4,9 @@ back onto the detections it was made from, and the CLEAR-MOT errors (ID switches
 positives, misses) frame by frame.
 
 The replay is :func:`minksort.pipeline.tracking.track_sequence`'s loop with the world model kept
-after each step; :func:`steps_to_rows` turns it back into that function's rows, and the tests
-hold the two equal. The errors follow TrackEval's CLEAR matching (the rules
+after each step (that function returns rows only); :func:`steps_to_rows` turns it back into
+those rows, and the tests hold the two equal. It is the package's one replay: ``minksort view``
+draws it and ``minksort track --world-out`` writes its last step. The errors follow TrackEval's CLEAR matching (the rules
 :mod:`minksort.evaluation` reproduces, docs/metrics.md): per frame, boxes match at IoU >= 0.5,
 a pair that matched in the previous frame is kept first (score + 1000), Hungarian over the
 rest; an ID switch is a ground-truth object matched to another track than the last one it was
