@@ -149,6 +149,15 @@ def test_bad_results_name_the_entry(data, tmp_path):
     wrong = dict(good[2], segmentation=dict(good[2]["segmentation"], size=[240, 320]))
     with pytest.raises(ValueError, match=r"bad.json: entry 2: mask is 320x240, the image 160x120"):
         make([good[0], good[1], wrong])
+    # runs covering fewer pixels than the image: pycocotools would fill the rest of the mask
+    # from uninitialised memory, so they are refused (compressed and uncompressed alike)
+    short = mask_utils.frPyObjects({"size": [120, 160], "counts": [5, 10]}, 120, 160)["counts"].decode()
+    for counts, total in ((short, 15), ([5, 10], 15), ([19000, 150, 51], 19201)):
+        with pytest.raises(ValueError, match=rf"bad.json: entry 0: RLE counts cover {total} pixels, the 160x120 "
+                                             r"image has 19200"):
+            make([dict(good[0], segmentation={"size": [120, 160], "counts": counts})])
+    with pytest.raises(ValueError, match=r"entry 0: RLE counts string ends inside a run"):
+        make([dict(good[0], segmentation={"size": [120, 160], "counts": "5h"})])
     with pytest.raises(ValueError, match=r"entry 0: image_id 9 is frame 9, outside 1..6"):
         make([dict(good[0], image_id=9)])
     with pytest.raises(ValueError, match=r"entry 0: score must be in \[0, 1\]"):

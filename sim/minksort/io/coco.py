@@ -191,6 +191,14 @@ def _check_segmentation(seg: Any, H: int, W: int, where: str) -> None:
             raise ValueError(f"{where}: mask is {size[1]}x{size[0]}, the image {W}x{H}")
         if not isinstance(counts, (str, list)):
             raise ValueError(f"{where}: RLE counts must be a string or a list")
+        runs = _rle_string_runs(counts, where) if isinstance(counts, str) else counts
+        if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in runs):
+            raise ValueError(f"{where}: RLE counts must be non-negative integers")
+        # pycocotools decodes into an uninitialised buffer and does not check the total: runs
+        # that cover fewer pixels than the image would leave the rest of the mask as whatever
+        # the memory held (a different mask on every run)
+        if sum(runs) != H * W:
+            raise ValueError(f"{where}: RLE counts cover {sum(runs)} pixels, the {W}x{H} image has {H * W}")
         return
     if isinstance(seg, list) and seg and all(isinstance(p, list) and len(p) >= 6 and len(p) % 2 == 0 for p in seg):
         try:
@@ -204,6 +212,32 @@ def _check_segmentation(seg: Any, H: int, W: int, where: str) -> None:
             raise ValueError(f"{where}: polygon reaches outside the {W}x{H} image")
         return
     raise ValueError(f"{where}: segmentation must be RLE {{size, counts}} or polygons [[x, y, ...], ...]")
+
+
+def _rle_string_runs(counts: str, where: str) -> list:
+    """The run lengths of a compressed RLE string (COCO's encoding, pycocotools' maskApi.c: each
+    run a little-endian group of 5-bit digits offset by 48, bit 6 set on all but the last digit,
+    bit 5 of the last the sign; from the third run on, a difference to the run two back)."""
+    runs: list = []
+    data = counts.encode("ascii", errors="replace")
+    p = 0
+    while p < len(data):
+        x = k = 0
+        while True:
+            if p >= len(data):
+                raise ValueError(f"{where}: RLE counts string ends inside a run")
+            c = data[p] - 48
+            if not 0 <= c < 64:
+                raise ValueError(f"{where}: RLE counts string has a character outside '0'..'o'")
+            x |= (c & 0x1F) << (5 * k)
+            p += 1
+            k += 1
+            if not c & 0x20:
+                if c & 0x10:
+                    x |= -1 << (5 * k)
+                break
+        runs.append(x + runs[-2] if len(runs) > 2 else x)
+    return runs
 
 
 def decode_segmentation(seg: Any, H: int, W: int, where: str) -> np.ndarray:
