@@ -12,7 +12,7 @@ mask_utils = pytest.importorskip("pycocotools.mask")
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
 
 from minksort.cli import main as cli_main  # noqa: E402
-from minksort.io.coco import export_coco, frame_of_file_name  # noqa: E402
+from minksort.io.coco import export_coco, frame_of_file_name, read_coco_results  # noqa: E402
 from minksort.io.dataset import SequenceReader  # noqa: E402
 from minksort.io.detections import load_detections  # noqa: E402
 from minksort.perception.detectors import CocoDetector  # noqa: E402
@@ -131,6 +131,9 @@ def test_one_results_file_for_several_sequences_and_polygons(data, tmp_path):
     assert [len(only_cat.masks(SequenceReader(data / "plant-0001").frame(n))) for n in range(1, 7)] == [0, 1, 0, 0, 0, 0]
     with pytest.raises(ValueError, match=r"covers the sequences \['plant-0000', 'plant-0001'\], none named 'renamed'"):
         CocoDetector(str(pred), height=120, width=160, num_frames=6, sequence="renamed", image_map=str(ann))
+    # no sequence named: refused, not an empty result (every entry belongs to one of the two)
+    with pytest.raises(ValueError, match=r"covers the sequences \['plant-0000', 'plant-0001'\]: say which one"):
+        read_coco_results(str(pred), height=120, width=160, num_frames=6, image_map=str(ann))
 
 
 def test_bad_results_name_the_entry(data, tmp_path):

@@ -275,7 +275,8 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
     Images are matched through ``image_map`` (:func:`_image_map`), else an integer
     ``image_id`` is the frame number and a string one a file name. When the images name
     several sequences, only those of ``sequence`` are kept (one results file may cover a whole
-    dataset; none of that name is an error); when they name one, all entries are kept;
+    dataset; no ``sequence``, or none of that name, is an error); when they name one, all
+    entries are kept;
     ``categories`` keeps only those category ids. Errors name the file and the entry.
     """
     need_pycocotools()
@@ -311,7 +312,9 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
     # a file naming several sequences is told apart by folder name; one naming a single
     # sequence (or none) is all this sequence's, whatever the folder is called now
     named = sorted({seq for _, _, _, seq, _ in located if seq is not None})
-    if len(named) > 1 and sequence is not None and sequence not in named:
+    if len(named) > 1 and sequence is None:
+        raise ValueError(f"{path}: covers the sequences {named}: say which one (sequence=, the folder's name)")
+    if len(named) > 1 and sequence not in named:
         raise ValueError(f"{path}: covers the sequences {named}, none named {sequence!r}")
     out: dict = {}
     for k, e, where, seq, n in located:
