@@ -7,6 +7,17 @@ from pathlib import Path
 from ..experiments.config import EXPERIMENT_PRESETS, get_preset
 
 
+def add_engine_arguments(p) -> None:
+    """``--engine`` and ``--ray-address`` (shared with ``minksort sweep``)."""
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="where the stages' jobs run: this machine's processes (default) or Ray tasks "
+                        "(pip install 'minksort[ray]'; docs/distributed.md); same results either way, "
+                        "and a run started on one resumes on the other")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="with --engine ray: 'auto' or HOST:PORT joins a running cluster (ray start "
+                        "--head); default: start a local Ray with --workers CPUs (0: every core)")
+
+
 def register_cli(subparsers) -> None:
     p = subparsers.add_parser(
         "experiment",
@@ -21,6 +32,7 @@ def register_cli(subparsers) -> None:
                    help="parallel processes for the track+eval runs (default 0: one per core; "
                         "results do not depend on it)")
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    add_engine_arguments(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cli)
 
@@ -31,8 +43,11 @@ def _cli(args) -> int:
 
     overrides = {} if args.epochs is None else {"epochs": args.epochs}
     cfg = get_preset(args.preset, **overrides)
-    exp = Experiment(cfg, args.out, seed=args.seed, workers=args.workers,
-                     progress=not args.no_progress)
+    try:
+        exp = Experiment(cfg, args.out, seed=args.seed, workers=args.workers,
+                         progress=not args.no_progress, engine=args.engine, ray_address=args.ray_address)
+    except ImportError as exc:  # the ray extra is missing: one clear line, as for bad input
+        raise ValueError(str(exc)) from None
     results = exp.run()
     print(report.main_table_markdown(results, cfg))
     print(f"\nwrote {Path(args.out) / 'results.md'} and results.json "

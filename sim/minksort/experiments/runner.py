@@ -16,6 +16,9 @@ Rapado-Rincon et al. (2023) on simulated plants whose ground truth is exact:
 
 Every stage writes its outputs atomically and is skipped when they already exist, so an
 interrupted run resumes where it stopped. ``DIR/stages.json`` records what each stage did.
+The parallel units (a plant's generation, detection, a network's training, an embedding, the
+track+eval jobs) run on an engine (:mod:`.engines`): this machine's processes, or Ray tasks;
+either way the outputs are the same files, so a run resumes on either engine.
 
 Statistics are in :mod:`.stats`, paths in :mod:`.layout`, resume bookkeeping in :mod:`.stages`,
 tables and figures in :mod:`.report` (which reads only the run folder).
@@ -48,9 +51,10 @@ from ..pipeline.orders import frame_order
 from ..pipeline.tracking import renumber_gt, track_sequence
 from ..progress import progress_bar
 from ..seeds import TRAIN_SEED_OFFSET, Protocol, protocol_rng, split_seed
-from ..sim.generate import generate_dataset
+from ..sim.generate import generate_dataset, generate_plant_job
 from . import report
 from .config import ExperimentConfig
+from .engines import Engine, make_engine
 from .layout import RunLayout
 from .paper import model_name
 from .stages import Stages, jsonable
@@ -63,14 +67,18 @@ class Experiment:
     """One run of the protocol in ``out``; ``run()`` does every stage, resuming finished ones."""
 
     def __init__(self, cfg: ExperimentConfig, out: str | os.PathLike, seed: int = 0,
-                 workers: int = 0, progress: bool = True, log: Callable[[str], None] = print):
+                 workers: int = 0, progress: bool = True, log: Callable[[str], None] = print,
+                 engine: "str | Engine" = "local", ray_address: str | None = None):
         self.cfg = cfg
-        self.out = Path(out)
         self.seed = int(seed)
         # 0 = one process per core: the track+eval jobs are independent, so results do not
         # depend on the number of workers
         self.workers = int(workers) if int(workers) > 0 else (os.cpu_count() or 1)
-        self._pool = None
+        # an engine given by name is this run's (closed when it ends); an Engine object is the
+        # caller's (a sweep shares one over its cells)
+        self._owns_engine = isinstance(engine, str)
+        self.engine = make_engine(engine, workers, ray_address) if isinstance(engine, str) else engine
+        self.out = Path(out)
         self.progress = progress
         self.log = log
         self.layout = RunLayout(self.out, cfg)
@@ -127,6 +135,8 @@ class Experiment:
                 views=self.cfg.views, width=self.cfg.width, height=self.cfg.height,
                 min_pixels=self.cfg.min_pixels, resume=True, overrides=overrides or None,
                 progress=self.progress, workers=self.workers,
+                run_plants=(functools.partial(self.engine.map, generate_plant_job, desc="generate",
+                                              progress=self.progress) if self.engine.remote else None),
             ),
             detail=f"{len(dirs)} plants, {self.cfg.views[0]}x{self.cfg.views[1]} views",
         )
@@ -137,14 +147,11 @@ class Experiment:
         todo = [(d, det) for d, det in jobs if not self.layout.detections_path(d, det).exists()]
 
         def run():
-            if self.workers > 1 and len(todo) > 1:
+            if self.engine.parallel(len(todo), 2):
                 # one file per job, written by the worker (atomically); the bytes depend only on
                 # the job's seed, not on which process ran it
-                pool = self._worker_pool()
                 args = [(self.cfg, self.out, self.seed, d, det) for d, det in todo]
-                done = pool.map(_detect_job, args)
-                for _ in progress_bar(done, total=len(todo), desc="detect", enabled=self.progress):
-                    pass
+                self.engine.map(_detect_job, args, desc="detect", progress=self.progress)
             else:
                 for d, det in progress_bar(todo, desc="detect", enabled=self.progress):
                     self.detect_one(d, det)
@@ -176,32 +183,16 @@ class Experiment:
         todo = [l for l in self.cfg.losses if not self.layout.model_path(l).exists()]
 
         def run():
-            clouds, labels, centres = self.training_set()
-            if len(clouds) == 0:
-                raise ValueError("no ground-truth detections on the training plants")
+            if self.engine.remote:
+                # one task per network, each reserving whole cores (its Rust thread pool
+                # spans them); each reads the training set from the run folder itself
+                self.engine.map(_train_job, [(self.cfg, self.out, self.seed, loss) for loss in todo],
+                                desc="train", progress=self.progress, num_cpus=self.engine.train_cpus)
+                return
+            data = self.training_data()
 
             def fit(k: int, loss: str) -> None:
-                net = FeatureNet(seed=self.seed, **self.cfg.net_options)
-                bar = progress_bar(total=self.cfg.epochs, desc=f"train {loss}", unit="epoch",
-                                   enabled=self.progress, position=k)
-
-                def on_epoch(e: dict, bar=bar) -> None:
-                    post = {"loss": f"{e['train_loss']:.3f}", "acc": f"{100 * e['train_acc']:.1f}"}
-                    if e.get("val_acc") is not None:
-                        post["val_acc"] = f"{100 * e['val_acc']:.1f}"
-                    bar.set_postfix(post, refresh=False)
-                    bar.update(1)
-
-                try:
-                    hist = net.fit(clouds, labels, loss=loss, epochs=self.cfg.epochs,
-                                   centres=centres, callback=on_epoch)
-                finally:
-                    bar.close()
-                path = self.layout.model_path(loss)
-                path.parent.mkdir(parents=True, exist_ok=True)
-                # history first: the model file's presence is what marks this loss as trained
-                atomic_write_text(self.layout.history_path(loss), json.dumps(jsonable(hist), indent=1))
-                net.save(str(path))
+                self.train_one(loss, data, position=k)
 
             # The networks train at once, one thread each (the GIL is released while training):
             # each step's parallel regions share the one Rust thread pool, which fills the
@@ -219,6 +210,38 @@ class Experiment:
                         f.result()
 
         self.stages.run("train", not todo, run, detail=", ".join(todo) or "all models present")
+
+    def training_data(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """:meth:`training_set`, refused when empty."""
+        clouds, labels, centres = self.training_set()
+        if len(clouds) == 0:
+            raise ValueError("no ground-truth detections on the training plants")
+        return clouds, labels, centres
+
+    def train_one(self, loss: str, data: tuple, position: int = 0) -> None:
+        """Train the network of ``loss`` on ``data`` (:meth:`training_data`), write its files."""
+        clouds, labels, centres = data
+        net = FeatureNet(seed=self.seed, **self.cfg.net_options)
+        bar = progress_bar(total=self.cfg.epochs, desc=f"train {loss}", unit="epoch",
+                           enabled=self.progress, position=position)
+
+        def on_epoch(e: dict) -> None:
+            post = {"loss": f"{e['train_loss']:.3f}", "acc": f"{100 * e['train_acc']:.1f}"}
+            if e.get("val_acc") is not None:
+                post["val_acc"] = f"{100 * e['val_acc']:.1f}"
+            bar.set_postfix(post, refresh=False)
+            bar.update(1)
+
+        try:
+            hist = net.fit(clouds, labels, loss=loss, epochs=self.cfg.epochs,
+                           centres=centres, callback=on_epoch)
+        finally:
+            bar.close()
+        path = self.layout.model_path(loss)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # history first: the model file's presence is what marks this loss as trained
+        atomic_write_text(self.layout.history_path(loss), json.dumps(jsonable(hist), indent=1))
+        net.save(str(path))
 
     # -- 4. embed --------------------------------------------------------------------------------
     def embed(self, plant_dirs: list[Path], detectors: Iterable[str]) -> None:
@@ -238,22 +261,29 @@ class Experiment:
         todo = [j for j in jobs if not current(j)]
 
         def run():
+            if self.engine.remote:
+                self.engine.map(_embed_job, [(self.cfg, self.out, self.seed, d, det, loss, model_hash[loss])
+                                             for d, det, loss in todo], desc="embed", progress=self.progress)
+                return
             nets = {}
             for d, det, loss in progress_bar(todo, desc="embed", enabled=self.progress):
                 if loss not in nets:
                     nets[loss] = FeatureNet.load(str(self.layout.model_path(loss)))
-                dets = self.load_dets(d, det)
-                if len(dets["clouds"]):
-                    feats = nets[loss].embed(dets["clouds"], centres=dets["mean"])
-                else:
-                    feats = np.zeros((0, 1), np.float32)
-                path = self.layout.features_path(d, det, loss)
-                atomic_save_npy(path, np.asarray(feats, np.float32))
-                atomic_write_text(path.with_suffix(".json"), json.dumps(
-                    {"model": model_hash[loss],
-                     "detections": file_digest(self.layout.detections_path(d, det))}))
+                self.embed_one(d, det, loss, nets[loss], model_hash[loss])
 
         self.stages.run("embed", not todo, run, detail=f"{len(todo)} of {len(jobs)} files")
+
+    def embed_one(self, d: Path, det: str, loss: str, net: FeatureNet, model_hash: str) -> None:
+        """Features of one plant's detections by the network of ``loss``, with their provenance."""
+        dets = self.load_dets(d, det)
+        if len(dets["clouds"]):
+            feats = net.embed(dets["clouds"], centres=dets["mean"])
+        else:
+            feats = np.zeros((0, 1), np.float32)
+        path = self.layout.features_path(d, det, loss)
+        atomic_save_npy(path, np.asarray(feats, np.float32))
+        atomic_write_text(path.with_suffix(".json"), json.dumps(
+            {"model": model_hash, "detections": file_digest(self.layout.detections_path(d, det))}))
 
     def feature_gate(self, loss: str) -> float:
         return float(FeatureNet.load(str(self.layout.model_path(loss))).feature_gate)
@@ -370,37 +400,23 @@ class Experiment:
     MIN_PARALLEL_JOBS = 64
 
     def run_configs(self, jobs: list[dict], desc: str) -> list[dict]:
-        """``run_config(**job)`` for every job, in order; across ``workers`` processes.
+        """``run_config(**job)`` for every job, in order; on the engine's workers.
 
         Jobs are independent (each reads its inputs from the run folder), so results do not
-        depend on the number of workers. The worker processes live as long as the run (one
-        pool for every stage), and each loads a plant's inputs once and keeps them.
+        depend on the number of workers or where they run. The worker processes live as long
+        as the run (one pool for every stage), and each loads a plant's inputs once and keeps them.
         """
-        if self.workers == 1 or len(jobs) < self.MIN_PARALLEL_JOBS:
+        if not self.engine.parallel(len(jobs), self.MIN_PARALLEL_JOBS):
             return [self.run_config(**job) for job in progress_bar(jobs, desc=desc, enabled=self.progress)]
-        pool = self._worker_pool()
         # jobs are ~10-50 ms: hand them out in chunks so that the pool's round trips stay small
-        chunk = max(1, len(jobs) // (8 * self.workers))
-        results = pool.map(_run_config_job, [(self.cfg, self.out, self.seed, job) for job in jobs], chunksize=chunk)
-        return list(progress_bar(results, total=len(jobs), desc=desc, enabled=self.progress))
-
-    def _worker_pool(self):
-        if self._pool is None:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            # "spawn", not fork: a forked child of a process whose Rust thread pool (rayon) is
-            # running inherits the pool's locks but not its threads, and its first parallel
-            # call never returns
-            self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                             mp_context=multiprocessing.get_context("spawn"))
-        return self._pool
+        chunk = max(1, len(jobs) // (8 * self.engine.slots))
+        return self.engine.map(_run_config_job, [(self.cfg, self.out, self.seed, job) for job in jobs],
+                               desc=desc, progress=self.progress, chunksize=chunk)
 
     def close(self) -> None:
-        """Stop the worker processes (``run`` does this when it ends)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
+        """Stop the run's engine, if it is the run's own (``run`` does this when it ends)."""
+        if self._owns_engine:
+            self.engine.close()
 
     def run(self) -> dict:
         """Every stage; returns the results dict (also written to results.json)."""
@@ -572,6 +588,20 @@ def _detect_job(args: tuple) -> None:
     """Worker-process entry of :meth:`Experiment.detect`: ``(cfg, out, seed, plant_dir, detector)``."""
     cfg, out, seed, d, det = args
     Experiment(cfg, out, seed=seed, workers=1, progress=False, log=lambda _: None).detect_one(d, det)
+
+
+def _train_job(args: tuple) -> None:
+    """Remote entry of :meth:`Experiment.train`: ``(cfg, out, seed, loss)``."""
+    cfg, out, seed, loss = args
+    exp = Experiment(cfg, out, seed=seed, workers=1, progress=False, log=lambda _: None)
+    exp.train_one(loss, exp.training_data())
+
+
+def _embed_job(args: tuple) -> None:
+    """Remote entry of :meth:`Experiment.embed`: ``(cfg, out, seed, plant_dir, detector, loss, model_hash)``."""
+    cfg, out, seed, d, det, loss, model_hash = args
+    exp = Experiment(cfg, out, seed=seed, workers=1, progress=False, log=lambda _: None)
+    exp.embed_one(d, det, loss, FeatureNet.load(str(exp.layout.model_path(loss))), model_hash)
 
 
 def _run_config_job(args: tuple) -> dict:
