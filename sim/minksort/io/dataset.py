@@ -67,17 +67,45 @@ FRAMES_DIR = "frames"
 JOURNAL_FILE = ".journal.json"  # per-frame pose etc. while the sequence is incomplete
 INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
+# Stated limits: far beyond any depth camera or recording, they keep a corrupt header from
+# asking for an allocation the files cannot justify (a 10^12-frame order, a 10^9-pixel frame).
+MAX_IMAGE_SIDE = 16384
+MAX_FRAMES = 10_000_000
+MAX_JSON_BYTES = 2 << 30  # poses.json takes ~1.5 KiB per frame: 10^6 frames fit
+MAX_JOINTS = 64
+
 
 def _read_json(path: str) -> Any:
     try:
         with open(path, "rb") as f:
-            text = f.read()
+            text = f.read(MAX_JSON_BYTES + 1)
     except FileNotFoundError:
         raise OSError(f"{path}: file missing") from None
+    except OSError as exc:
+        raise OSError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(text) > MAX_JSON_BYTES:
+        raise ValueError(f"{path}: larger than the {MAX_JSON_BYTES >> 20} MiB a dataset JSON file may be")
     try:
         return json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: invalid JSON ({exc})") from None
+    # ValueError: bad JSON, bad UTF-8, an integer beyond Python's digit limit; RecursionError:
+    # nesting deeper than the parser's stack
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"{path}: invalid JSON ({str(exc)[:200]})") from None
+
+
+def _number(v: Any) -> float | None:
+    """``v`` as a finite float, None if it is not a finite number (bools are not numbers)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:  # an integer beyond float range
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _positive_int(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int) and v >= 1
 
 
 def _frame_dir(seq_dir: str, n: int) -> str:
@@ -95,14 +123,12 @@ def _check_intrinsics(intr: Any, where: str) -> dict:
         if k not in intr:
             raise ValueError(f"{where}: intrinsics.{k} missing")
         v = intr[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ValueError(f"{where}: intrinsics.{k} must be a number, got {v!r}")
-        if not math.isfinite(float(v)):
-            raise ValueError(f"{where}: intrinsics.{k} must be finite, got {v!r}")
+        if _number(v) is None:
+            raise ValueError(f"{where}: intrinsics.{k} must be a finite number, got {str(v)[:40]}")
         out[k] = float(v)
     for k in ("width", "height"):
-        if out[k] != int(out[k]) or out[k] < 1:
-            raise ValueError(f"{where}: intrinsics.{k} must be a positive integer, got {intr[k]!r}")
+        if out[k] != int(out[k]) or not 1 <= out[k] <= MAX_IMAGE_SIDE:
+            raise ValueError(f"{where}: intrinsics.{k} must be an integer in 1..{MAX_IMAGE_SIDE}, got {intr[k]!r}")
         out[k] = int(out[k])
     for k in ("fx", "fy"):
         if out[k] <= 0:
@@ -113,7 +139,7 @@ def _check_intrinsics(intr: Any, where: str) -> dict:
 def _check_pose(T: Any, what: str) -> np.ndarray:
     try:
         M = np.asarray(T, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{what}: not a 4x4 numeric matrix") from None
     if M.shape != (4, 4):
         raise ValueError(f"{what}: expected shape (4, 4), got {M.shape}")
@@ -171,8 +197,8 @@ class SequenceReader:
             raise ValueError(f"{self._seq_path}: format must be {FORMAT!r}, got {meta.get('format')!r}")
         self.intrinsics = _check_intrinsics(meta.get("intrinsics"), self._seq_path)
         ds = meta.get("depth_scale", 0.001)
-        if isinstance(ds, bool) or not isinstance(ds, (int, float)) or not (ds > 0 and math.isfinite(ds)):
-            raise ValueError(f"{self._seq_path}: depth_scale must be a positive number, got {ds!r}")
+        if _number(ds) is None or not ds > 0:
+            raise ValueError(f"{self._seq_path}: depth_scale must be a positive number, got {str(ds)[:40]}")
         self.depth_scale = float(ds)
         src = meta.get("source", {})
         if not isinstance(src, dict):
@@ -182,13 +208,14 @@ class SequenceReader:
         self._marked_complete = bool(meta.get("complete", True))
         nf = meta.get("num_frames")
         if self._marked_complete:
-            if isinstance(nf, bool) or not isinstance(nf, int) or nf < 0:
-                raise ValueError(f"{self._seq_path}: num_frames must be a non-negative integer, got {nf!r}")
+            if isinstance(nf, bool) or not isinstance(nf, int) or not 0 <= nf <= MAX_FRAMES:
+                raise ValueError(f"{self._seq_path}: num_frames must be an integer in 0..{MAX_FRAMES}, "
+                                 f"got {str(nf)[:40]}")
             self.num_frames = nf
             self._poses = self._load_poses()
         else:
             n = 0
-            while os.path.isdir(_frame_dir(self.seq_dir, n + 1)):
+            while n < MAX_FRAMES and os.path.isdir(_frame_dir(self.seq_dir, n + 1)):
                 n += 1
             self.num_frames = n
             self._poses = {}
@@ -206,7 +233,12 @@ class SequenceReader:
             None if t is None else _check_pose(t, f"{path}: frame {n}: T_world_camera_true")
         )
         j = e.get("joints")
-        out["joints"] = None if j is None else np.asarray(j, dtype=np.float64)
+        if j is not None:
+            if (not isinstance(j, list) or len(j) > MAX_JOINTS
+                    or any(_number(v) is None for v in j)):
+                raise ValueError(f"{path}: frame {n}: joints must be a list of at most {MAX_JOINTS} finite numbers")
+            j = np.asarray(j, dtype=np.float64)
+        out["joints"] = j
         return out
 
     def _load_poses(self) -> dict:
@@ -214,6 +246,8 @@ class SequenceReader:
         data = _read_json(path)
         if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
             raise ValueError(f"{path}: expected {{\"frames\": [...]}}")
+        if len(data["frames"]) != self.num_frames:
+            raise ValueError(f"{path}: {len(data['frames'])} poses for the {self.num_frames} frames of {SEQUENCE_FILE}")
         poses = {}
         for e in data["frames"]:
             n = e.get("frame") if isinstance(e, dict) else None
@@ -235,10 +269,11 @@ class SequenceReader:
         n = int(n)
         d = _frame_dir(self.seq_dir, n)
         H, W = self.intrinsics["height"], self.intrinsics["width"]
-        rgb = read_png(os.path.join(d, "rgb.png"), "rgb")
-        depth_raw = read_png(os.path.join(d, "depth.png"), "u16")
+        # the size is checked from the PNG header, before any pixel is decoded
+        rgb = read_png(os.path.join(d, "rgb.png"), "rgb", size=(W, H))
+        depth_raw = read_png(os.path.join(d, "depth.png"), "u16", size=(W, H))
         inst_path = os.path.join(d, "instances.png")
-        inst = read_png(inst_path, "u16") if os.path.exists(inst_path) else None
+        inst = read_png(inst_path, "u16", size=(W, H)) if os.path.exists(inst_path) else None
         for name, arr in (("rgb.png", rgb), ("depth.png", depth_raw), ("instances.png", inst)):
             if arr is not None and arr.shape[:2] != (H, W):
                 raise ValueError(
@@ -269,8 +304,17 @@ class SequenceReader:
         path = os.path.join(self.seq_dir, GT_FILE)
         if not os.path.exists(path):
             return None
-        with open(path, encoding="utf-8") as f:
-            return parse_gt_text(f.read(), path)
+        try:
+            with open(path, "rb") as f:
+                text = f.read().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        rows = parse_gt_text(text, path)
+        late = np.flatnonzero(rows[:, 0] > self.num_frames)
+        if late.size:
+            raise ValueError(f"{path}: row {int(late[0]) + 1} has frame {rows[late[0], 0]:g}, the sequence has "
+                             f"{self.num_frames} frames")
+        return rows
 
     def gt_objects(self) -> dict | None:
         """The dict of gt_objects.json, or None when absent."""
@@ -278,8 +322,23 @@ class SequenceReader:
         if not os.path.exists(path):
             return None
         data = _read_json(path)
-        if not isinstance(data, dict) or not isinstance(data.get("objects", []), list):
+        if (not isinstance(data, dict) or not isinstance(data.get("objects", []), list)
+                or not isinstance(data.get("visibility", []), list)):
             raise ValueError(f"{path}: expected {{\"objects\": [...], \"visibility\": [...]}}")
+        # the fields the package reads (other keys are kept as they are)
+        for i, o in enumerate(data.get("objects", [])):
+            c = o.get("centre") if isinstance(o, dict) else None
+            if (not isinstance(o, dict) or not _positive_int(o.get("id"))
+                    or not (isinstance(c, list) and len(c) == 3 and all(_number(v) is not None for v in c))
+                    or ("radius" in o and (_number(o["radius"]) is None or not o["radius"] > 0))):
+                raise ValueError(f"{path}: objects[{i}] needs an integer id >= 1, a centre of 3 finite numbers "
+                                 f"and a positive radius")
+        for i, v in enumerate(data.get("visibility", [])):
+            if (not isinstance(v, dict) or not _positive_int(v.get("frame")) or v["frame"] > self.num_frames
+                    or not _positive_int(v.get("id")) or _number(v.get("visible_fraction")) is None
+                    or not 0 <= v["visible_fraction"] <= 1):
+                raise ValueError(f"{path}: visibility[{i}] needs frame in 1..{self.num_frames}, an integer id "
+                                 f">= 1 and visible_fraction in [0, 1]")
         return data
 
     def is_complete(self) -> bool:

@@ -110,27 +110,91 @@ def save_detections(path: str, dets: dict) -> None:
         np.savez_compressed(f, **arrays)
 
 
+#: what each array of the file must be: trailing shape and allowed dtype kinds
+#: ("i"/"u" integers, "f" floats, "b" bool); the first axis is the number of detections
+_LAYOUT = {
+    "frame": ((), "iu"), "box": ((4,), "iuf"), "score": ((), "iuf"), "mean": ((3,), "iuf"),
+    "cov": ((3, 3), "iuf"), "gt_id": ((), "iu"), "fit_ok": ((), "b"), "radius": ((), "iuf"),
+}
+#: stated limit on what one file may hold once decompressed (a few million detections with
+#: their clouds): a small file whose zip directory declares more is refused before reading
+MAX_UNCOMPRESSED_BYTES = 8 << 30
+
+
+def _check_sizes(z, path: str) -> None:
+    """Every member's declared array fits in its zip entry, and the whole in the limit:
+    checked from the headers, before any array is allocated."""
+    total = 0
+    for info in z.zip.infolist():
+        total += info.file_size
+        with z.zip.open(info) as f:
+            version = np.lib.format.read_magic(f)
+            read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                           else np.lib.format.read_array_header_2_0)
+            shape, _, dtype = read_header(f)
+        need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if need > info.file_size:
+            raise ValueError(f"{path}: {info.filename} declares {need} bytes of data but holds {info.file_size}")
+    if total > MAX_UNCOMPRESSED_BYTES:
+        raise ValueError(f"{path}: {total} bytes once decompressed, more than the "
+                         f"{MAX_UNCOMPRESSED_BYTES >> 30} GiB a detections file may hold")
+
+
 def load_detections(path: str) -> dict:
-    """Reads a file of :func:`save_detections`; ``ValueError`` naming the file if malformed."""
+    """Reads a file of :func:`save_detections`; ``ValueError`` naming the file if malformed
+    (shapes, dtypes, offsets and meta are checked), ``OSError`` if it cannot be read."""
     try:
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise OSError(f"{path}: no such detections file") from None
     except Exception as exc:
         raise ValueError(f"{path}: not a detections file: {exc}") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not a detections file (a single .npy array, not an .npz archive)")
     with z:
         need = set(ARRAY_KEYS) | {"cloud_points", "cloud_offsets", "meta"}
         missing = sorted(need - set(z.files))
         if missing:
             raise ValueError(f"{path}: not a detections file, missing {missing}")
-        out = {k: z[k] for k in ARRAY_KEYS}
-        pts, off = z["cloud_points"], z["cloud_offsets"]
-        meta = json.loads(str(z["meta"]))
-    m = len(out["frame"])
-    for k in ARRAY_KEYS:
-        if len(out[k]) != m:
-            raise ValueError(f"{path}: {k} has {len(out[k])} rows, frame has {m}")
-    if off.shape != (m + 1,) or off[0] != 0 or off[-1] != len(pts) or np.any(np.diff(off) < 0):
+        # a damaged archive fails in many ways (zip, zlib, npy header, short read): all are
+        # this file's fault, all say so
+        try:
+            _check_sizes(z, path)
+            out = {k: z[k] for k in ARRAY_KEYS}
+            pts, off, meta_text = z["cloud_points"], z["cloud_offsets"], z["meta"]
+        except ValueError as exc:
+            if str(path) in str(exc):
+                raise
+            raise ValueError(f"{path}: damaged detections file ({exc})") from None
+        except Exception as exc:
+            raise ValueError(f"{path}: damaged detections file ({type(exc).__name__}: {exc})") from None
+    if meta_text.shape != () or meta_text.dtype.kind != "U":
+        raise ValueError(f"{path}: meta must be one JSON string")
+    try:
+        meta = json.loads(str(meta_text))
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"{path}: meta is not JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: meta must be a JSON object")
+    m = out["frame"].shape[0] if out["frame"].ndim == 1 else -1
+    for k, (trailing, kinds) in _LAYOUT.items():
+        a = out[k]
+        if a.ndim != 1 + len(trailing) or a.shape[0] != m or a.shape[1:] != trailing:
+            raise ValueError(f"{path}: {k} has shape {a.shape}, expected ({'M' if m < 0 else m}"
+                             f"{''.join(', ' + str(t) for t in trailing)})")
+        if a.dtype.kind not in kinds:
+            raise ValueError(f"{path}: {k} has dtype {a.dtype}, expected {'integers' if kinds == 'iu' else 'bool' if kinds == 'b' else 'numbers'}")
+    for k in ("box", "score", "mean", "cov"):
+        if not np.all(np.isfinite(out[k])):
+            raise ValueError(f"{path}: {k} holds NaN or inf")
+    if np.any(out["frame"] < 1):
+        raise ValueError(f"{path}: frame numbers must be >= 1")
+    if np.any(out["box"][:, 2:] < 0):
+        raise ValueError(f"{path}: box widths and heights must be >= 0")
+    if pts.ndim != 2 or pts.dtype.kind != "f" or (pts.shape[0] and pts.shape[1] < 3):
+        raise ValueError(f"{path}: cloud_points must be a float (N, C >= 3) array, got {pts.dtype} {pts.shape}")
+    if (off.shape != (m + 1,) or off.dtype.kind not in "iu" or off[0] != 0 or off[-1] != len(pts)
+            or np.any(np.diff(off.astype(np.int64)) < 0)):
         raise ValueError(f"{path}: cloud_offsets inconsistent with cloud_points")
     out["clouds"] = [pts[off[i]:off[i + 1]] for i in range(m)]
     out["meta"] = meta

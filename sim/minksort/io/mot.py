@@ -163,6 +163,15 @@ def parse_gt_text(text: str, path: str = "gt.txt") -> np.ndarray:
             vals = [float(p) for p in parts]
         except ValueError:
             raise ValueError(f"{path}:{lineno}: non-numeric value") from None
+        # the columns every reader uses must be real numbers; frame and id positive integers
+        # (as the writer guarantees); a box has no negative extent; x,y,z may be NaN, not inf
+        if not all(math.isfinite(v) for v in vals[:9]) or any(math.isinf(v) for v in vals[9:]):
+            raise ValueError(f"{path}:{lineno}: NaN or inf value")
+        for col, name in ((0, "frame"), (1, "id")):
+            if vals[col] < 1 or vals[col] != int(vals[col]) or vals[col] > 2**31:
+                raise ValueError(f"{path}:{lineno}: {name} {vals[col]:g} is not an integer in 1..2^31")
+        if vals[4] < 0 or vals[5] < 0:
+            raise ValueError(f"{path}:{lineno}: negative box width or height")
         if len(vals) == 9:
             vals += [math.nan] * 3
         rows.append(vals)

@@ -67,19 +67,34 @@ def write_png(path: str, array: np.ndarray) -> None:
         raise named_os_error(exc, path) from None
 
 
-def read_png(path: str, kind: str) -> np.ndarray:
-    """Read rgb (H,W,3 uint8) or a 16-bit image (H,W uint16); errors name the file."""
+def read_png(path: str, kind: str, size: tuple | None = None) -> np.ndarray:
+    """Read rgb (H,W,3 uint8) or a 16-bit image (H,W uint16); errors name the file.
+
+    ``size`` ``(width, height)``: the size the image must have, checked from its header
+    before a pixel is decoded (a corrupt header cannot make the decoder allocate a giant
+    image)."""
     from PIL import Image  # Pillow only where a PNG is read
 
     try:
         with Image.open(path) as img:
+            if img.format != "PNG":
+                raise ValueError(f"{path}: not a PNG file (Pillow reads it as {img.format})")
+            if size is not None and tuple(img.size) != tuple(size):
+                raise ValueError(f"{path}: size {img.size[0]}x{img.size[1]} differs from the expected "
+                                 f"{size[0]}x{size[1]}")
             img.load()
             mode = img.mode
             arr = np.asarray(img)
     except FileNotFoundError:
         raise OSError(f"{path}: file missing") from None
-    except OSError as exc:
+    # OSError: unreadable or truncated data; SyntaxError: Pillow's error for broken chunks;
+    # DecompressionBombError: declared size beyond Pillow's own limit; zlib/struct errors
+    except (OSError, SyntaxError, Image.DecompressionBombError, zlib.error, struct.error, EOFError) as exc:
         raise OSError(f"{path}: cannot read PNG ({exc})") from None
+    except ValueError as exc:  # Pillow's own for some broken chunks ("Truncated IHDR chunk")
+        if str(path) in str(exc):
+            raise
+        raise ValueError(f"{path}: cannot read PNG ({exc})") from None
     if kind == "rgb":
         if mode == "RGBA":
             arr = arr[..., :3]

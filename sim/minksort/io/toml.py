@@ -20,5 +20,6 @@ def load_toml(path: Union[str, "os.PathLike[str]"], what: str = "file") -> dict:
             return tomllib.load(f)
     except FileNotFoundError:
         raise OSError(f"{path}: {what} missing") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: invalid TOML ({exc})") from None
+    # TOMLDecodeError, bad UTF-8 (a ValueError too) or nesting deeper than the parser's stack
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"{path}: invalid TOML ({str(exc)[:200]})") from None

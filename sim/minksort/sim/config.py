@@ -74,9 +74,21 @@ _POSITIVE = {
 }
 
 
+#: Upper bounds of the integer keys: far beyond any greenhouse scene, they keep a typo or a
+#: corrupt file from asking for a 10^30-view path or a 10^9-pixel camera.
+_INT_MAX = {"camera.width": 16384, "camera.height": 16384, "views.heights": 1000, "views.angles": 1000,
+            "row.neighbours": 100, "row.behind": 100, "plant.truss_every": 1000, "plant.fruits_min": 1000,
+            "plant.fruits_max": 1000, "plant.blotch_max": 100, "plant.leaflet_pairs": 100,
+            "scene.fruit_segments": 1024, "ik.max_iterations": 100_000, "ik.restarts": 1000,
+            "sensor.multipath_window_px": 1001}
+#: every other number: metres, degrees, densities, seconds all lie far inside this
+_FLOAT_MAX = 1e6
+
+
 def _check_value(key: str, value: Any, default: Any, where: str) -> Any:
     def bad(msg):
-        return ValueError(f"{where}: {key}: {msg} (got {value!r})")
+        shown = repr(value)
+        return ValueError(f"{where}: {key}: {msg} (got {shown[:60]}{'...' if len(shown) > 60 else ''})")
 
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -89,12 +101,20 @@ def _check_value(key: str, value: Any, default: Any, where: str) -> Any:
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
             raise bad("must be an integer")
+        limit = _INT_MAX.get(key.split("[")[0], 10**9)
+        if abs(value) > limit:
+            raise bad(f"must be at most {limit} in magnitude")
     elif isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad("must be a number")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond float range
+            raise bad("must be finite") from None
         if not math.isfinite(value):
             raise bad("must be finite")
+        if abs(value) > _FLOAT_MAX:
+            raise bad(f"must be at most {_FLOAT_MAX:g} in magnitude")
     elif isinstance(default, list):
         if not isinstance(value, list) or len(value) != len(default):
             raise bad(f"must be a list of {len(default)}")
@@ -143,24 +163,31 @@ def resolve_config(preset: str = "default", overrides: dict | None = None) -> di
     """DEFAULTS <- preset file <- overrides ({"plant.leaf_density": 1.5, ...}); validated."""
     cfg = copy.deepcopy(DEFAULTS)
     name, table = load_preset(preset)
-    _apply(cfg, table, f"preset {name}")
+    # a preset from a file is named by its path, a shipped one by its name
+    where = f"preset file {preset}" if (os.sep in preset or preset.endswith(".toml")) else f"preset {name}"
+    _apply(cfg, table, where)
     for key, v in (overrides or {}).items():
         parts = str(key).split(".")
         if len(parts) != 2 or parts[0] not in cfg or parts[1] not in cfg[parts[0]]:
             raise ValueError(f"overrides: unknown key {key!r}")
         cfg[parts[0]][parts[1]] = _check_value(key, v, cfg[parts[0]][parts[1]], "overrides")
+    if overrides:
+        where += " with overrides"
     p = cfg["plant"]
     if p["radius_min"] > p["radius_max"]:
-        raise ValueError("plant.radius_min: must not exceed plant.radius_max")
+        raise ValueError(f"{where}: plant.radius_min: must not exceed plant.radius_max")
     if p["fruits_min"] > p["fruits_max"]:
-        raise ValueError("plant.fruits_min: must not exceed plant.fruits_max")
+        raise ValueError(f"{where}: plant.fruits_min: must not exceed plant.fruits_max")
     if p["stem_bottom"] >= p["stem_top"]:
-        raise ValueError("plant.stem_bottom: must be below plant.stem_top")
+        raise ValueError(f"{where}: plant.stem_bottom: must be below plant.stem_top")
     s = cfg["sensor"]
     if s["model"] not in SENSOR_MODELS:
-        raise ValueError(f"sensor.model: must be one of {', '.join(SENSOR_MODELS)} (got {s['model']!r})")
-    sensor_params("ideal", cfg["depth_noise"])  # errors name the key
-    sensor_params("l515", {k: v for k, v in s.items() if k != "model"})
+        raise ValueError(f"{where}: sensor.model: must be one of {', '.join(SENSOR_MODELS)} (got {s['model']!r})")
+    try:
+        sensor_params("ideal", cfg["depth_noise"])  # errors name the key
+        sensor_params("l515", {k: v for k, v in s.items() if k != "model"})
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
     return cfg
 
 
