@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import trimesh  # noqa: E402
 
+import minksort.sim.export as export_mod  # noqa: E402
 from minksort.cli import main as cli_main  # noqa: E402
 from minksort.sim.export import export_mesh, export_scene, plant_run  # noqa: E402
 from minksort.sim.scene import GROUP_FRUIT  # noqa: E402
@@ -104,6 +105,23 @@ def test_mjcf_same_bytes_and_refuses_foreign_folders(tmp_path):
     export_scene(str(b), "tiny", seed=0)
     assert files_of(a) == files_of(b)
     export_scene(str(a), "tiny", seed=0)  # an earlier export is replaced
+    assert files_of(a) == files_of(b)
+    # a replacement interrupted half-way leaves no scene.xml over the new assets, and a finished
+    # one holds no file of the earlier export
+    (a / "assets" / "left-over.obj").write_text("o earlier\n")
+    real = export_mod.atomic_write_text
+
+    def dies_after_some(path, text, *args, **kw):
+        if len(os.listdir(a / "assets")) >= 5:
+            raise KeyboardInterrupt
+        return real(path, text, *args, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(export_mod, "atomic_write_text", dies_after_some)
+        with pytest.raises(KeyboardInterrupt):
+            export_scene(str(a), "tiny", seed=1)
+    assert not (a / "scene.xml").exists()
+    export_scene(str(a), "tiny", seed=0)
     assert files_of(a) == files_of(b)
     foreign = tmp_path / "foreign"
     foreign.mkdir()

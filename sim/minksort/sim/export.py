@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 from dataclasses import dataclass
 
 import numpy as np
@@ -259,14 +260,18 @@ def export_scene(out_dir: str, preset: str = "default", seed: int = 0, plant: in
     reachable viewpoint (``view<index>``: the arm at its reported joints, the plant at rest).
 
     ``scene.xml`` is written last and atomically: a folder without it is an interrupted export.
-    An existing non-empty OUT that holds no ``scene.xml`` is refused (it is not ours to fill).
+    An earlier export in OUT is replaced (its scene.xml removed first, then its assets), an
+    interrupted one (only ``assets/``) written over; any other non-empty OUT without
+    ``scene.xml`` is refused (it is not ours to fill).
     Same preset and seed, same bytes. Returns {path, bodies, cameras, fruits, meshes, textures,
     keyframes}."""
     import mujoco
 
     out_dir = os.fspath(out_dir)
     scene_path = os.path.join(out_dir, SCENE_FILE)
-    if os.path.isdir(out_dir) and os.listdir(out_dir) and not os.path.exists(scene_path):
+    # ours: an earlier export (scene.xml), or an interrupted one (nothing but the assets folder)
+    if (os.path.isdir(out_dir) and not os.path.exists(scene_path)
+            and not set(os.listdir(out_dir)) <= {ASSET_DIR}):
         raise ValueError(f"{out_dir}: exists, is not empty and holds no {SCENE_FILE}: not overwriting it")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ValueError(f"{out_dir}: exists and is not a folder")
@@ -277,6 +282,12 @@ def export_scene(out_dir: str, preset: str = "default", seed: int = 0, plant: in
     model = sc.model
     spec = sc.spec.copy()  # the run's spec stays as compiled
     assets = os.path.join(out_dir, ASSET_DIR)
+    if os.path.exists(scene_path):
+        # an earlier export: its scene.xml goes first, so that an interrupted rewrite never
+        # leaves the old scene.xml over new assets (a folder that looks complete), then its
+        # assets, so that none of another plant's files stays behind
+        os.unlink(scene_path)
+        shutil.rmtree(assets, ignore_errors=True)
     os.makedirs(assets, exist_ok=True)
     for t in spec.textures:
         if t.builtin != mujoco.mjtBuiltin.mjBUILTIN_NONE:
