@@ -353,7 +353,17 @@ def test_bad_bags_fail_cleanly(sim, tmp_path):
     b.close()
     with pytest.raises(ValueError, match=r"order.bag: /camera/color/image_raw message 3: header stamps out of order"):
         import_rosbag(tmp_path / "order.bag", tmp_path / "o8")
-    for k in range(1, 9):
+    # /tf of another message type: named, not an AttributeError on its first message
+    b = BagWriter(tmp_path / "tftype.bag")
+    b.write("/tf", "std_msgs/msg/String", b.ts.types["std_msgs/msg/String"](data="x"), T0)
+    b.info("/camera/color/camera_info", T0, "cam", r.intrinsics)
+    b.image("/camera/color/image_raw", T0, "cam", r.frame(1)["rgb"], "rgb8")
+    b.image("/camera/aligned_depth_to_color/image_raw", T0, "cam", np.zeros((120, 160), np.uint16), "16UC1")
+    b.close()
+    with pytest.raises(ValueError, match=r"tftype.bag: tf topic /tf has type std_msgs/msg/String, expected one of "
+                                         r"\['tf2_msgs/msg/TFMessage'"):
+        import_rosbag(tmp_path / "tftype.bag", tmp_path / "o9")
+    for k in range(1, 10):
         assert not (tmp_path / f"o{k}").exists() or k == 7
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".")]
 

@@ -88,7 +88,7 @@ _DEPTH_ENCODINGS = {"16UC1": "u2", "mono16": "u2", "32FC1": "f4"}
 _IMAGE = "sensor_msgs/msg/Image"
 _COMPRESSED = "sensor_msgs/msg/CompressedImage"
 _CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-_TF = "tf2_msgs/msg/TFMessage"
+_TF = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")  # the second: ROS 1 bags of the old tf package
 
 
 def _need_rosbags():
@@ -559,6 +559,8 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         raise ValueError(f"{bag_s}: missing topic(s) {', '.join(missing)}; the bag has: {_listing(topics)}")
     types = {"colour": (rgb_topic, (_IMAGE, _COMPRESSED)), "depth": (depth_topic, (_IMAGE, _COMPRESSED)),
              "camera_info": (info_topic, (_CAMERA_INFO,))}
+    if trajectory is None:
+        types.update({t.lstrip("/"): (t, _TF) for t in (TF_TOPIC, TF_STATIC_TOPIC) if t in topics})
     for what, (t, ok) in types.items():
         if topics[t].msgtype not in ok:
             raise ValueError(f"{bag_s}: {what} topic {t} has type {topics[t].msgtype}, expected one of {list(ok)}")
