@@ -15,11 +15,12 @@ from minksort.cli import main as cli_main
 from minksort.io.dataset import SequenceReader
 from minksort.io.detections import save_detections
 from minksort.io.mot import write_mot
+from minksort.io.world import read_world
 from minksort.perception.localise import detect_sequence
 from minksort.pipeline.orders import frame_order
 from minksort.pipeline.tracking import renumber_gt, track_sequence
 from minksort.sim.generate import generate_dataset
-from minksort.viewer.log import ELLIPSOID_SCALE, ENTITIES, covariance_ellipsoids, load_run, load_world
+from minksort.viewer.log import ELLIPSOID_SCALE, ENTITIES, covariance_ellipsoids, load_run
 from minksort.viewer.replay import clear_errors, replay_tracker, steps_to_rows
 
 rr = pytest.importorskip("rerun", minversion="0.23")
@@ -236,12 +237,12 @@ def test_world_file_with_existence(seq, tmp_path):
     bad["objects"] = [{"id": 1, "mean": [0, 0]}]
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match=r"bad.json: objects\[0\]"):
-        load_world(str(tmp_path / "bad.json"))
+        read_world(str(tmp_path / "bad.json"))
     (tmp_path / "other.json").write_text(json.dumps(dict(w, format="something-else/2")))
     with pytest.raises(ValueError, match="minksort-world/1"):
-        load_world(str(tmp_path / "other.json"))
-    with pytest.raises(OSError, match="no such world-model file"):
-        load_world(str(tmp_path / "none.json"))
+        read_world(str(tmp_path / "other.json"))
+    with pytest.raises(OSError, match="none.json: file missing"):
+        read_world(str(tmp_path / "none.json"))
 
 
 def test_missing_rerun_names_the_extra(seq, tmp_path, monkeypatch, capsys):

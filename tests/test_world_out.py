@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from minksort.cli import main as cli_main
-from minksort.io.world import WORLD_FORMAT, id_colour, world_model, write_world
+from minksort.io.world import WORLD_FORMAT, id_colour, read_world, world_model, write_world
 from minksort.sim.generate import generate_dataset
 
 
@@ -117,3 +117,31 @@ def test_world_model_replay_must_give_the_runs_rows(run):
     other[-1, 1] += 100  # a run whose last detection went elsewhere: not this replay's
     with pytest.raises(RuntimeError, match="other rows than the run"):
         final_world_model(dets, order, other)
+
+
+def test_read_world_round_trip_and_bad_objects(tmp_path):
+    objs = {"id": np.array([4, 9]), "mean": np.array([[0.5, 0.1, 0.3], [0.6, -0.1, 0.4]]),
+            "cov": np.array([np.eye(3) * 1e-4, np.eye(3) * 2e-4]), "hits": np.array([3, 1]),
+            "existence": np.array([0.9, 0.2])}
+    path = tmp_path / "w.json"
+    write_world(str(path), world_model(objs))
+    back = read_world(str(path))
+    for key in ("id", "mean", "cov", "hits", "existence"):
+        np.testing.assert_array_equal(back[key], objs[key], err_msg=key)
+    assert "active" not in back
+    good = json.loads(path.read_text())
+    for change, message in (({"id": "x"}, r"objects\[1\]: id must be an integer"),
+                            ({"id": 4}, r"objects\[1\]: id 4 listed twice"),
+                            ({"mean": ["a", 0, 0]}, r"objects\[1\]: mean must be 3 finite numbers"),
+                            ({"covariance": [[1, 0], [0, 1]]}, r"objects\[1\]: covariance must be 3 x 3"),
+                            ({"existence": "high"}, r"objects\[1\]: existence high is not a number"),
+                            ({"active": 1}, r"objects\[1\]: active 1 is not a boolean")):
+        doc = json.loads(json.dumps(good))
+        doc["objects"][1].update(change)
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps(doc))
+        with pytest.raises(ValueError, match=r"bad.json: " + message):
+            read_world(str(bad))
+    bad.write_text("{")
+    with pytest.raises(ValueError, match=r"bad.json: invalid JSON"):
+        read_world(str(bad))

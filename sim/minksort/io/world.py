@@ -37,8 +37,10 @@ from typing import Any, Optional
 import numpy as np
 
 from .atomic import atomic_open, atomic_write_json
+from .dataset import _read_json
 
-__all__ = ["WORLD_FORMAT", "WORLD_EXTENSIONS", "world_model", "write_world", "check_world_path", "id_colour"]
+__all__ = ["WORLD_FORMAT", "WORLD_EXTENSIONS", "world_model", "write_world", "read_world", "check_world_path",
+           "id_colour"]
 
 WORLD_FORMAT = "minksort-world/1"
 WORLD_EXTENSIONS = (".json", ".ply", ".glb")
@@ -130,3 +132,53 @@ def write_world(path: str, world: dict) -> None:
         data = trimesh.exchange.gltf.export_glb(scene)
     with atomic_open(path, "wb", make_parents=True, suffix=ext) as f:
         f.write(data)
+
+
+def _finite(x: Any, shape: tuple, where: str, what: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        a = None
+    if a is None or a.shape != shape or not np.all(np.isfinite(a)):
+        raise ValueError(f"{where}: {what} must be {' x '.join(map(str, shape))} finite numbers")
+    return a
+
+
+def read_world(path: str) -> dict:
+    """A world-model JSON file (``minksort-world/1``, :func:`write_world`; a file without
+    ``format`` is read as one) -> arrays ``id``, ``mean`` (K, 3), ``cov`` (K, 3, 3), and
+    ``existence``, ``active``, ``hits`` when every object has them. Errors name the file and
+    the object."""
+    doc = _read_json(os.fspath(path))
+    if isinstance(doc, dict) and doc.get("format", WORLD_FORMAT) != WORLD_FORMAT:
+        raise ValueError(f"{path}: format must be {WORLD_FORMAT!r}, got {doc.get('format')!r}")
+    objs = doc.get("objects") if isinstance(doc, dict) else None
+    if not isinstance(objs, list):
+        raise ValueError(f"{path}: a world-model file needs an 'objects' list")
+    ids, means, covs = [], [], []
+    extra: dict = {"existence": [], "active": [], "hits": []}
+    for k, o in enumerate(objs):
+        where = f"{path}: objects[{k}]"
+        if not isinstance(o, dict) or "id" not in o or "mean" not in o or not ("covariance" in o or "cov" in o):
+            raise ValueError(f"{where}: needs id, mean and covariance")
+        oid = o["id"]
+        if isinstance(oid, bool) or not isinstance(oid, int):
+            raise ValueError(f"{where}: id must be an integer, got {str(oid)[:40]}")
+        if oid in ids:
+            raise ValueError(f"{where}: id {oid} listed twice")
+        ids.append(oid)
+        means.append(_finite(o["mean"], (3,), where, "mean"))
+        covs.append(_finite(o.get("covariance", o.get("cov")), (3, 3), where, "covariance"))
+        for key, ok in (("existence", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+                        ("active", lambda v: isinstance(v, bool)),
+                        ("hits", lambda v: isinstance(v, int) and not isinstance(v, bool))):
+            v = o.get(key)
+            if v is not None and not ok(v):
+                raise ValueError(f"{where}: {key} {str(v)[:40]} is not a {'boolean' if key == 'active' else 'number'}")
+            extra[key].append(v)
+    out = {"id": np.asarray(ids, np.int64), "mean": np.asarray(means).reshape(-1, 3),
+           "cov": np.asarray(covs).reshape(-1, 3, 3)}
+    for key, vals in extra.items():
+        if vals and all(v is not None for v in vals):
+            out[key] = np.asarray(vals)
+    return out

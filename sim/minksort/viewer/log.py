@@ -10,7 +10,6 @@ empty when there is nothing, so the viewer never shows a stale one.
 
 from __future__ import annotations
 
-import json
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -24,7 +23,6 @@ from .replay import FrameErrors, Step, clear_errors, replay_tracker, steps_from_
 __all__ = [
     "Run",
     "load_run",
-    "load_world",
     "log_run",
     "track_colours",
     "covariance_ellipsoids",
@@ -110,46 +108,6 @@ class Run:
     replayed: bool = False               # world model from a replay of the tracker
 
 
-def load_world(path: str) -> dict:
-    """A world-model JSON file (``minksort-world/1``, what ``minksort track --world-out`` writes:
-    {"objects": [{"id", "mean": [3], "covariance": 3x3, optional "existence", "active", "hits",
-    ...}]}) -> arrays id, mean, cov (+ the optional ones)."""
-    from ..io.world import WORLD_FORMAT
-
-    try:
-        with open(path) as f:
-            doc = json.load(f)
-    except FileNotFoundError:
-        raise OSError(f"{path}: no such world-model file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not JSON: {exc}") from None
-    if isinstance(doc, dict) and doc.get("format", WORLD_FORMAT) != WORLD_FORMAT:
-        raise ValueError(f"{path}: format must be {WORLD_FORMAT!r}, got {doc.get('format')!r}")
-    objs = doc.get("objects") if isinstance(doc, dict) else None
-    if not isinstance(objs, list):
-        raise ValueError(f"{path}: a world-model file needs an 'objects' list")
-    ids, means, covs, extra = [], [], [], {"existence": [], "active": [], "hits": []}
-    for k, o in enumerate(objs):
-        where = f"{path}: objects[{k}]"
-        if not isinstance(o, dict) or "id" not in o or "mean" not in o or not ("covariance" in o or "cov" in o):
-            raise ValueError(f"{where}: needs id, mean and covariance")
-        mean = np.asarray(o["mean"], dtype=np.float64)
-        cov = np.asarray(o.get("covariance", o.get("cov")), dtype=np.float64)
-        if mean.shape != (3,) or cov.shape != (3, 3) or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
-            raise ValueError(f"{where}: mean must be 3 finite numbers and covariance 3x3 finite")
-        ids.append(int(o["id"]))
-        means.append(mean)
-        covs.append(cov)
-        for key in extra:
-            extra[key].append(o.get(key))
-    out = {"id": np.asarray(ids, np.int64), "mean": np.asarray(means).reshape(-1, 3),
-           "cov": np.asarray(covs).reshape(-1, 3, 3)}
-    for key, vals in extra.items():
-        if vals and all(v is not None for v in vals):
-            out[key] = np.asarray(vals)
-    return out
-
-
 def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[str] = None,
              world: Optional[str] = None, order: str = "sequential", seed: int = 0, subset: Optional[int] = None,
              fraction: Optional[float] = None, plant: Optional[int] = None, threshold: Optional[float] = None,
@@ -162,6 +120,7 @@ def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[st
     from ..evaluation import read_mot
     from ..io.dataset import SequenceReader
     from ..io.detections import filter_detections, load_detections
+    from ..io.world import read_world
     from ..pipeline.orders import SUBSET_FRACTION, frame_order
     from ..pipeline.tracking import embed_detections, renumber_gt
 
@@ -212,7 +171,7 @@ def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[st
         if run.tracker_rows is not None:
             run.errors = clear_errors(run.gt_rows, run.tracker_rows)
     if world:
-        run.world = load_world(world)
+        run.world = read_world(world)
     return run
 
 
