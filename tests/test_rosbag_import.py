@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from minksort.cli import _parser_for  # noqa: E402
 from minksort.cli import main as cli_main  # noqa: E402
 from minksort.io.dataset import SequenceReader, SequenceWriter  # noqa: E402
-from minksort.io.rosbag import PoseTrajectory, import_rosbag  # noqa: E402
+from minksort.io.rosbag import PoseTrajectory, import_rosbag, read_stamped_poses  # noqa: E402
 from minksort.sim.generate import generate_dataset  # noqa: E402
 
 T0 = 1_700_000_000 * 10**9  # a ROS epoch stamp: beyond float64's exact integers in ns
@@ -408,6 +408,28 @@ def test_trajectory_interpolates_with_slerp_and_never_extrapolates():
     np.testing.assert_allclose(T[2][:3, :3], Rotation.from_euler("z", 0.3).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(T[1], A, atol=1e-12)
     np.testing.assert_allclose(T[3], B, atol=1e-12)
+
+
+def test_bad_poses_files_name_file_and_entry(tmp_path):
+    p = tmp_path / "poses.json"
+    with pytest.raises(OSError, match=r"poses.json: file missing"):
+        read_stamped_poses(p)
+    eye = np.eye(4).tolist()
+    for text, message in (("{", r"invalid JSON"),
+                          (json.dumps({"poses": []}), r"expected \{\"poses\""),
+                          (json.dumps({"poses": [{"stamp": 1.0}]}), r"poses\[0\]: needs T_world_camera"),
+                          (json.dumps({"poses": [{"stamp_ns": 1.5, "T_world_camera": eye}]}),
+                           r"poses\[0\]: stamp_ns must be an integer"),
+                          (json.dumps({"poses": [{"stamp": 2.0, "T_world_camera": eye},
+                                                 {"stamp": 1.0, "T_world_camera": eye}]}),
+                           r"poses\[1\]: stamps out of order"),
+                          (json.dumps({"poses": [{"stamp": 2.0, "T_world_camera": [[1, 0], [0, 1]]}]}),
+                           r"poses\[0\]: T_world_camera")):
+        p.write_text(text)
+        with pytest.raises(ValueError, match=r"poses.json: " + message):
+            read_stamped_poses(p)
+    p.write_text(json.dumps({"poses": [{"stamp": 1.5, "T_world_camera": eye}]}))
+    assert read_stamped_poses(p).range == (1_500_000_000, 1_500_000_000)
 
 
 def test_missing_extra_is_named(sim, tmp_path, monkeypatch):

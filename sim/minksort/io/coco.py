@@ -16,7 +16,6 @@ any COCO tool reads what we write and we read what they write.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import warnings
@@ -25,7 +24,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from .atomic import atomic_write_json
-from .dataset import SequenceReader
+from .dataset import SequenceReader, _read_json
 
 __all__ = ["COCO_CATEGORY", "export_coco", "read_coco_results", "decode_segmentation", "frame_of_file_name",
            "need_pycocotools"]
@@ -140,22 +139,12 @@ def export_coco(datasets: Sequence[str], out: str, *, image_root: Optional[str] 
 # --------------------------------------------------------------------------- results in
 
 
-def _load_json(path: str, what: str) -> Any:
-    try:
-        with open(path, "rb") as f:
-            return json.loads(f.read())
-    except FileNotFoundError:
-        raise OSError(f"{path}: {what} missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: invalid JSON ({exc})") from None
-
-
 def _image_map(path: Optional[str]) -> Optional[dict]:
     """image id (as a string) -> (sequence or None, frame), from a COCO dataset file (its
     ``images``) or a plain ``{"image_id": frame or file name}`` object."""
     if path is None:
         return None
-    data = _load_json(path, "image map")
+    data = _read_json(path)
     out = {}
     if isinstance(data, dict) and isinstance(data.get("images"), list):
         for k, im in enumerate(data["images"]):
@@ -280,7 +269,7 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
     ``categories`` keeps only those category ids. Errors name the file and the entry.
     """
     need_pycocotools()
-    data = _load_json(path, "COCO results file")
+    data = _read_json(path)
     if isinstance(data, dict) and isinstance(data.get("annotations"), list):
         data = data["annotations"]  # a COCO dataset file: its annotations as results
     if not isinstance(data, list):

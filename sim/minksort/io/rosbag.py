@@ -40,7 +40,6 @@ interrupted import leaves nothing that looks like a dataset.
 from __future__ import annotations
 
 import io
-import json
 import math
 import os
 import re
@@ -51,7 +50,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .dataset import SequenceWriter, _check_pose
+from .dataset import SequenceWriter, _check_pose, _read_json
 from .mot import parse_gt_text
 
 __all__ = [
@@ -288,13 +287,7 @@ def read_stamped_poses(path: str | os.PathLike) -> PoseTrajectory:
     nanoseconds; strictly increasing. Interpolated at the image stamps like a tf link.
     """
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            data = json.loads(f.read())
-    except FileNotFoundError:
-        raise OSError(f"{path}: poses file missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: invalid JSON ({exc})") from None
+    data = _read_json(path)
     entries = data.get("poses") if isinstance(data, dict) else None
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{path}: expected {{\"poses\": [{{\"stamp\": s, \"T_world_camera\": 4x4}}, ...]}}")
