@@ -217,6 +217,17 @@ def test_realsense_ros_bag_round_trip_and_same_metrics(sim, tmp_path):
     mid = r2.frame(2)["T_world_camera"]
     A, B = r0.frame(1)["T_world_camera"], r0.frame(2)["T_world_camera"]
     assert not np.allclose(mid, A, atol=1e-3) and not np.allclose(mid, B, atol=1e-3)
+    # half-way in time between the tool's last sample at view 1 and its first at view 2: the
+    # dynamic link (base_link -> tool0) is interpolated, translation linear, rotation SLERP, and
+    # the static mount applied after it (not the camera pose interpolated)
+    from scipy.spatial.transform import Slerp
+
+    mount = T_TOOL_LINK @ T_LINK_OPT
+    tool_a, tool_b = A @ np.linalg.inv(mount), B @ np.linalg.inv(mount)
+    tool_mid = np.eye(4)
+    tool_mid[:3, :3] = Slerp([0, 1], Rotation.from_matrix([tool_a[:3, :3], tool_b[:3, :3]]))([0.5]).as_matrix()[0]
+    tool_mid[:3, 3] = (tool_a[:3, 3] + tool_b[:3, 3]) / 2
+    np.testing.assert_allclose(mid, tool_mid @ mount, rtol=0, atol=1e-9)
 
 
 def test_import_cli_and_lazy_command(sim, tmp_path):
