@@ -74,7 +74,7 @@ def test_random_order_run_reads_back(seq, tmp_path):
     out = tmp_path / "run.rrd"
     assert cli_main(["view", "--dataset", str(d), "--detections", str(dets_path), "--tracks",
                      str(tmp_path / "tracks.txt"), "--order", "random", "--seed", "3", "--out", str(out)]) == 0
-    assert not [p for p in os.listdir(tmp_path) if "partial" in p]
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".")]
     data = read_rrd(out)
     entities = {e for e, _ in data}
     for name in ("ENTITY_CAMERA", "ENTITY_IMAGE", "ENTITY_RGB", "ENTITY_DEPTH", "ENTITY_INSTANCES", "ENTITY_BOXES",
@@ -204,6 +204,25 @@ def test_tracks_of_another_order_are_refused(seq, tmp_path):
     assert cli_main(["view", "--dataset", str(d), "--detections", str(dets_path), "--tracks", str(tmp_path / "t.txt"),
                      "--out", str(tmp_path / "x.rrd")]) == 1
     assert not os.path.exists(tmp_path / "x.rrd")
+
+
+def test_interrupted_logging_leaves_a_temporary_of_the_package(seq, tmp_path, monkeypatch):
+    import minksort.viewer.log as log
+    from minksort.io.atomic import remove_temporaries
+
+    d, _, _ = seq
+    seen = []
+
+    def killed(rr, rec, run, *a):
+        rec.flush()
+        seen.extend(remove_temporaries(tmp_path))  # what a run's clean-up takes after a kill
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(log, "_log_all", killed)
+    with pytest.raises(KeyboardInterrupt):
+        log.log_run(load_run(str(d)), out=str(tmp_path / "run.rrd"), images=False, plant=False)
+    assert [os.path.basename(p) for p in seen] == [f".run.rrd.tmp-{os.getpid()}"]
+    assert os.listdir(tmp_path) == []
 
 
 def test_covariance_ellipsoids():

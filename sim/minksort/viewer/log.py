@@ -17,6 +17,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from ..io.atomic import TEMP_MARK
 from . import require_rerun
 from .replay import FrameErrors, Step, clear_errors, replay_tracker, steps_from_tracks, steps_to_rows
 
@@ -283,7 +284,9 @@ def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: boo
         folder = os.path.dirname(os.path.abspath(out))
         if not os.path.isdir(folder):
             raise OSError(f"{out}: folder {folder} does not exist")
-        tmp = os.path.join(folder, f".{os.path.basename(out)}.partial-{os.getpid()}")
+        # the package's temporary name (io.atomic.TEMP_MARK), so that a killed view's leftover
+        # is what remove_temporaries takes
+        tmp = os.path.join(folder, f".{os.path.basename(out)}.{TEMP_MARK}{os.getpid()}")
         rec.save(tmp, default_blueprint=bp)
         summary["path"] = out
     elif spawn:
