@@ -35,7 +35,10 @@ def test_world_json_is_the_final_tracker_state(run, tmp_path, order):
     rows = track(run, tmp_path, world, "--order", order, "--seed", "2")
     doc = json.loads(world.read_text())
     assert doc["format"] == WORLD_FORMAT and doc["frame"] == "world" and doc["units"] == "m"
-    processed = doc["meta"]["frames_processed"]
+    meta = doc["meta"]
+    assert (meta["order"], meta["seed"], meta["subset"], meta["plant"], meta["threshold"], meta["features"],
+            meta["appearance_weight"]) == (order, 2, None, 0, None, None, 0.0)
+    processed = meta["frames_processed"]
     assert sorted(processed) == list(range(1, 7)) and (order == "random") == (processed != sorted(processed))
     objs = {o["id"]: o for o in doc["objects"]}
     assert sorted(objs) == sorted(set(rows[:, 1].astype(int)))

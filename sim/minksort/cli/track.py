@@ -68,8 +68,11 @@ def _track(args) -> int:
     msg = f"{len(rows)} rows, {len(np.unique(rows[:, 1])) if len(rows) else 0} objects -> {args.out}"
     if args.world_out:
         objects, seen, radius = final_world_model(dets, order, rows, args.appearance_weight, features, gate)
+        # every option that changes the world model, so that the file says how to make it again
         meta = {"dataset": os.path.abspath(args.dataset), "detections": os.path.abspath(args.detections),
-                "order": args.order, "seed": args.seed, "subset": args.subset,
+                "threshold": args.threshold, "order": args.order, "seed": args.seed, "subset": args.subset,
+                "subset_fraction": args.subset_fraction, "plant": plant,
+                "features": os.path.abspath(args.features) if args.features else None,
                 "appearance_weight": args.appearance_weight, "frames_processed": [int(f) for f in order]}
         write_world(args.world_out, world_model(objects, frames_seen=seen, radius=radius, meta=meta))
         msg += f"; world model -> {args.world_out}"
