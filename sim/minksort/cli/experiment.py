@@ -39,6 +39,7 @@ def register_cli(subparsers) -> None:
 
 def _cli(args) -> int:
     from ..experiments import report
+    from ..experiments.engines import RayMissing
     from ..experiments.runner import Experiment
 
     overrides = {} if args.epochs is None else {"epochs": args.epochs}
@@ -46,7 +47,7 @@ def _cli(args) -> int:
     try:
         exp = Experiment(cfg, args.out, seed=args.seed, workers=args.workers,
                          progress=not args.no_progress, engine=args.engine, ray_address=args.ray_address)
-    except ImportError as exc:  # the ray extra is missing: one clear line, as for bad input
+    except RayMissing as exc:  # the ray extra is missing: one clear line, as for bad input
         raise ValueError(str(exc)) from None
     results = exp.run()
     print(report.main_table_markdown(results, cfg))

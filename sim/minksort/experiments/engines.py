@@ -25,7 +25,7 @@ from typing import Any, Callable, Optional, Sequence
 
 from ..progress import progress_bar
 
-__all__ = ["ENGINES", "RAY_MISSING", "Engine", "LocalEngine", "RayEngine", "make_engine", "require_ray"]
+__all__ = ["ENGINES", "RAY_MISSING", "RayMissing", "Engine", "LocalEngine", "RayEngine", "make_engine", "require_ray"]
 
 ENGINES = ("local", "ray")
 
@@ -33,12 +33,16 @@ RAY_MISSING = ("--engine ray needs Ray (ray >= 2.9), the optional extra 'ray': "
                "pip install 'minksort[ray]'")
 
 
+class RayMissing(ImportError):
+    """``--engine ray`` without Ray installed (the message names the extra)."""
+
+
 def require_ray():
-    """The ``ray`` module; ImportError naming the extra when it is not installed."""
+    """The ``ray`` module; :class:`RayMissing` naming the extra when it is not installed."""
     try:
         import ray
     except ImportError:
-        raise ImportError(RAY_MISSING) from None
+        raise RayMissing(RAY_MISSING) from None
     return ray
 
 
