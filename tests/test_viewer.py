@@ -225,6 +225,22 @@ def test_interrupted_logging_leaves_a_temporary_of_the_package(seq, tmp_path, mo
     assert os.listdir(tmp_path) == []
 
 
+def test_runs_of_one_sequence_are_separate_recordings(seq, tmp_path):
+    from rerun.chunk import RrdReader
+
+    d, dets_path, _ = seq
+    ids = []
+    for order, name in (("sequential", "a"), ("random", "b"), ("sequential", "c")):
+        out = tmp_path / f"{name}.rrd"
+        assert cli_main(["view", "--dataset", str(d), "--detections", str(dets_path), "--order", order,
+                         "--no-images", "--no-plant", "--out", str(out)]) == 0
+        (entry,) = RrdReader(str(out)).recordings()
+        ids.append(entry.recording_id)
+    # rerun merges recordings of one id: two runs opened together must not share one, and the
+    # same run keeps its id (same input, same recording)
+    assert ids[0] == ids[2] != ids[1] and all(i.startswith("plant-0000-") for i in ids)
+
+
 def test_covariance_ellipsoids():
     from scipy.spatial.transform import Rotation
 

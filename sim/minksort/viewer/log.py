@@ -27,6 +27,7 @@ __all__ = [
     "log_run",
     "track_colours",
     "covariance_ellipsoids",
+    "recording_id",
     "ENTITIES",
     "ELLIPSOID_SCALE",
 ]
@@ -263,6 +264,18 @@ def _log_world_model(rr, rec, path: str, objs: dict, static: bool = False) -> No
     rec.log(path, _ellipsoids(rr, objs["mean"], objs["cov"], cols, _object_labels(objs)), static=static)
 
 
+def recording_id(run: Run) -> str:
+    """``<sequence>-<12 hex digits>``: the same for the same run, different for runs that differ in
+    order, tracks or world model. rerun merges recordings of one id into one, so two runs of a
+    sequence opened side by side (say sequential and random order) must not share it."""
+    import hashlib
+
+    h = hashlib.sha256(np.asarray(run.frame_order, dtype=np.int64).tobytes())
+    for a in (run.tracker_rows, None if run.world is None else run.world["mean"]):
+        h.update(b"-" if a is None else np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return f"{os.path.basename(os.path.normpath(run.reader.seq_dir))}-{h.hexdigest()[:12]}"
+
+
 def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: bool = False,
             images: bool = True, plant: bool = True, application_id: str = "minksort") -> dict:
     """Log ``run`` to ``out`` (an .rrd file, written to a temporary name and renamed when
@@ -272,9 +285,7 @@ def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: boo
     rr = require_rerun()
     if sum([out is not None, bool(spawn), bool(serve)]) != 1:
         raise ValueError("log_run needs exactly one of out, spawn, serve")
-    reader = run.reader
-    name = os.path.basename(os.path.normpath(reader.seq_dir))
-    rec = rr.RecordingStream(application_id, recording_id=f"{name}", send_properties=False)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id(run), send_properties=False)
     rec.set_log_time_enabled(False)  # wall-clock times of logging say nothing about the run
     bp = _blueprint(rr)
     summary: dict = {"steps": len(run.frame_order)}
