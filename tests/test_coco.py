@@ -147,6 +147,11 @@ def test_bad_results_name_the_entry(data, tmp_path):
 
     with pytest.raises(ValueError, match=r"bad.json: invalid JSON"):
         make("[{")
+    # what the package's JSON reader turns into a named error (json raises RecursionError on
+    # deep nesting, a bare ValueError on a 5000-digit integer)
+    for text in ("[" * 200_000, "[" + "1" * 5000 + "]"):
+        with pytest.raises(ValueError, match=r"bad.json: invalid JSON"):
+            make(text)
     with pytest.raises(ValueError, match=r"bad.json: entry 1: needs segmentation"):
         make([good[0], {"image_id": 1, "category_id": 1}])
     wrong = dict(good[2], segmentation=dict(good[2]["segmentation"], size=[240, 320]))
