@@ -143,3 +143,14 @@ def test_the_checked_in_sweep_files_are_valid():
     assert files
     for f in files:
         assert sweep_cells(load_sweep(f), values=False)
+
+
+def test_cells_live_in_cells_and_an_older_sweeps_folder_is_resumed_in_place(tmp_path):
+    from minksort.experiments.sweep import cell_dir
+
+    assert cell_dir(tmp_path, "a") == tmp_path / "cells" / "a"
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "config.json").write_text("{}")  # a cell experiment of a sweep made before
+    assert cell_dir(tmp_path, "b") == tmp_path / "b"
+    (tmp_path / "c").mkdir()  # a folder that is not an experiment is not taken for one
+    assert cell_dir(tmp_path, "c") == tmp_path / "cells" / "c"

@@ -464,10 +464,10 @@ def run_sweep(path: "str | Path", out: "str | Path", workers: int = 0, progress:
         missing = sorted(set(only) - {c.name for c in cells})
         if missing:
             raise ValueError(f"{path}: --only names no cell: {missing}")
+    owned = isinstance(engine, str)
+    eng = make_engine(engine, workers, ray_address) if owned else engine  # a missing Ray: before any write
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    owned = isinstance(engine, str)
-    eng = make_engine(engine, workers, ray_address) if owned else engine
     rows: list[dict] = []
     bar = progress_bar(total=len(cells), desc="sweep", unit="cell", enabled=progress, leave=True,
                        position=0)
