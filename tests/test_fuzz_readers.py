@@ -132,8 +132,9 @@ def mutated_tree(draw, obj):
         paths = list(_paths(obj))
         path = draw(st.sampled_from(paths))
         op = draw(st.sampled_from(["replace", "replace", "delete", "wrap"]))
-        value = draw(st.one_of(st.sampled_from(ODD_VALUES), st.integers(-2**70, 2**70),
-                               st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=4)))
+        # a copy: ODD_VALUES holds containers, which later edits of this tree must not change
+        value = copy.deepcopy(draw(st.one_of(st.sampled_from(ODD_VALUES), st.integers(-2**70, 2**70),
+                                             st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=4))))
         if not path:
             obj = value if op != "wrap" else [obj]
             continue
@@ -527,3 +528,42 @@ def test_limits_refuse_what_no_file_can_justify(valid, tmp_path):
         assert str(f) in str(e.value)
     (tmp_path / "ok.toml").write_text("[views]\nheights = 1000\n")
     assert resolve_config(str(tmp_path / "ok.toml"))["views"]["heights"] == 1000
+
+
+# --------------------------------------------------------------------------- COCO results
+
+def _coco_results():
+    from pycocotools import mask as mask_utils
+
+    m = np.zeros((12, 16), np.uint8, order="F")
+    m[2:6, 3:9] = 1
+    rle = mask_utils.encode(np.asfortranarray(m))
+    rle["counts"] = rle["counts"].decode()
+    return [{"image_id": 1, "category_id": 1, "segmentation": rle, "score": 0.9},
+            {"image_id": 2, "category_id": 1, "segmentation": [[1, 1, 8, 1, 8, 6, 1, 6]], "score": 0.6},
+            {"image_id": 3, "category_id": 2, "segmentation": {"size": [12, 16], "counts": [10, 5, 177]},
+             "score": 0.4}]
+
+
+@FUZZ
+@given(data=st.data())
+def test_coco_results(valid, data):
+    pytest.importorskip("pycocotools")
+    from minksort.io.coco import decode_segmentation, read_coco_results
+
+    good = json.dumps(_coco_results()).encode()
+    if data.draw(st.booleans()):
+        blob = _json_text(data.draw(mutated_tree(_coco_results())))
+    else:
+        blob = data.draw(mutated_bytes(good, text=True))
+    p = valid["root"] / "cases" / f"coco-{data.draw(st.integers(0, 10**9))}.json"
+    p.parent.mkdir(exist_ok=True)
+    p.write_bytes(blob)
+
+    def read():
+        per_frame = read_coco_results(str(p), height=12, width=16, num_frames=3)
+        for entries in per_frame.values():  # what reads decodes to the image's size
+            for seg, _score, where in entries:
+                assert decode_segmentation(seg, 12, 16, where).shape == (12, 16)
+
+    holds(read, p)

@@ -174,9 +174,10 @@ def _check_segmentation(seg: Any, H: int, W: int, where: str) -> None:
     """Shape checks that need no decoding (sizes, polygon bounds)."""
     if isinstance(seg, dict):
         size, counts = seg.get("size"), seg.get("counts")
-        if not (isinstance(size, list) and len(size) == 2) or counts is None:
-            raise ValueError(f"{where}: an RLE segmentation needs size [h, w] and counts")
-        if [int(size[0]), int(size[1])] != [H, W]:
+        if (not (isinstance(size, list) and len(size) == 2) or counts is None
+                or not all(isinstance(v, int) and not isinstance(v, bool) for v in size)):
+            raise ValueError(f"{where}: an RLE segmentation needs size [h, w] (integers) and counts")
+        if [size[0], size[1]] != [H, W]:
             raise ValueError(f"{where}: mask is {size[1]}x{size[0]}, the image {W}x{H}")
         if not isinstance(counts, (str, list)):
             raise ValueError(f"{where}: RLE counts must be a string or a list")
@@ -192,7 +193,7 @@ def _check_segmentation(seg: Any, H: int, W: int, where: str) -> None:
     if isinstance(seg, list) and seg and all(isinstance(p, list) and len(p) >= 6 and len(p) % 2 == 0 for p in seg):
         try:
             pts = np.asarray([x for p in seg for x in p], dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{where}: polygon coordinates must be numbers") from None
         if not np.all(np.isfinite(pts)):
             raise ValueError(f"{where}: polygon has non-finite coordinates")
