@@ -154,3 +154,11 @@ def test_cells_live_in_cells_and_an_older_sweeps_folder_is_resumed_in_place(tmp_
     assert cell_dir(tmp_path, "b") == tmp_path / "b"
     (tmp_path / "c").mkdir()  # a folder that is not an experiment is not taken for one
     assert cell_dir(tmp_path, "c") == tmp_path / "cells" / "c"
+
+
+def test_only_must_name_a_cell(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(SPEC)
+    with pytest.raises(ValueError, match=r"--only names no cell: \['nope'\]"):
+        run_sweep(path, tmp_path / "out", only=["ideal", "nope"], progress=False, log=lambda _: None)
+    assert not (tmp_path / "out").exists()
