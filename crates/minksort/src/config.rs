@@ -58,6 +58,9 @@ pub struct TrackerConfig {
     /// Drop an object once it has gone this many steps without a detection; `None` keeps
     /// objects forever (the paper).
     pub max_age: Option<u64>,
+    /// Whether the tracker asks if an object should have been seen (existence evidence from
+    /// the camera); `Default` is off, the paper.
+    pub visibility: VisibilityConfig,
 }
 
 impl Default for TrackerConfig {
@@ -71,6 +74,7 @@ impl Default for TrackerConfig {
             covariance: CovarianceMode::Track,
             gallery_budget: None,
             max_age: None,
+            visibility: VisibilityConfig::default(),
         }
     }
 }
@@ -121,9 +125,197 @@ impl TrackerConfig {
                 format!("must be <= 1e6 m^2 per step, got {q}"),
             );
         }
-        Ok(())
+        self.visibility.validate()
     }
 }
 
 /// Largest accepted `gallery_budget` (features kept per object).
 pub const MAX_GALLERY_BUDGET: usize = 100_000;
+
+/// What the camera of a step is used for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum VisibilityMode {
+    /// No visibility reasoning: every object always takes part in association (the paper,
+    /// and byte for byte the tracker without this option). A step must not be given a camera.
+    #[default]
+    Off,
+    /// An object is expected visible when its centre projects into the image (inside the
+    /// margin) and its depth lies within the sensor's range.
+    Frustum,
+    /// As `Frustum`, and not hidden: no other (active) world-model object's sphere lies on
+    /// the ray from the camera to its centre (parry3d BVH ray casts), and, when the camera
+    /// has a depth image, the measured surface at its projection is not in front of it by
+    /// more than `depth_margin`.
+    Occlusion,
+}
+
+// Existence evidence. Each object carries the log-odds `L = ln(p / (1 - p))` that it exists.
+// A step whose camera expects the object to be visible is a Bernoulli observation: it was
+// matched or not. With P_D = P(matched | exists, expected visible) and P_F = P(matched |
+// does not exist, expected visible), Bayes in log-odds adds ln(P_D / P_F) for a match and
+// ln((1 - P_D) / (1 - P_F)) for a miss; a step that does not expect the object to be visible
+// tells nothing and adds 0.
+
+/// P_D: a tomato in view and not hidden is matched in 7 of 10 views: the simulated detector's
+/// miss rate is 0.3 (docs/results.md, the demo), so a real tomato should not be expected to do
+/// better.
+pub const EXISTENCE_DETECTION_PROBABILITY: f64 = 0.7;
+/// P_F: an object that does not exist (a false positive's object) is still matched in 2 of
+/// 10 views where it is expected visible: a nearby detection inside its gate, or a recurring
+/// false positive at the same place.
+pub const EXISTENCE_FALSE_MATCH_PROBABILITY: f64 = 0.2;
+/// Log-odds added when an expected-visible object is matched: `ln(P_D / P_F) = ln(0.7 / 0.2)`.
+pub const EXISTENCE_HIT: f64 = 1.252_762_968_495_368;
+/// Log-odds added when an expected-visible object is not matched:
+/// `ln((1 - P_D) / (1 - P_F)) = ln(0.3 / 0.8)`.
+pub const EXISTENCE_MISS: f64 = -0.980_829_253_011_726_4;
+/// A new object's log-odds: the prior 0.5 (log-odds 0) plus its creating detection counted
+/// as one match.
+pub const EXISTENCE_INITIAL: f64 = EXISTENCE_HIT;
+/// Below this an object is inactive (no longer associated): existence probability 0.1,
+/// `ln(0.1 / 0.9)`. A new object that is then missed 4 times in view falls below it (1.25 -
+/// 4 x 0.98 = -2.67); one missed 3 times does not (-1.69).
+pub const EXISTENCE_THRESHOLD: f64 = -2.197_224_577_336_219;
+/// Evidence is capped at existence probability 0.99 (`ln(0.99 / 0.01)`), so that an object
+/// seen many times can still be given up after about 7 consecutive misses in view (it can
+/// be a split track's duplicate, or a recurring false positive that stopped firing).
+pub const EXISTENCE_MAX: f64 = 4.595_119_850_134_59;
+
+/// The radius of an object whose detections never gave one: 3 cm, the middle of the
+/// simulated tomatoes' U(0.02, 0.036) m and of a round tomato's size.
+pub const DEFAULT_OBJECT_RADIUS: f64 = 0.03;
+/// The sensor's range on z (metres): the L515's 0.25 m minimum range and the bench's 3 m
+/// maximum (docs/sensor-model.md). Nearer or farther, the sensor gives no depth, so no
+/// detection can be expected.
+pub const DEFAULT_SENSOR_RANGE: (f64, f64) = (0.25, 3.0);
+/// Share of the image width (height) left out at the left and right (top and bottom): a
+/// tomato whose centre projects that close to the border is mostly cut off and often missed.
+pub const DEFAULT_IMAGE_MARGIN: f64 = 0.05;
+/// How far (metres) the object's front (`z - radius`) may lie behind the measured depth at its
+/// centre's pixel before it counts as hidden: sphere-fit error along the ray (~1 cm), the
+/// radius's error when it is the default, and the sensor's noise.
+pub const DEFAULT_DEPTH_MARGIN: f64 = 0.03;
+/// How much nearer than the object's front (metres) another object's sphere must be hit on
+/// the ray to hide it. Two world-model objects of the same tomato (a split track) lie within
+/// about 2 cm of each other; without this margin the farther twin would always be hidden and
+/// never lose evidence.
+pub const DEFAULT_OCCLUSION_MARGIN: f64 = 0.02;
+
+/// The visibility-aware world model's options: what is expected visible, and how existence
+/// evidence is counted. `Default`: off (the paper), with the constants above.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisibilityConfig {
+    /// Off (the paper), frustum, or occlusion.
+    pub mode: VisibilityMode,
+    /// `[min, max]` z (metres) within which the sensor measures; `max` may be infinite.
+    pub sensor_range: (f64, f64),
+    /// Share of the image width / height excluded at each border, in `[0, 0.5)`.
+    pub image_margin: f64,
+    /// See [`DEFAULT_DEPTH_MARGIN`].
+    pub depth_margin: f64,
+    /// See [`DEFAULT_OCCLUSION_MARGIN`].
+    pub occlusion_margin: f64,
+    /// Radius of objects whose detections gave none (metres).
+    pub default_radius: f64,
+    /// Log-odds added per match in view (>= 0).
+    pub existence_hit: f64,
+    /// Log-odds added per miss in view (<= 0).
+    pub existence_miss: f64,
+    /// A new object's log-odds.
+    pub existence_initial: f64,
+    /// Objects below this log-odds are inactive: they take no part in association (and do
+    /// not hide other objects).
+    pub existence_threshold: f64,
+    /// Cap on the log-odds.
+    pub existence_max: f64,
+    /// Remove inactive objects from the world model instead of keeping them (reported
+    /// inactive).
+    pub delete_inactive: bool,
+}
+
+impl Default for VisibilityConfig {
+    fn default() -> Self {
+        Self {
+            mode: VisibilityMode::Off,
+            sensor_range: DEFAULT_SENSOR_RANGE,
+            image_margin: DEFAULT_IMAGE_MARGIN,
+            depth_margin: DEFAULT_DEPTH_MARGIN,
+            occlusion_margin: DEFAULT_OCCLUSION_MARGIN,
+            default_radius: DEFAULT_OBJECT_RADIUS,
+            existence_hit: EXISTENCE_HIT,
+            existence_miss: EXISTENCE_MISS,
+            existence_initial: EXISTENCE_INITIAL,
+            existence_threshold: EXISTENCE_THRESHOLD,
+            existence_max: EXISTENCE_MAX,
+            delete_inactive: false,
+        }
+    }
+}
+
+impl VisibilityConfig {
+    /// The default options with the given mode.
+    pub fn with_mode(mode: VisibilityMode) -> Self {
+        Self {
+            mode,
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), TrackerError> {
+        let bad = |field, reason: String| Err(TrackerError::InvalidConfig { field, reason });
+        let (lo, hi) = self.sensor_range;
+        if !(lo.is_finite() && lo >= 0.0 && !hi.is_nan() && hi > lo) {
+            return bad(
+                "sensor_range",
+                format!(
+                    "must be (min, max) with 0 <= min < max (max may be inf), got ({lo}, {hi})"
+                ),
+            );
+        }
+        let m = self.image_margin;
+        if !(0.0..0.5).contains(&m) {
+            return bad("image_margin", format!("must be in [0, 0.5), got {m}"));
+        }
+        for (field, v) in [
+            ("depth_margin", self.depth_margin),
+            ("occlusion_margin", self.occlusion_margin),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, format!("must be finite and >= 0, got {v}"));
+            }
+        }
+        let r = self.default_radius;
+        if !(r.is_finite() && r > 0.0) {
+            return bad("default_radius", format!("must be finite and > 0, got {r}"));
+        }
+        let (hit, miss) = (self.existence_hit, self.existence_miss);
+        if !(hit.is_finite() && hit >= 0.0) {
+            return bad(
+                "existence_hit",
+                format!("must be finite and >= 0, got {hit}"),
+            );
+        }
+        if !(miss.is_finite() && miss <= 0.0) {
+            return bad(
+                "existence_miss",
+                format!("must be finite and <= 0, got {miss}"),
+            );
+        }
+        let (init, thr, max) = (
+            self.existence_initial,
+            self.existence_threshold,
+            self.existence_max,
+        );
+        if !(thr.is_finite() && init.is_finite() && max.is_finite() && thr < init && init <= max) {
+            return bad(
+                "existence_threshold",
+                format!(
+                    "must satisfy existence_threshold < existence_initial <= existence_max \
+                     (all finite), got {thr}, {init}, {max}"
+                ),
+            );
+        }
+        Ok(())
+    }
+}

@@ -29,6 +29,7 @@ pub(crate) struct PreparedDetection {
     pub feature_row: Option<usize>,
     pub bbox: Option<[f64; 4]>,
     pub score: Option<f64>,
+    pub radius: Option<f64>,
 }
 
 /// What the gates did in one association (for tests and diagnostics).
@@ -44,6 +45,10 @@ pub struct AssociationStats {
     pub allowed: usize,
     /// Pairs matched by the solver.
     pub matched: usize,
+    /// Objects expected visible from the step's camera (0 without visibility or camera).
+    pub expected_visible: usize,
+    /// Objects whose existence fell below the threshold in this step (now inactive).
+    pub deactivated: usize,
 }
 
 /// The allowed pairs with their costs, `(object, detection, cost)`: the sparse cost matrix
@@ -56,9 +61,9 @@ pub(crate) fn gated_costs(
     config: &TrackerConfig,
     stats: &mut AssociationStats,
 ) -> Vec<(usize, usize, f64)> {
-    let (rows, cols) = (objects.len(), detections.len());
+    let cols = detections.len();
     let mut edges = Vec::new();
-    stats.pairs = rows * cols;
+    stats.pairs = objects.iter().filter(|o| o.active).count() * cols;
     let lambda = config.appearance_weight;
     let use_features = lambda > 0.0;
     let innovation = config.covariance == CovarianceMode::Innovation;
@@ -76,6 +81,10 @@ pub(crate) fn gated_costs(
     let mut distances: Vec<f64> = Vec::with_capacity(cols);
     let mut feature_rows: Vec<&[f32]> = Vec::with_capacity(cols);
     for (i, object) in objects.iter().enumerate() {
+        // an inactive object (existence below the threshold) is not associated
+        if !object.active {
+            continue;
+        }
         boxes.check(object, &mut inside[..cols]);
         candidates.clear();
         for (w, word) in inside.chunks_exact(8).enumerate() {

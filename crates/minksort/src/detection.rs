@@ -17,6 +17,8 @@ pub struct Detection<'a> {
     pub feature: Option<&'a [f32]>,
     /// Detector confidence.
     pub score: Option<f64>,
+    /// Fitted sphere radius (metres), used by the visibility tests.
+    pub radius: Option<f64>,
 }
 
 impl<'a> Detection<'a> {
@@ -28,6 +30,7 @@ impl<'a> Detection<'a> {
             bbox: None,
             feature: None,
             score: None,
+            radius: None,
         }
     }
 
@@ -46,6 +49,12 @@ impl<'a> Detection<'a> {
     /// The same detection with an appearance feature.
     pub fn with_feature(mut self, feature: &'a [f32]) -> Self {
         self.feature = Some(feature);
+        self
+    }
+
+    /// The same detection with a fitted radius.
+    pub fn with_radius(mut self, radius: f64) -> Self {
+        self.radius = Some(radius);
         self
     }
 

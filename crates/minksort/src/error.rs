@@ -33,6 +33,15 @@ pub enum TrackerError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A step's camera is wrong: intrinsics, pose or depth image (or a camera given although
+    /// visibility is off).
+    #[error("camera: {field}: {reason}")]
+    InvalidCamera {
+        /// The camera field, e.g. `T_world_camera` or `intrinsics.fx`.
+        field: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A value is NaN or infinite.
     #[error("{field}: detection {index} contains a non-finite value (NaN or inf)")]
     NonFinite {

@@ -13,6 +13,7 @@
 //! - [`costs`]: gates and costs (eqs. 1-3 of the paper);
 //! - [`assignment`]: the masked rectangular assignment solver;
 //! - [`world_model`]: the tracked objects;
+//! - [`visibility`]: the step's camera and which objects it should see (parry3d ray casts);
 //! - [`tracker`]: the `step` that ties them together;
 //! - [`error`]: what can go wrong, by input field.
 //!
@@ -47,11 +48,16 @@ pub mod error;
 pub mod gallery;
 pub mod kalman;
 pub mod tracker;
+pub mod visibility;
 pub mod world_model;
 
-pub use config::{CovarianceMode, ProcessNoiseClock, TrackerConfig, CHI2_95_3DOF};
+pub use config::{
+    CovarianceMode, ProcessNoiseClock, TrackerConfig, VisibilityConfig, VisibilityMode,
+    CHI2_95_3DOF,
+};
 pub use costs::AssociationStats;
 pub use detection::Detection;
 pub use error::TrackerError;
 pub use tracker::Tracker;
+pub use visibility::{Camera, Intrinsics};
 pub use world_model::TrackedObject;

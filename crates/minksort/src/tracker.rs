@@ -3,12 +3,13 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::assignment;
-use crate::config::{ProcessNoiseClock, TrackerConfig};
+use crate::config::{ProcessNoiseClock, TrackerConfig, VisibilityMode};
 use crate::costs::{gated_costs, AssociationStats, PreparedDetection};
 use crate::detection::Detection;
 use crate::error::TrackerError;
 use crate::gallery::FeatureGallery;
 use crate::kalman;
+use crate::visibility::{self, Camera};
 use crate::world_model::TrackedObject;
 
 /// The MinkSORT tracker: a world model of static objects, updated one frame at a time.
@@ -19,6 +20,12 @@ use crate::world_model::TrackedObject;
 /// passes); solve the assignment (most matches, then least cost, gated pairs never); update
 /// the matched objects (Kalman, gallery, box); create objects from the unmatched detections in
 /// their input order. A step that returns an error has changed nothing.
+///
+/// With visibility on ([`VisibilityConfig`](crate::VisibilityConfig)), a step may also be
+/// given the frame's [`Camera`] ([`step_with_camera`](Tracker::step_with_camera)): the
+/// objects expected visible from it (tested on the predicted world model, before
+/// association) gain existence evidence when matched and lose it when not; objects whose
+/// evidence falls below the threshold take no further part in association.
 ///
 /// ```
 /// use minksort::{Detection, Tracker, TrackerConfig};
@@ -103,8 +110,29 @@ impl Tracker {
         detections: &[Detection<'_>],
         time: Option<f64>,
     ) -> Result<Vec<u64>, TrackerError> {
+        self.step_with_camera(detections, time, None)
+    }
+
+    /// Processes one frame recorded at `time` (see [`step_at`](Tracker::step_at)) and seen by
+    /// `camera`; returns the object id given to each detection, in input order.
+    ///
+    /// With visibility frustum or occlusion, the objects expected visible from `camera`
+    /// (computed on the predicted world model, before association) gain `existence_hit` if
+    /// matched and `existence_miss` if not; other objects keep their evidence. An object whose
+    /// evidence falls below `existence_threshold` becomes inactive (never associated again;
+    /// removed with `delete_inactive`). Without a camera the step gives no evidence. A camera
+    /// with visibility off is refused (it would be ignored). Detection radii (optional) update
+    /// each object's radius (their mean), which the occlusion test uses. An error changes
+    /// nothing.
+    pub fn step_with_camera(
+        &mut self,
+        detections: &[Detection<'_>],
+        time: Option<f64>,
+        camera: Option<&Camera<'_>>,
+    ) -> Result<Vec<u64>, TrackerError> {
         // 1. Validate everything before touching any state.
         self.check_time(time)?;
+        self.check_camera(camera)?;
         let (prepared, features, step_dim) = self.prepare(detections)?;
         let feature_dim = self.feature_dim.or(step_dim).unwrap_or(0);
 
@@ -124,8 +152,13 @@ impl Tracker {
             }
         }
 
-        // 3. Gate, cost, assign.
+        // 3. Who should be seen (on the predicted world model), then gate, cost, assign.
         let mut stats = AssociationStats::default();
+        let expected =
+            camera.map(|c| visibility::expected_visible(&self.objects, c, &self.config.visibility));
+        if let Some(e) = &expected {
+            stats.expected_visible = e.iter().filter(|v| **v).count();
+        }
         let edges = gated_costs(
             &self.objects,
             &prepared,
@@ -159,9 +192,32 @@ impl Tracker {
             if det.score.is_some() {
                 object.score = det.score;
             }
+            if let Some(r) = det.radius {
+                object.radius_sum += r;
+                object.radius_count += 1;
+            }
             object.hits += 1;
             object.time_since_update = 0;
             ids[j] = object.id;
+        }
+
+        // 4b. Existence evidence of the objects the camera should have seen (the objects that
+        // existed before this step: `expected` has one entry per object then).
+        if let Some(expected) = &expected {
+            let v = &self.config.visibility;
+            for (object, _) in self.objects.iter_mut().zip(expected).filter(|(_, e)| **e) {
+                let matched = object.time_since_update == 0;
+                let delta = if matched {
+                    v.existence_hit
+                } else {
+                    v.existence_miss
+                };
+                object.existence = (object.existence + delta).min(v.existence_max);
+                if object.existence < v.existence_threshold {
+                    object.active = false;
+                    stats.deactivated += 1;
+                }
+            }
         }
 
         // 5. New objects from unmatched detections, in input order.
@@ -188,6 +244,10 @@ impl Tracker {
                 score: det.score,
                 hits: 1,
                 time_since_update: 0,
+                radius_sum: det.radius.unwrap_or(0.0),
+                radius_count: det.radius.is_some() as u64,
+                existence: self.config.visibility.existence_initial,
+                active: true,
             });
             ids[j] = id;
         }
@@ -196,11 +256,46 @@ impl Tracker {
         if let Some(max_age) = self.config.max_age {
             self.objects.retain(|o| o.time_since_update <= max_age);
         }
+        if self.config.visibility.delete_inactive && stats.deactivated > 0 {
+            self.objects.retain(|o| o.active);
+        }
         if self.feature_dim.is_none() {
             self.feature_dim = step_dim;
         }
         self.last_stats = stats;
         Ok(ids)
+    }
+
+    /// For every object (creation order): is it expected visible from `camera` now (on the
+    /// current world model, without predicting)? The test the next step with this camera
+    /// would apply before association. An error with visibility off.
+    pub fn expected_visible(&self, camera: &Camera<'_>) -> Result<Vec<bool>, TrackerError> {
+        if self.config.visibility.mode == VisibilityMode::Off {
+            return Err(TrackerError::InvalidArgument {
+                field: "camera",
+                reason: "visibility is off: nothing is expected visible (use frustum or \
+                         occlusion)"
+                    .into(),
+            });
+        }
+        Ok(visibility::expected_visible(
+            &self.objects,
+            camera,
+            &self.config.visibility,
+        ))
+    }
+
+    /// A camera is refused with visibility off, where it would be ignored.
+    fn check_camera(&self, camera: Option<&Camera<'_>>) -> Result<(), TrackerError> {
+        if camera.is_some() && self.config.visibility.mode == VisibilityMode::Off {
+            return Err(TrackerError::InvalidArgument {
+                field: "camera",
+                reason: "given but visibility is off, which would ignore it (use visibility \
+                         frustum or occlusion, or give no camera)"
+                    .into(),
+            });
+        }
+        Ok(())
     }
 
     /// Checks a step's `time` against the clock: required, finite, and close enough to every
@@ -279,6 +374,16 @@ impl Tracker {
                     });
                 }
             }
+            if let Some(r) = det.radius {
+                if !(r.is_finite() && r > 0.0) {
+                    return Err(TrackerError::InvalidArgument {
+                        field: "radii",
+                        reason: format!(
+                            "radius of detection {index} must be finite and > 0, got {r}"
+                        ),
+                    });
+                }
+            }
             let feature_row = match det.feature {
                 None => None,
                 Some(f) => {
@@ -326,6 +431,7 @@ impl Tracker {
                 feature_row,
                 bbox: det.bbox,
                 score: det.score,
+                radius: det.radius,
             });
         }
         let step_dim = if rows > 0 { dim } else { None };

@@ -21,6 +21,13 @@ pub struct TrackedObject {
     pub(crate) score: Option<f64>,
     pub(crate) hits: u64,
     pub(crate) time_since_update: u64,
+    /// Sum and count of the radii given with this object's detections.
+    pub(crate) radius_sum: f64,
+    pub(crate) radius_count: u64,
+    /// Log-odds that the object exists (visibility-aware world model).
+    pub(crate) existence: f64,
+    /// False once `existence` fell below the threshold: no longer associated.
+    pub(crate) active: bool,
 }
 
 impl TrackedObject {
@@ -75,5 +82,24 @@ impl TrackedObject {
     /// Steps since the object was last detected (0 = detected in the latest step).
     pub fn time_since_update(&self) -> u64 {
         self.time_since_update
+    }
+
+    /// The mean of the radii given with its detections; `None` if none gave one.
+    pub fn radius(&self) -> Option<f64> {
+        (self.radius_count > 0).then(|| self.radius_sum / self.radius_count as f64)
+    }
+
+    /// Log-odds that the object exists: starts at `existence_initial`, and with visibility on
+    /// rises by `existence_hit` when it is matched while expected visible, falls by
+    /// `existence_miss` when it is not matched while expected visible, is unchanged otherwise
+    /// (capped at `existence_max`). With visibility off it never changes.
+    pub fn existence(&self) -> f64 {
+        self.existence
+    }
+
+    /// Whether the object takes part in association: false once its existence fell below
+    /// `existence_threshold` (then for good: an inactive object is never matched again).
+    pub fn is_active(&self) -> bool {
+        self.active
     }
 }
