@@ -9,6 +9,8 @@ Main entry points::
     import minksort
     t = minksort.Tracker()                     # 3D-SORT / MinkSORT world model
     ids = t.step(means, covs)                  # one frame of detections -> object ids
+    t = minksort.Tracker(visibility="occlusion")   # visibility-aware world model
+    t.step(means, covs, camera=minksort.Camera(intrinsics, T_world_camera, depth), radii=radii)
     minksort.evaluate("gt.txt", "tracks.txt")  # TrackEval-identical HOTA / CLEAR / Identity
 """
 
@@ -25,7 +27,7 @@ import importlib as _importlib
 _EXPORTS = {
     "._native": ("__version__",),
     ".io.mot": ("write_mot", "write_mot_gt", "mot_rows"),
-    ".tracking": ("Tracker", "CHI2_95_3DOF"),
+    ".tracking": ("Tracker", "Camera", "CHI2_95_3DOF"),
     ".evaluation": ("evaluate", "evaluate_sequences", "evaluate_arrays", "read_mot", "SUMMARY_KEYS"),
     ".geometry": ("cloud_from_depth", "fit_sphere", "fit_spheres", "voxel_downsample",
                   "view_aligned_covariance", "camera_centre", "DEFAULT_RADIUS_RANGE"),

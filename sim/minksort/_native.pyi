@@ -34,6 +34,18 @@ class Tracker:
         gallery_budget: Optional[int] = None,
         max_age: Optional[int] = None,
         process_noise_clock: Optional[str] = ...,
+        visibility: Optional[str] = ...,
+        sensor_range: Optional[tuple[float, float]] = ...,
+        image_margin: Optional[float] = ...,
+        depth_margin: Optional[float] = ...,
+        occlusion_margin: Optional[float] = ...,
+        default_radius: Optional[float] = ...,
+        existence_hit: Optional[float] = ...,
+        existence_miss: Optional[float] = ...,
+        existence_initial: Optional[float] = ...,
+        existence_threshold: Optional[float] = ...,
+        existence_max: Optional[float] = ...,
+        delete_inactive: Optional[bool] = ...,
     ) -> None: ...
     def step(
         self,
@@ -43,8 +55,11 @@ class Tracker:
         features: Optional[npt.ArrayLike] = None,
         scores: Optional[npt.ArrayLike] = None,
         time: Optional[float] = None,
+        camera: Optional[Camera] = None,
+        radii: Optional[npt.ArrayLike] = None,
     ) -> npt.NDArray[np.int64]: ...
     def objects(self) -> dict[str, np.ndarray]: ...
+    def expected_visible(self, camera: Camera) -> npt.NDArray[np.bool_]: ...
     def last_stats(self) -> dict[str, int]: ...
     def __len__(self) -> int: ...
     @property
@@ -64,7 +79,30 @@ class Tracker:
     @property
     def max_age(self) -> Optional[int]: ...
     @property
+    def visibility(self) -> str: ...
+    @property
+    def visibility_options(self) -> dict[str, Any]: ...
+    @property
     def feature_dim(self) -> Optional[int]: ...
+
+class Camera:
+    """A frame's camera for ``Tracker.step(..., camera=...)`` (documented in
+    ``minksort.tracking.Camera``)."""
+
+    def __init__(
+        self,
+        intrinsics: dict[str, Any],
+        T_world_camera: npt.ArrayLike,
+        depth: Optional[npt.ArrayLike] = None,
+    ) -> None: ...
+    @property
+    def intrinsics(self) -> dict[str, Any]: ...
+    @property
+    def T_world_camera(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def depth(self) -> Optional[npt.NDArray[np.float32]]: ...
+    @property
+    def centre(self) -> npt.NDArray[np.float64]: ...
 
 # ---- eval (crates/minksort-py/src/eval.rs) ---------------------------------------------------
 

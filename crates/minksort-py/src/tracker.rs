@@ -1,4 +1,4 @@
-//! Bindings of the `minksort` tracker crate: the `Tracker` class.
+//! Bindings of the `minksort` tracker crate: the `Tracker` and `Camera` classes.
 //!
 //! Arrays come in as anything NumPy can convert (float64 arrays pass without a copy when
 //! contiguous; features may be float32 or float64), shapes are checked here with the field
@@ -7,7 +7,8 @@
 use std::borrow::Cow;
 
 use minksort::{
-    CovarianceMode, Detection, ProcessNoiseClock, Tracker, TrackerConfig, TrackerError,
+    Camera, CovarianceMode, Detection, Intrinsics, ProcessNoiseClock, Tracker, TrackerConfig,
+    TrackerError, VisibilityConfig, VisibilityMode,
 };
 use numpy::prelude::*;
 use numpy::{AllowTypeChange, Element, PyArray1, PyArrayLikeDyn};
@@ -97,6 +98,26 @@ fn check_shape(
 /// max_age:
 ///     Forget an object after more than this many consecutive steps without a detection;
 ///     ``None`` (the default) keeps objects forever (the paper).
+/// visibility:
+///     ``"off"`` (the default and the paper: byte for byte the tracker without this option),
+///     ``"frustum"`` or ``"occlusion"``: the visibility-aware world model. A step may then be
+///     given the frame's ``camera`` (:class:`Camera`); every object expected visible from it
+///     (``"frustum"``: its centre projects into the image inside ``image_margin`` at a z within
+///     ``sensor_range``; ``"occlusion"``: also not hidden behind another object's sphere, by
+///     parry3d ray casts, nor behind the camera's measured depth by more than
+///     ``depth_margin``) gains existence evidence (log-odds ``existence_hit``) when matched and
+///     loses it (``existence_miss``) when not; other objects keep theirs. An object whose
+///     evidence falls below ``existence_threshold`` becomes inactive: it takes no further part
+///     in association (``objects()["active"]``), and is removed with ``delete_inactive=True``.
+/// sensor_range, image_margin, depth_margin, occlusion_margin, default_radius,
+/// existence_hit, existence_miss, existence_initial, existence_threshold, existence_max,
+/// delete_inactive:
+///     The visibility options (``TRACKER_DEFAULTS`` lists their defaults; the Rust crate's
+///     ``minksort::config`` states the reason for each): ``sensor_range`` ``(min, max)`` z in
+///     metres; ``image_margin`` share of the image width / height left out at each border;
+///     ``depth_margin`` and ``occlusion_margin`` in metres; ``default_radius`` (metres) for
+///     objects whose detections gave no ``radii``; the evidence increments, start, threshold
+///     and cap in log-odds.
 ///
 /// Gates are hard masks: a gated pair is never assigned, whatever ``appearance_weight`` is.
 /// Among assignments over allowed pairs, the one with the most matches and, among those, the
@@ -116,7 +137,11 @@ impl PyTracker {
     #[new]
     #[pyo3(signature = (appearance_weight=None, position_gate=None, feature_gate=None,
                         process_noise=None, covariance=None, gallery_budget=None, max_age=None,
-                        process_noise_clock=None))]
+                        process_noise_clock=None, visibility=None, sensor_range=None,
+                        image_margin=None, depth_margin=None, occlusion_margin=None,
+                        default_radius=None, existence_hit=None, existence_miss=None,
+                        existence_initial=None, existence_threshold=None, existence_max=None,
+                        delete_inactive=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         appearance_weight: Option<f64>,
@@ -127,6 +152,18 @@ impl PyTracker {
         gallery_budget: Option<i64>,
         max_age: Option<i64>,
         process_noise_clock: Option<&str>,
+        visibility: Option<&str>,
+        sensor_range: Option<(f64, f64)>,
+        image_margin: Option<f64>,
+        depth_margin: Option<f64>,
+        occlusion_margin: Option<f64>,
+        default_radius: Option<f64>,
+        existence_hit: Option<f64>,
+        existence_miss: Option<f64>,
+        existence_initial: Option<f64>,
+        existence_threshold: Option<f64>,
+        existence_max: Option<f64>,
+        delete_inactive: Option<bool>,
     ) -> PyResult<Self> {
         let defaults = TrackerConfig::default();
         let covariance = match covariance {
@@ -155,6 +192,24 @@ impl PyTracker {
                 )))
             }
         };
+        let v = defaults.visibility.clone();
+        let visibility = VisibilityConfig {
+            mode: match visibility {
+                None => v.mode,
+                Some(name) => parse_visibility(name)?,
+            },
+            sensor_range: sensor_range.unwrap_or(v.sensor_range),
+            image_margin: image_margin.unwrap_or(v.image_margin),
+            depth_margin: depth_margin.unwrap_or(v.depth_margin),
+            occlusion_margin: occlusion_margin.unwrap_or(v.occlusion_margin),
+            default_radius: default_radius.unwrap_or(v.default_radius),
+            existence_hit: existence_hit.unwrap_or(v.existence_hit),
+            existence_miss: existence_miss.unwrap_or(v.existence_miss),
+            existence_initial: existence_initial.unwrap_or(v.existence_initial),
+            existence_threshold: existence_threshold.unwrap_or(v.existence_threshold),
+            existence_max: existence_max.unwrap_or(v.existence_max),
+            delete_inactive: delete_inactive.unwrap_or(v.delete_inactive),
+        };
         let config = TrackerConfig {
             appearance_weight: appearance_weight.unwrap_or(defaults.appearance_weight),
             position_gate: position_gate.unwrap_or(defaults.position_gate),
@@ -164,6 +219,7 @@ impl PyTracker {
             covariance,
             gallery_budget,
             max_age,
+            visibility,
         };
         Ok(Self {
             inner: Tracker::new(config).map_err(value_error)?,
@@ -184,6 +240,13 @@ impl PyTracker {
     /// time: the frame's recording time (any finite float, in any order): required with
     ///     ``process_noise_clock="recording_time"``, refused with ``"step"`` (which would
     ///     ignore it).
+    /// camera: optional :class:`Camera` of the frame (intrinsics, pose, optional depth): with
+    ///     ``visibility`` frustum or occlusion the objects expected visible from it gain or
+    ///     lose existence evidence; refused with ``visibility="off"`` (which would ignore it).
+    ///     Without a camera a step gives no evidence.
+    /// radii: optional (N,) fitted sphere radii (metres, > 0): each object's radius is the
+    ///     mean of its detections' radii (``default_radius`` if none), used by the occlusion
+    ///     test.
     ///
     /// Returns
     /// -------
@@ -197,9 +260,11 @@ impl PyTracker {
     ///
     /// Raises ``ValueError`` (naming the field) for wrong shapes, NaN/inf, non-symmetric or
     /// non-positive-definite covariances, zero features, a feature dimension that differs
-    /// from earlier frames, or a missing, refused or non-finite ``time``; the tracker is then
-    /// exactly as before the call.
-    #[pyo3(signature = (means, covs, boxes=None, features=None, scores=None, time=None))]
+    /// from earlier frames, a missing, refused or non-finite ``time``, a camera with
+    /// visibility off, or radii that are not finite and positive; the tracker is then exactly
+    /// as before the call.
+    #[pyo3(signature = (means, covs, boxes=None, features=None, scores=None, time=None,
+                        camera=None, radii=None))]
     #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         &mut self,
@@ -210,6 +275,8 @@ impl PyTracker {
         features: Option<PyArrayLikeDyn<'py, f32, AllowTypeChange>>,
         scores: Option<PyArrayLikeDyn<'py, f64, AllowTypeChange>>,
         time: Option<f64>,
+        camera: Option<PyRef<'py, PyCamera>>,
+        radii: Option<PyArrayLikeDyn<'py, f64, AllowTypeChange>>,
     ) -> PyResult<Bound<'py, PyArray1<i64>>> {
         let (means, shape) = flat(&means);
         let n = check_shape("means", &shape, None, &[3])?;
@@ -222,6 +289,10 @@ impl PyTracker {
         let scores = scores.as_ref().map(flat);
         if let Some((_, shape)) = &scores {
             check_shape("scores", shape, Some(n), &[])?;
+        }
+        let radii = radii.as_ref().map(flat);
+        if let Some((_, shape)) = &radii {
+            check_shape("radii", shape, Some(n), &[])?;
         }
         let features = features.as_ref().map(flat);
         let mut dim = 0;
@@ -248,12 +319,19 @@ impl PyTracker {
             if let Some((s, _)) = &scores {
                 d.score = Some(s[j]);
             }
+            if let Some((r, _)) = &radii {
+                d.radius = Some(r[j]);
+            }
             if let Some((f, _)) = &features {
                 d.feature = Some(&f[dim * j..dim * (j + 1)]);
             }
             detections.push(d);
         }
-        let ids = self.inner.step_at(&detections, time).map_err(value_error)?;
+        let camera = camera.as_ref().map(|c| &c.inner);
+        let ids = self
+            .inner
+            .step_with_camera(&detections, time, camera)
+            .map_err(value_error)?;
         Ok(PyArray1::from_vec(
             py,
             ids.into_iter().map(|id| id as i64).collect(),
@@ -265,7 +343,10 @@ impl PyTracker {
     /// Keys: ``"id"`` (K,) int64, ``"mean"`` (K, 3), ``"cov"`` (K, 3, 3), ``"box"`` (K, 4)
     /// (NaN if no box was ever given), ``"hits"`` (K,) int64 detections assigned, and also
     /// ``"score"`` (K,) last score (NaN if none), ``"time_since_update"`` (K,) int64 steps
-    /// since last detected, ``"gallery_size"`` (K,) int64.
+    /// since last detected, ``"gallery_size"`` (K,) int64, ``"existence"`` (K,) float64
+    /// log-odds that the object exists (constant with visibility off), ``"active"`` (K,) bool
+    /// (False once the existence fell below the threshold: no longer associated),
+    /// ``"radius"`` (K,) mean radius of its detections (NaN if none gave one).
     fn objects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let objects = self.inner.objects();
         let k = objects.len();
@@ -277,6 +358,9 @@ impl PyTracker {
         let mut scores = Vec::with_capacity(k);
         let mut ages = Vec::with_capacity(k);
         let mut gallery = Vec::with_capacity(k);
+        let mut existence = Vec::with_capacity(k);
+        let mut active = Vec::with_capacity(k);
+        let mut radius = Vec::with_capacity(k);
         for o in objects {
             ids.push(o.id() as i64);
             means.extend(o.mean());
@@ -286,6 +370,9 @@ impl PyTracker {
             scores.push(o.score().unwrap_or(f64::NAN));
             ages.push(o.time_since_update() as i64);
             gallery.push(o.gallery().len() as i64);
+            existence.push(o.existence());
+            active.push(o.is_active());
+            radius.push(o.radius().unwrap_or(f64::NAN));
         }
         let out = PyDict::new(py);
         out.set_item("id", PyArray1::from_vec(py, ids))?;
@@ -296,7 +383,25 @@ impl PyTracker {
         out.set_item("score", PyArray1::from_vec(py, scores))?;
         out.set_item("time_since_update", PyArray1::from_vec(py, ages))?;
         out.set_item("gallery_size", PyArray1::from_vec(py, gallery))?;
+        out.set_item("existence", PyArray1::from_vec(py, existence))?;
+        out.set_item("active", PyArray1::from_vec(py, active))?;
+        out.set_item("radius", PyArray1::from_vec(py, radius))?;
         Ok(out)
+    }
+
+    /// For every object (creation order): is it expected visible from ``camera`` now (on the
+    /// current world model, without predicting)? The test the next ``step`` with this camera
+    /// applies before association. (K,) bool; ``ValueError`` with ``visibility="off"``.
+    fn expected_visible<'py>(
+        &self,
+        py: Python<'py>,
+        camera: PyRef<'py, PyCamera>,
+    ) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        let v = self
+            .inner
+            .expected_visible(&camera.inner)
+            .map_err(value_error)?;
+        Ok(PyArray1::from_vec(py, v))
     }
 
     /// Number of objects in the world model.
@@ -346,14 +451,32 @@ impl PyTracker {
         self.inner.config().max_age
     }
 
+    /// ``"off"``, ``"frustum"`` or ``"occlusion"``.
+    #[getter]
+    fn visibility(&self) -> &'static str {
+        visibility_name(self.inner.config().visibility.mode)
+    }
+
+    /// The visibility options (``sensor_range``, margins, ``default_radius``, evidence
+    /// increments, start, threshold and cap, ``delete_inactive``) as a dict.
+    #[getter]
+    fn visibility_options<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let out = PyDict::new(py);
+        visibility_items(&out, &self.inner.config().visibility)?;
+        out.del_item("visibility")?;
+        Ok(out)
+    }
+
     /// Feature dimension fixed by the first features given, or None.
     #[getter]
     fn feature_dim(&self) -> Option<usize> {
         self.inner.feature_dim()
     }
 
-    /// Counts from the latest step: ``pairs``, ``position_allowed``, ``feature_distances``
-    /// (gallery distances computed), ``allowed`` (by both gates), ``matched``.
+    /// Counts from the latest step: ``pairs`` (active objects x detections),
+    /// ``position_allowed``, ``feature_distances`` (gallery distances computed), ``allowed``
+    /// (by both gates), ``matched``, ``expected_visible`` (objects the step's camera should
+    /// see), ``deactivated`` (objects that became inactive).
     fn last_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.last_stats();
         let out = PyDict::new(py);
@@ -362,6 +485,8 @@ impl PyTracker {
         out.set_item("feature_distances", s.feature_distances)?;
         out.set_item("allowed", s.allowed)?;
         out.set_item("matched", s.matched)?;
+        out.set_item("expected_visible", s.expected_visible)?;
+        out.set_item("deactivated", s.deactivated)?;
         Ok(out)
     }
 
@@ -369,8 +494,8 @@ impl PyTracker {
         let c = self.inner.config();
         format!(
             "Tracker(appearance_weight={}, position_gate={}, feature_gate={}, process_noise={}, \
-             covariance={:?}, gallery_budget={}, max_age={}, process_noise_clock={:?}; \
-             {} objects)",
+             covariance={:?}, gallery_budget={}, max_age={}, process_noise_clock={:?}, \
+             visibility={:?}; {} objects)",
             c.appearance_weight,
             c.position_gate,
             c.feature_gate.map_or("None".into(), |v| v.to_string()),
@@ -379,6 +504,7 @@ impl PyTracker {
             c.gallery_budget.map_or("None".into(), |v| v.to_string()),
             c.max_age.map_or("None".into(), |v| v.to_string()),
             self.process_noise_clock(),
+            self.visibility(),
             self.inner.objects().len()
         )
     }
@@ -420,6 +546,43 @@ fn parse_clock(name: &str) -> PyResult<ProcessNoiseClock> {
     }
 }
 
+/// The Python name of a visibility mode (the `visibility` argument's values).
+fn visibility_name(mode: VisibilityMode) -> &'static str {
+    match mode {
+        VisibilityMode::Off => "off",
+        VisibilityMode::Frustum => "frustum",
+        VisibilityMode::Occlusion => "occlusion",
+    }
+}
+
+fn parse_visibility(name: &str) -> PyResult<VisibilityMode> {
+    match name {
+        "off" => Ok(VisibilityMode::Off),
+        "frustum" => Ok(VisibilityMode::Frustum),
+        "occlusion" => Ok(VisibilityMode::Occlusion),
+        other => Err(PyValueError::new_err(format!(
+            "visibility: must be \"off\", \"frustum\" or \"occlusion\", got {other:?}"
+        ))),
+    }
+}
+
+/// The visibility options as `Tracker` keyword arguments, into `out`.
+fn visibility_items(out: &Bound<'_, PyDict>, v: &VisibilityConfig) -> PyResult<()> {
+    out.set_item("visibility", visibility_name(v.mode))?;
+    out.set_item("sensor_range", v.sensor_range)?;
+    out.set_item("image_margin", v.image_margin)?;
+    out.set_item("depth_margin", v.depth_margin)?;
+    out.set_item("occlusion_margin", v.occlusion_margin)?;
+    out.set_item("default_radius", v.default_radius)?;
+    out.set_item("existence_hit", v.existence_hit)?;
+    out.set_item("existence_miss", v.existence_miss)?;
+    out.set_item("existence_initial", v.existence_initial)?;
+    out.set_item("existence_threshold", v.existence_threshold)?;
+    out.set_item("existence_max", v.existence_max)?;
+    out.set_item("delete_inactive", v.delete_inactive)?;
+    Ok(())
+}
+
 /// `TrackerConfig::default()` as the keyword arguments of `Tracker`.
 fn default_config<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
     let d = TrackerConfig::default();
@@ -432,11 +595,180 @@ fn default_config<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
     out.set_item("gallery_budget", d.gallery_budget)?;
     out.set_item("max_age", d.max_age)?;
     out.set_item("process_noise_clock", clock_name(d.process_noise_clock))?;
+    visibility_items(&out, &d.visibility)?;
     Ok(out)
+}
+
+/// One intrinsic of the dataset's dict: a finite number (``width``/``height``: a positive
+/// integer).
+fn intrinsic(d: &Bound<'_, PyAny>, key: &str) -> PyResult<f64> {
+    let item = d.get_item(key).map_err(|_| {
+        PyValueError::new_err(format!(
+            "intrinsics.{key} missing (intrinsics must hold fx, fy, cx, cy, width, height)"
+        ))
+    })?;
+    if item.is_instance_of::<pyo3::types::PyBool>() {
+        return Err(PyValueError::new_err(format!(
+            "intrinsics.{key} must be a number, got {item}"
+        )));
+    }
+    item.extract::<f64>().map_err(|_| {
+        PyValueError::new_err(format!("intrinsics.{key} must be a number, got {item}"))
+    })
+}
+
+fn image_side(d: &Bound<'_, PyAny>, key: &str) -> PyResult<usize> {
+    let v = intrinsic(d, key)?;
+    if !(v.is_finite()
+        && v >= 1.0
+        && v.fract() == 0.0
+        && v <= minksort::visibility::MAX_IMAGE_SIDE as f64)
+    {
+        return Err(PyValueError::new_err(format!(
+            "intrinsics.{key} must be an integer in 1..={}, got {v}",
+            minksort::visibility::MAX_IMAGE_SIDE
+        )));
+    }
+    Ok(v as usize)
+}
+
+/// A frame's camera for ``Tracker.step(..., camera=...)``: pinhole intrinsics, pose and an
+/// optional depth image, validated here.
+///
+/// Parameters
+/// ----------
+/// intrinsics:
+///     The dataset's dict ``{"fx", "fy", "cx", "cy", "width", "height"}`` (pixels; OpenCV
+///     camera frame: x right, y down, z forward).
+/// T_world_camera:
+///     (4, 4) rigid pose, camera -> world (rotation orthonormal with determinant +1 to 1e-5,
+///     last row ``[0, 0, 0, 1]``), as in poses.json.
+/// depth:
+///     Optional (height, width) z-depth in metres (0 = no return), e.g. a frame's ``depth``
+///     from ``SequenceReader``; copied (as float32).
+///
+/// Raises ``ValueError`` naming the field: a missing or non-numeric intrinsic, a focal length
+/// that is not finite and > 0, a non-finite principal point, a non-integer image size, a pose
+/// that is not a finite rigid 4 x 4, a depth of the wrong shape or with NaN, inf or negative
+/// values.
+#[pyclass(name = "Camera", module = "minksort", frozen)]
+pub struct PyCamera {
+    inner: Camera<'static>,
+    t_world_camera: [[f64; 4]; 4],
+}
+
+#[pymethods]
+impl PyCamera {
+    #[new]
+    #[pyo3(signature = (intrinsics, T_world_camera, depth=None))]
+    #[allow(non_snake_case)]
+    fn new(
+        intrinsics: &Bound<'_, PyAny>,
+        T_world_camera: PyArrayLikeDyn<'_, f64, AllowTypeChange>,
+        depth: Option<PyArrayLikeDyn<'_, f32, AllowTypeChange>>,
+    ) -> PyResult<Self> {
+        let k = Intrinsics {
+            fx: intrinsic(intrinsics, "fx")?,
+            fy: intrinsic(intrinsics, "fy")?,
+            cx: intrinsic(intrinsics, "cx")?,
+            cy: intrinsic(intrinsics, "cy")?,
+            width: image_side(intrinsics, "width")?,
+            height: image_side(intrinsics, "height")?,
+        };
+        let (pose, shape) = flat(&T_world_camera);
+        if shape != [4, 4] {
+            return Err(PyValueError::new_err(format!(
+                "T_world_camera: expected shape (4, 4), got {shape:?}"
+            )));
+        }
+        let t: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| pose[4 * r + c]));
+        let depth = match &depth {
+            None => None,
+            Some(d) => {
+                if d.shape() != [k.height, k.width] {
+                    return Err(PyValueError::new_err(format!(
+                        "depth: expected shape (height, width) = ({}, {}) as the intrinsics, got {:?}",
+                        k.height,
+                        k.width,
+                        d.shape()
+                    )));
+                }
+                Some(Cow::Owned(flat(d).0.into_owned()))
+            }
+        };
+        let inner = Camera::new(k, t, depth).map_err(value_error)?;
+        Ok(Self {
+            inner,
+            t_world_camera: t,
+        })
+    }
+
+    /// The intrinsics as the dataset's dict (``width``, ``height`` ints).
+    #[getter]
+    fn intrinsics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let k = self.inner.intrinsics();
+        let out = PyDict::new(py);
+        out.set_item("fx", k.fx)?;
+        out.set_item("fy", k.fy)?;
+        out.set_item("cx", k.cx)?;
+        out.set_item("cy", k.cy)?;
+        out.set_item("width", k.width)?;
+        out.set_item("height", k.height)?;
+        Ok(out)
+    }
+
+    /// The pose, camera -> world, (4, 4).
+    #[getter]
+    #[allow(non_snake_case)]
+    fn T_world_camera<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let flat: Vec<f64> = self.t_world_camera.iter().flatten().copied().collect();
+        Ok(PyArray1::from_vec(py, flat).reshape([4, 4])?.into_any())
+    }
+
+    /// The depth image (height, width) float32 (a copy), or None.
+    #[getter]
+    fn depth<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let k = self.inner.intrinsics();
+        match self.inner.depth() {
+            None => Ok(None),
+            Some(d) => Ok(Some(
+                PyArray1::from_slice(py, d)
+                    .reshape([k.height, k.width])?
+                    .into_any(),
+            )),
+        }
+    }
+
+    /// The camera centre in the world, (3,).
+    #[getter]
+    fn centre<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_vec(py, self.inner.centre().to_vec())
+    }
+
+    fn __repr__(&self) -> String {
+        let k = self.inner.intrinsics();
+        let c = self.inner.centre();
+        format!(
+            "Camera({}x{}, fx={}, fy={}, centre=[{:.4}, {:.4}, {:.4}], depth={})",
+            k.width,
+            k.height,
+            k.fx,
+            k.fy,
+            c[0],
+            c[1],
+            c[2],
+            if self.inner.depth().is_some() {
+                "yes"
+            } else {
+                "None"
+            }
+        )
+    }
 }
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTracker>()?;
+    m.add_class::<PyCamera>()?;
     m.add("CHI2_95_3DOF", minksort::CHI2_95_3DOF)?;
     m.add("TRACKER_DEFAULTS", default_config(m.py())?)?;
     Ok(())
