@@ -257,6 +257,24 @@ class SequenceReader:
             "joints": None if p["joints"] is None else p["joints"].copy(),
         }
 
+    def pose(self, n: int) -> np.ndarray:
+        """Frame ``n``'s ``T_world_camera`` (4, 4), without reading its images."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_frames:
+            raise ValueError(f"{self.seq_dir}: frame {n!r} outside 1..{self.num_frames}")
+        return self._poses[int(n)]["T_world_camera"].copy()
+
+    def depth(self, n: int) -> np.ndarray:
+        """Frame ``n``'s z-depth (H, W) float32 metres (0 = no return), reading only depth.png
+        (the same values as ``frame(n)["depth"]``)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_frames:
+            raise ValueError(f"{self.seq_dir}: frame {n!r} outside 1..{self.num_frames}")
+        path = os.path.join(_frame_dir(self.seq_dir, int(n)), "depth.png")
+        raw = read_png(path, "u16")
+        H, W = self.intrinsics["height"], self.intrinsics["width"]
+        if raw.shape[:2] != (H, W):
+            raise ValueError(f"{path}: size {raw.shape[1]}x{raw.shape[0]} differs from intrinsics {W}x{H}")
+        return (raw * self.depth_scale).astype(np.float32)
+
     def frames(self) -> Iterator[dict]:
         """Frame dicts in file order (1, 2, ...)."""
         for n in range(1, self.num_frames + 1):

@@ -7,14 +7,19 @@ frames were processed (:func:`track_sequence`, :func:`renumber_gt`).
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+import os
+from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
 from ..features import FeatureNet
-from ..tracking import Tracker
+from ..io.dataset import SequenceReader
+from ..tracking import Camera, Tracker
 
-__all__ = ["track_sequence", "renumber_gt", "embed_detections"]
+__all__ = ["track_sequence", "renumber_gt", "embed_detections", "sequence_cameras"]
+
+#: Per-frame cameras: frame number (the sequence's own, 1-based) -> :class:`~minksort.Camera`.
+Cameras = Union[Callable[[int], Camera], Mapping[int, Camera]]
 
 
 def renumber_gt(gt_rows: Any, frame_order: Sequence[int]) -> np.ndarray:
@@ -42,6 +47,19 @@ def embed_detections(dets: dict, model: str) -> tuple:
     return np.asarray(feats), float(net.feature_gate)
 
 
+def sequence_cameras(sequence: Union[str, os.PathLike, SequenceReader],
+                     depth: bool = True) -> Callable[[int], Camera]:
+    """The cameras of a dataset sequence (a :class:`SequenceReader` or its folder), for
+    :func:`track_sequence`'s ``cameras``: frame ``n`` -> ``Camera(intrinsics, T_world_camera
+    of poses.json, depth.png of the frame if depth)``, read when asked for."""
+    reader = sequence if isinstance(sequence, SequenceReader) else SequenceReader(sequence)
+
+    def camera(n: int) -> Camera:
+        return Camera(reader.intrinsics, reader.pose(n), reader.depth(n) if depth else None)
+
+    return camera
+
+
 def track_sequence(
     dets: dict,
     frame_order: Sequence[int],
@@ -49,6 +67,8 @@ def track_sequence(
     features: Optional[Any] = None,
     feature_gate: Optional[float] = None,
     times: Optional[Sequence[float]] = None,
+    visibility: str = "off",
+    cameras: Optional[Cameras] = None,
     **tracker_kwargs: Any,
 ) -> np.ndarray:
     """Runs the tracker over the detections, frame by frame in ``frame_order``.
@@ -62,6 +82,12 @@ def track_sequence(
     ``times``: the recording time of each processed frame, aligned with ``frame_order``; with
     ``process_noise_clock="recording_time"`` it defaults to the frames' ORIGINAL numbers
     (``frame_order`` itself), with the step clock it must stay None.
+
+    ``visibility``: ``"off"`` (the default: the paper's tracker, results unchanged),
+    ``"frustum"`` or ``"occlusion"`` (the visibility-aware world model, see
+    :class:`~minksort.Tracker`); the latter two need ``cameras``, frame number (the sequence's
+    own) -> :class:`~minksort.Camera`, a callable or a mapping (e.g. :func:`sequence_cameras`),
+    and pass the detections' fitted ``radius`` (when the dict has it) as ``radii``.
     """
     frames = np.asarray(dets["frame"], dtype=np.int64)
     m = len(frames)
@@ -71,7 +97,12 @@ def track_sequence(
             raise ValueError(f"features must be (M, D) with M = {m} detections, got {features.shape}")
     elif appearance_weight > 0:
         raise ValueError("appearance_weight > 0 needs features")
-    tracker = Tracker(appearance_weight=appearance_weight, feature_gate=feature_gate, **tracker_kwargs)
+    if visibility != "off" and cameras is None:
+        raise ValueError(f"visibility={visibility!r} needs cameras (e.g. sequence_cameras(dataset))")
+    if visibility == "off" and cameras is not None:
+        raise ValueError("cameras given but visibility is 'off', which would ignore them")
+    tracker = Tracker(appearance_weight=appearance_weight, feature_gate=feature_gate,
+                      visibility=visibility, **tracker_kwargs)
     if times is None and tracker.process_noise_clock == "recording_time":
         times = [float(f) for f in frame_order]
     if times is not None and len(times) != len(frame_order):
@@ -84,13 +115,22 @@ def track_sequence(
     covs = np.asarray(dets["cov"], dtype=np.float64)
     boxes = np.asarray(dets["box"], dtype=np.float64)
     scores = np.asarray(dets["score"], dtype=np.float64)
+    radii = None
+    if cameras is not None and dets.get("radius") is not None:
+        radii = np.asarray(dets["radius"], dtype=np.float64)
+        if radii.shape != (m,):
+            raise ValueError(f"dets['radius'] must be ({m},), got {radii.shape}")
     rows = []
     for k, f in enumerate(frame_order, start=1):
         idx = np.asarray(by_frame.get(int(f), []), dtype=np.int64)
+        camera = None
+        if cameras is not None:
+            camera = cameras(int(f)) if callable(cameras) else cameras[int(f)]
         ids = tracker.step(
             means[idx].reshape(-1, 3), covs[idx].reshape(-1, 3, 3), boxes[idx].reshape(-1, 4),
             None if features is None else features[idx], scores[idx],
             time=None if times is None else float(times[k - 1]),
+            camera=camera, radii=None if radii is None else radii[idx],
         )
         if len(idx) == 0:
             continue
