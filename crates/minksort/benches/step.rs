@@ -4,9 +4,22 @@
 //!
 //! Scenes: static objects uniformly in a 1 x 1 x 0.5 m box, detections of a random subset
 //! each frame with 2 cm noise and a noisy copy of the object's 128-d feature.
+//!
+//! The visibility cases (`*_frustum`, `*_occlusion`, `*_occlusion_depth`) give the step a
+//! 640 x 480 camera 0.8 m in front of the box that sees most of it (with depth: a depth image
+//! of a wall behind the box, read at every object's pixel). They measure what the visibility
+//! test costs on the same world model as the case without it: `step/*` warms up without a
+//! camera (so the world model is the paper's) and times one step with it; `run/*` uses
+//! `existence_miss = 0` (every test, ray cast and evidence update is still done, but no object
+//! is deactivated). With the default evidence this scene would deactivate real objects, since
+//! its detections are a random 30 % of the objects, all in view, whatever the camera sees.
+
+use std::borrow::Cow;
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use minksort::{Detection, Tracker, TrackerConfig};
+use minksort::{
+    Camera, Detection, Intrinsics, Tracker, TrackerConfig, VisibilityConfig, VisibilityMode,
+};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -88,11 +101,41 @@ fn detections<'a>(
         .collect()
 }
 
-/// A warmed-up tracker and one further frame to time.
+/// The benchmark camera: 640 x 480, fx = fy = 500, at (0.5, -0.8, 0.25) looking along +y
+/// at the box (camera x = world x, camera y = world -z); optionally a depth image of a wall
+/// 2 m away (behind the whole box: it hides nothing, every pixel is read as in real data).
+fn bench_camera(depth: bool) -> Camera<'static> {
+    let k = Intrinsics {
+        fx: 500.0,
+        fy: 500.0,
+        cx: 319.5,
+        cy: 239.5,
+        width: 640,
+        height: 480,
+    };
+    let pose = [
+        [1.0, 0.0, 0.0, 0.5],
+        [0.0, 0.0, 1.0, -0.8],
+        [0.0, -1.0, 0.0, 0.25],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    let depth = depth.then(|| Cow::Owned(vec![2.8f32; 640 * 480]));
+    Camera::new(k, pose, depth).unwrap()
+}
+
+fn with_visibility(config: TrackerConfig, mode: VisibilityMode) -> TrackerConfig {
+    TrackerConfig {
+        visibility: VisibilityConfig::with_mode(mode),
+        ..config
+    }
+}
+
+/// A warmed-up tracker and one further frame to time (with the camera, if any).
 struct Case {
     tracker: Tracker,
     frame: (Vec<[f64; 3]>, Vec<Vec<f32>>),
     with_features: bool,
+    camera: Option<Camera<'static>>,
 }
 
 fn setup(
@@ -102,8 +145,20 @@ fn setup(
     dets: usize,
     with_features: bool,
 ) -> Case {
+    setup_seen(config, None, objects, warm, dets, with_features)
+}
+
+fn setup_seen(
+    config: TrackerConfig,
+    camera: Option<Camera<'static>>,
+    objects: usize,
+    warm: (usize, usize),
+    dets: usize,
+    with_features: bool,
+) -> Case {
     let mut scene = Scene::new(objects, 128, 1);
     let mut tracker = Tracker::new(config).unwrap();
+    // warm-up without the camera: the world model of the case without visibility
     for _ in 0..warm.0 {
         let (m, f) = scene.frame(warm.1);
         tracker.step(&detections(&m, &f, with_features)).unwrap();
@@ -112,6 +167,7 @@ fn setup(
         tracker,
         frame: scene.frame(dets),
         with_features,
+        camera,
     }
 }
 
@@ -130,7 +186,9 @@ fn bench_case(
         b.iter_batched(
             || case.tracker.clone(),
             |mut t| {
-                let ids = t.step(&dets).unwrap();
+                let ids = t
+                    .step_with_camera(&dets, None, case.camera.as_ref())
+                    .unwrap();
                 (t, ids)
             },
             BatchSize::LargeInput,
@@ -160,6 +218,24 @@ fn bench_step(c: &mut Criterion) {
     bench_case(&mut group, "100obj_30det_128d_gallery50", || {
         setup(minksort_cfg(50), 100, (200, 30), 30, true)
     });
+    for (name, mode, depth) in [
+        ("frustum", VisibilityMode::Frustum, false),
+        ("occlusion", VisibilityMode::Occlusion, false),
+        ("occlusion_depth", VisibilityMode::Occlusion, true),
+    ] {
+        bench_case(&mut group, &format!("100obj_30det_3dsort_{name}"), || {
+            let cfg = with_visibility(TrackerConfig::default(), mode);
+            setup_seen(cfg, Some(bench_camera(depth)), 100, (100, 30), 30, false)
+        });
+        bench_case(
+            &mut group,
+            &format!("100obj_30det_128d_gallery50_{name}"),
+            || {
+                let cfg = with_visibility(minksort_cfg(50), mode);
+                setup_seen(cfg, Some(bench_camera(depth)), 100, (200, 30), 30, true)
+            },
+        );
+    }
     // warm-up sees every object in every frame: galleries full at 100
     group.sample_size(10);
     bench_case(&mut group, "500obj_60det_128d_gallery100", || {
@@ -193,8 +269,54 @@ fn bench_run(c: &mut Criterion) {
             t
         })
     });
+    for (name, mode, depth) in [
+        ("frustum", VisibilityMode::Frustum, false),
+        ("occlusion", VisibilityMode::Occlusion, false),
+        ("occlusion_depth", VisibilityMode::Occlusion, true),
+    ] {
+        let camera = bench_camera(depth);
+        let mut config = with_visibility(config.clone(), mode);
+        config.visibility.existence_miss = 0.0;
+        group.bench_function(
+            format!("100obj_30det_128d_gallery50_100frames_{name}"),
+            |b| {
+                b.iter(|| {
+                    let mut t = Tracker::new(config.clone()).unwrap();
+                    for d in &dets {
+                        t.step_with_camera(d, None, Some(&camera)).unwrap();
+                    }
+                    t
+                })
+            },
+        );
+    }
     group.finish();
 }
 
-criterion_group!(benches, bench_step, bench_run);
+/// The expected-visibility test alone, as `Tracker::expected_visible` (which builds its BVH
+/// afresh, where a step updates the one it keeps), on the warmed-up 3D-SORT world model of
+/// `step/100obj_30det_3dsort_*`.
+fn bench_visibility(c: &mut Criterion) {
+    let mut group = c.benchmark_group("visibility");
+    group.sample_size(30);
+    group.measurement_time(std::time::Duration::from_secs(3));
+    for (name, mode, depth) in [
+        ("frustum", VisibilityMode::Frustum, false),
+        ("occlusion", VisibilityMode::Occlusion, false),
+        ("occlusion_depth", VisibilityMode::Occlusion, true),
+    ] {
+        let mut state: Option<Case> = None;
+        group.bench_function(format!("100obj_3dsort_{name}"), |b| {
+            let case = state.get_or_insert_with(|| {
+                let cfg = with_visibility(TrackerConfig::default(), mode);
+                setup_seen(cfg, Some(bench_camera(depth)), 100, (100, 30), 30, false)
+            });
+            let camera = case.camera.as_ref().unwrap();
+            b.iter(|| case.tracker.expected_visible(camera).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_step, bench_run, bench_visibility);
 criterion_main!(benches);

@@ -9,7 +9,7 @@ use crate::detection::Detection;
 use crate::error::TrackerError;
 use crate::gallery::FeatureGallery;
 use crate::kalman;
-use crate::visibility::{self, Camera};
+use crate::visibility::{self, Camera, OccluderIndex};
 use crate::world_model::TrackedObject;
 
 /// The MinkSORT tracker: a world model of static objects, updated one frame at a time.
@@ -51,6 +51,8 @@ pub struct Tracker {
     next_id: u64,
     feature_dim: Option<usize>,
     last_stats: AssociationStats,
+    /// The active objects' spheres in a BVH, kept across steps for the occlusion test.
+    occluders: OccluderIndex,
 }
 
 impl Tracker {
@@ -64,6 +66,7 @@ impl Tracker {
             next_id: 1,
             feature_dim: None,
             last_stats: AssociationStats::default(),
+            occluders: OccluderIndex::default(),
         })
     }
 
@@ -154,8 +157,14 @@ impl Tracker {
 
         // 3. Who should be seen (on the predicted world model), then gate, cost, assign.
         let mut stats = AssociationStats::default();
-        let expected =
-            camera.map(|c| visibility::expected_visible(&self.objects, c, &self.config.visibility));
+        let expected = camera.map(|c| {
+            visibility::expected_visible(
+                &self.objects,
+                c,
+                &self.config.visibility,
+                &mut self.occluders,
+            )
+        });
         if let Some(e) = &expected {
             stats.expected_visible = e.iter().filter(|v| **v).count();
         }
@@ -268,7 +277,8 @@ impl Tracker {
 
     /// For every object (creation order): is it expected visible from `camera` now (on the
     /// current world model, without predicting)? The test the next step with this camera
-    /// would apply before association. An error with visibility off.
+    /// would apply before association (with a BVH built afresh for the query; a step keeps
+    /// its own up to date). An error with visibility off.
     pub fn expected_visible(&self, camera: &Camera<'_>) -> Result<Vec<bool>, TrackerError> {
         if self.config.visibility.mode == VisibilityMode::Off {
             return Err(TrackerError::InvalidArgument {
@@ -282,6 +292,7 @@ impl Tracker {
             &self.objects,
             camera,
             &self.config.visibility,
+            &mut OccluderIndex::default(),
         ))
     }
 

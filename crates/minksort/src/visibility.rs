@@ -9,20 +9,25 @@
 //!   has a return) is not in front of the object's front `z - radius` by more than
 //!   `depth_margin`, and
 //! - no other active object's sphere is hit by the ray from the camera to its centre more
-//!   than `occlusion_margin` before the object's own front. The spheres are the leaves of a
-//!   parry3d [`Bvh`], rebuilt every step from the objects in front of the camera (objects
-//!   move when they are updated and new ones appear, and a binned build of a few hundred
-//!   leaves costs microseconds), and the rays are cast with parry's best-first traversal.
+//!   than `occlusion_margin` before the object's own front. The spheres of the active
+//!   objects are the leaves of a parry3d [`Bvh`] that the tracker keeps across steps
+//!   ([`OccluderIndex`]): objects are static, so per step only the few that were updated,
+//!   created or deactivated change a leaf (parry's partial update, then one refit), which
+//!   costs far less than rebuilding the tree; the rays are cast with parry's best-first
+//!   traversal.
 //!
-//! Geometry is done relative to the camera centre in f32 (parry3d's precision): metres
-//! within a few metres of the camera, far below the margins.
+//! The BVH and rays are f32 (parry3d's precision) in world coordinates: about 1e-7 m within a
+//! few metres of the origin, far below the margins. The decision for an object does not
+//! depend on the tree's shape (it is "any sphere hit before the object's front"), so an
+//! incrementally updated tree and a fresh one give the same answers.
 
 use std::borrow::Cow;
+use std::fmt;
 
 use nalgebra::{Matrix3, Vector3};
 use parry3d::bounding_volume::Aabb;
 use parry3d::math::Vector as PVector;
-use parry3d::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d::partitioning::{Bvh, BvhBuildStrategy, BvhLeafUpdateStatus, BvhWorkspace};
 use parry3d::query::details::ray_toi_with_ball;
 use parry3d::query::Ray;
 
@@ -210,6 +215,117 @@ impl<'a> Camera<'a> {
     }
 }
 
+/// How far (metres) a leaf box is enlarged beyond its sphere, so that the small moves of an
+/// updated object (Kalman updates of a static tomato: millimetres) leave the tree unchanged.
+const LEAF_MARGIN: f32 = 0.005;
+
+/// The active objects' spheres as the leaves of a parry3d BVH (leaf key = index of the object
+/// in the world model), kept across steps and brought up to date by [`sync`](Self::sync).
+///
+/// A cache derived from the world model: two trackers with the same objects are equal
+/// whatever their indexes hold, so `PartialEq` ignores it.
+#[derive(Clone, Default)]
+pub(crate) struct OccluderIndex {
+    bvh: Bvh,
+    workspace: BvhWorkspace,
+    /// Per object index: the object's id and its sphere (world centre, radius) as in the
+    /// tree, `None` if it has no leaf (inactive).
+    slots: Vec<(u64, Option<(PVector, f32)>)>,
+    /// Leaf count at the last full (binned) build.
+    built_at: usize,
+}
+
+impl PartialEq for OccluderIndex {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl fmt::Debug for OccluderIndex {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "OccluderIndex({} leaves)", self.bvh.leaf_count())
+    }
+}
+
+impl OccluderIndex {
+    /// Brings the tree up to date with `objects`: leaves removed for objects that became
+    /// inactive, moved for objects whose sphere left its leaf box, added for new objects; one
+    /// refit if anything changed. When objects were removed from the world model (max age,
+    /// deleted inactive objects) the indices shift and the tree is rebuilt from scratch.
+    fn sync(&mut self, objects: &[TrackedObject], config: &VisibilityConfig) {
+        let shifted = self.slots.len() > objects.len()
+            || self
+                .slots
+                .iter()
+                .zip(objects)
+                .any(|(slot, o)| slot.0 != o.id);
+        if shifted {
+            *self = Self::default();
+        }
+        let sphere = |o: &TrackedObject| {
+            o.active.then(|| {
+                let c = PVector::new(o.mean.x as f32, o.mean.y as f32, o.mean.z as f32);
+                (c, radius_of(o, config) as f32)
+            })
+        };
+        // removals first: they propagate up the tree, which must still be consistent then
+        for (index, (slot, object)) in self.slots.iter_mut().zip(objects).enumerate() {
+            if slot.1.is_some() && !object.active {
+                self.bvh.remove(index as u32);
+                slot.1 = None;
+            }
+        }
+        let mut changed = false;
+        for (index, object) in objects.iter().enumerate() {
+            if index == self.slots.len() {
+                self.slots.push((object.id, None));
+            }
+            let want = sphere(object);
+            let slot = &mut self.slots[index].1;
+            if *slot == want {
+                continue;
+            }
+            if let Some((c, r)) = want {
+                let half = PVector::splat(r);
+                let status = self.bvh.insert_or_update_partially(
+                    Aabb::new(c - half, c + half),
+                    index as u32,
+                    LEAF_MARGIN,
+                );
+                changed |= status != BvhLeafUpdateStatus::Unchanged;
+            }
+            *slot = want;
+        }
+        if changed {
+            self.bvh.refit(&mut self.workspace);
+            // Leaves inserted one by one make a looser tree than a binned build; rebuild once
+            // the tree has grown by a quarter since the last build (amortised: O(log) builds
+            // over a growing world model, none in the steady state).
+            let n = self.bvh.leaf_count() as usize;
+            if 4 * n > 5 * self.built_at.max(2) {
+                self.bvh
+                    .rebuild(&mut self.workspace, BvhBuildStrategy::Binned);
+                self.built_at = n;
+            }
+        }
+    }
+
+    /// Does a sphere other than `target`'s cross the ray within `max_toi`?
+    fn blocked(&self, ray: &Ray, max_toi: f32, target: u32) -> bool {
+        self.bvh
+            .cast_ray(ray, max_toi, |leaf, best| {
+                if leaf == target {
+                    return None;
+                }
+                let (c, r) = self.slots[leaf as usize].1?;
+                ray_toi_with_ball(c, r, ray, true)
+                    .1
+                    .filter(|toi| *toi <= best)
+            })
+            .is_some()
+    }
+}
+
 /// An object in view, by the frustum test: what the occlusion tests need.
 struct InView {
     index: usize,
@@ -225,12 +341,13 @@ fn radius_of(object: &TrackedObject, config: &VisibilityConfig) -> f64 {
 }
 
 /// For every object (in world-model order): is it expected visible from `camera`? Inactive
-/// objects are never expected visible and never hide others. `mode` must not be `Off`
-/// (then nothing is expected visible).
+/// objects are never expected visible and never hide others. With mode `Off` nothing is
+/// expected visible. `index` is synchronised with `objects` first (occlusion mode only).
 pub(crate) fn expected_visible(
     objects: &[TrackedObject],
     camera: &Camera<'_>,
     config: &VisibilityConfig,
+    index: &mut OccluderIndex,
 ) -> Vec<bool> {
     let mut visible = vec![false; objects.len()];
     if config.mode == VisibilityMode::Off {
@@ -280,53 +397,127 @@ pub(crate) fn expected_visible(
         }
     }
 
-    // Hidden behind another object's sphere? One BVH of the spheres in front of the camera
-    // (centres relative to the camera centre), one ray per remaining candidate.
-    let forward = camera.rotation.column(2).into_owned();
-    let mut spheres: Vec<(PVector, f32)> = Vec::with_capacity(objects.len());
-    // leaf k of the BVH is object `occluders[k]`: parry 0.31's `Bvh::from_iter` assumes leaf
-    // ids 0 and 1 when it is given one or two leaves, so the ids are kept contiguous
-    let mut occluders: Vec<u32> = Vec::with_capacity(objects.len());
-    let mut leaves: Vec<Aabb> = Vec::with_capacity(objects.len());
-    for (index, object) in objects.iter().enumerate() {
-        let rel = object.mean - camera.centre;
-        let r = radius_of(object, config);
-        let c = PVector::new(rel.x as f32, rel.y as f32, rel.z as f32);
-        spheres.push((c, r as f32));
-        // an active sphere reaching in front of the camera can hide something
-        if object.active && rel.dot(&forward) + r > 0.0 {
-            let half = PVector::splat(r as f32);
-            occluders.push(index as u32);
-            leaves.push(Aabb::new(c - half, c + half));
-        }
-    }
-    let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves);
+    // Hidden behind another object's sphere? One ray per remaining candidate, from the camera
+    // centre to the object's centre, stopping `occlusion_margin` before the object's front.
+    index.sync(objects, config);
+    let origin = camera.centre;
+    let origin32 = PVector::new(origin.x as f32, origin.y as f32, origin.z as f32);
     for o in &in_view {
         if !visible[o.index] {
             continue;
         }
-        let (centre, radius) = spheres[o.index];
-        let distance = centre.length();
-        let max_toi = distance - radius - config.occlusion_margin as f32;
+        let object = &objects[o.index];
+        let to_centre = object.mean - origin;
+        let distance = to_centre.norm();
+        let max_toi = distance - radius_of(object, config) - config.occlusion_margin;
         // the camera at or inside the object's own sphere (and margin): nothing can be in front
         if max_toi <= 0.0 {
             continue;
         }
-        let ray = Ray::new(PVector::ZERO, centre / distance);
-        let target = o.index as u32;
-        let hit = bvh.cast_ray(&ray, max_toi, |leaf, best| {
-            let index = occluders[leaf as usize];
-            if index == target {
-                return None;
-            }
-            let (c, r) = spheres[index as usize];
-            ray_toi_with_ball(c, r, &ray, true)
-                .1
-                .filter(|toi| *toi <= best)
-        });
-        if hit.is_some() {
+        let dir = to_centre / distance;
+        let ray = Ray::new(
+            origin32,
+            PVector::new(dir.x as f32, dir.y as f32, dir.z as f32),
+        );
+        if index.blocked(&ray, max_toi as f32, o.index as u32) {
             visible[o.index] = false;
         }
     }
     visible
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TrackerConfig;
+    use crate::{Detection, Tracker};
+
+    /// The index a tracker keeps across steps (partial updates, removals, refits, rebuilds
+    /// after objects were forgotten) answers exactly as one built afresh, step after step.
+    #[test]
+    fn incremental_index_answers_as_a_fresh_one() {
+        let k = Intrinsics {
+            fx: 200.0,
+            fy: 200.0,
+            cx: 159.5,
+            cy: 119.5,
+            width: 320,
+            height: 240,
+        };
+        let mut state = 12345u64;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // dense tomatoes in a 0.4 m box 1 m in front of cameras on a small arc
+        let centres: Vec<[f64; 3]> = (0..150)
+            .map(|_| {
+                [
+                    0.4 * uniform() - 0.2,
+                    0.4 * uniform() - 0.2,
+                    0.8 + 0.4 * uniform(),
+                ]
+            })
+            .collect();
+        for (max_age, delete_inactive) in [(None, false), (Some(3), true)] {
+            let mut config = TrackerConfig {
+                max_age,
+                ..Default::default()
+            };
+            config.visibility = VisibilityConfig {
+                delete_inactive,
+                ..VisibilityConfig::with_mode(VisibilityMode::Occlusion)
+            };
+            let mut tracker = Tracker::new(config.clone()).unwrap();
+            let mut persistent = OccluderIndex::default();
+            let mut hidden_seen = 0;
+            for step in 0..40 {
+                let angle = 0.3 * ((step as f64) * 0.7).sin();
+                let (s, c) = angle.sin_cos();
+                // camera at x = -sin, z = 1 - cos (on a unit circle around (0, 0, 1)), looking
+                // at (0, 0, 1): rotation about the y axis
+                let pose = [
+                    [c, 0.0, s, -s],
+                    [0.0, 1.0, 0.0, 0.0],
+                    [-s, 0.0, c, 1.0 - c],
+                    [0.0, 0.0, 0.0, 1.0],
+                ];
+                let camera = Camera::new(k, pose, None).unwrap();
+                let fresh = expected_visible(
+                    tracker.objects(),
+                    &camera,
+                    &config.visibility,
+                    &mut OccluderIndex::default(),
+                );
+                let kept = expected_visible(
+                    tracker.objects(),
+                    &camera,
+                    &config.visibility,
+                    &mut persistent,
+                );
+                assert_eq!(fresh, kept, "step {step}");
+                hidden_seen += fresh.iter().filter(|v| !**v).count();
+                let mut dets = Vec::new();
+                for p in &centres {
+                    if uniform() < 0.5 {
+                        let n = 0.01 * (uniform() - 0.5);
+                        let r = 0.02 + 0.02 * uniform();
+                        dets.push(
+                            Detection::isotropic([p[0] + n, p[1] - n, p[2] + n], 1e-4)
+                                .with_radius(r),
+                        );
+                    }
+                }
+                tracker
+                    .step_with_camera(&dets, None, Some(&camera))
+                    .unwrap();
+            }
+            assert!(
+                hidden_seen > 100,
+                "the scene must have occlusions: {hidden_seen}"
+            );
+        }
+    }
 }
