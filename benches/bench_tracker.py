@@ -9,6 +9,15 @@ per frame, 128-d features, gallery budget 50, 100 frames).
 
     .venv/bin/python benches/bench_tracker.py            # check + timing
     .venv/bin/python benches/bench_tracker.py --quick    # check only, small scenes
+    .venv/bin/python benches/bench_tracker.py --visibility   # + minksort with visibility on
+
+``--visibility`` also times minksort.Tracker on the same scene with a camera per frame
+(``visibility="frustum"`` / ``"occlusion"``, and occlusion with a 640 x 480 depth image):
+a 640 x 480 camera 0.8 m in front of the box that sees most of it. With ``existence_miss=0``
+every visibility test, ray cast and evidence update is still done but no object is
+deactivated, so the world model and the ids are the paper's (checked) and the ratio is the
+cost of the visibility test itself. (With the default evidence this scene would deactivate
+real objects: its detections are a random 30 % of the objects, all in view.)
 
 The tests (tests/test_tracker.py) import ``ReferenceTracker`` and ``make_scene`` from here.
 """
@@ -187,11 +196,28 @@ def best_time(fn, repeats):
     return min(times)
 
 
+def bench_camera(depth: bool = False):
+    """640 x 480, fx = fy = 500, at (0.5, -0.8, 0.25) looking along +y at the scene's box (as
+    crates/minksort/benches/step.rs); with depth, a wall 2.8 m away (behind the whole box)."""
+    import minksort
+
+    K = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
+    T = np.array([[1.0, 0, 0, 0.5], [0, 0, 1.0, -0.8], [0, -1.0, 0, 0.25], [0, 0, 0, 1.0]])
+    return minksort.Camera(K, T, np.full((480, 640), 2.8, np.float32) if depth else None)
+
+
+def run_seen(tracker, scene: Scene, camera) -> list:
+    return [tracker.step(m, c, features=f, camera=camera)
+            for m, c, f in zip(scene.means, scene.covs, scene.features)]
+
+
 def main(argv: Optional[list] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="only the identical-ids check, small scenes")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--visibility", action="store_true",
+                    help="also time minksort.Tracker with visibility frustum / occlusion")
     args = ap.parse_args(argv)
     import minksort
 
@@ -214,7 +240,53 @@ def main(argv: Optional[list] = None) -> int:
     print(f"NumPy+SciPy reference: {t_ref * 1e3:9.2f} ms  ({t_ref / args.frames * 1e3:.3f} ms/frame)")
     print(f"minksort.Tracker:      {t_rs * 1e3:9.2f} ms  ({t_rs / args.frames * 1e3:.3f} ms/frame)")
     print(f"speed-up: {t_ref / t_rs:.1f}x (best of {args.repeats} / {5 * args.repeats} interleaved runs)")
+    if args.visibility:
+        bench_visibility(cfg, scene, ours, args)
     return 0
+
+
+def bench_visibility(cfg: dict, scene: Scene, paper_ids: list, args) -> None:
+    """minksort.Tracker with a camera per frame against without, interleaved, best of many."""
+    import minksort
+
+    cases = [("frustum", "frustum", bench_camera()), ("occlusion", "occlusion", bench_camera()),
+             ("occlusion + depth", "occlusion", bench_camera(depth=True))]
+    for name, mode, cam in cases:
+        ids = run_seen(minksort.Tracker(**cfg, visibility=mode, existence_miss=0.0), scene, cam)
+        assert all(np.array_equal(a, b) for a, b in zip(ids, paper_ids)), f"{name}: ids differ from off"
+    t_off = float("inf")
+    t_vis = {name: float("inf") for name, _, _ in cases}
+    for _ in range(args.repeats):
+        t_off = min(t_off, best_time(lambda: run(minksort.Tracker(**cfg), scene), 5))
+        for name, mode, cam in cases:
+            t_vis[name] = min(t_vis[name], best_time(
+                lambda: run_seen(minksort.Tracker(**cfg, visibility=mode, existence_miss=0.0), scene, cam), 5))
+    t = minksort.Tracker(**cfg, visibility="occlusion", existence_miss=0.0)
+    run_seen(t, scene, bench_camera())
+    seen = int(t.expected_visible(bench_camera()).sum())
+    print(f"visibility (camera sees {seen} of {len(t)} objects at the end; existence_miss=0: same ids as off, "
+          f"checked):")
+    print(f"  off:                 {t_off * 1e3:8.2f} ms  ({t_off / args.frames * 1e3:.3f} ms/frame)")
+    for name, _, _ in cases:
+        print(f"  {name + ':':20s} {t_vis[name] * 1e3:8.2f} ms  ({t_vis[name] / args.frames * 1e3:.3f} ms/frame)"
+              f"  {t_vis[name] / t_off:.2f}x off")
+    K = bench_camera().intrinsics
+    T = bench_camera().T_world_camera
+    depth = np.full((480, 640), 2.8, np.float32)
+
+    def build_cameras(d):
+        for _ in range(100):  # one at a time, each dropped: as a frame loop does
+            minksort.Camera(K, T, d)
+
+    t_cam = best_time(lambda: build_cameras(None), args.repeats) / 100
+    t_cam_d = best_time(lambda: build_cameras(depth), args.repeats) / 100
+    print(f"  building a Camera per frame: {t_cam * 1e6:.1f} us, with a 640 x 480 depth image "
+          f"{t_cam_d * 1e6:.1f} us (validated and copied)")
+    for name, mode, cam in cases[:2]:
+        t = minksort.Tracker(**cfg, visibility=mode)
+        run_seen(t, scene, cam)
+        print(f"  default evidence, {name}: {int((~t.objects()['active']).sum())} of {len(t)} objects inactive "
+              f"after {args.frames} frames (this scene's detections ignore the camera)")
 
 
 if __name__ == "__main__":

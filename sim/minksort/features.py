@@ -18,6 +18,11 @@ Example::
 
 Clouds are world XYZRGB (metres; colours 0-1 or 0-255); pass ``centres`` (the detections'
 sphere-fit centres, ``(M, 3)``) to centre them, else each cloud is centred on its centroid.
+
+The hand-made baseline the network must beat: :func:`colour_histogram`, a 4 x 4 x 4 RGB
+histogram of each cloud, square-rooted and L2-normalised, usable as the tracker's features
+wherever the network's are (``track_sequence(dets, order, appearance_weight=lam,
+features=colour_histogram(dets["clouds"]), feature_gate=tau)``).
 """
 
 from __future__ import annotations
@@ -30,9 +35,12 @@ import numpy as np
 
 from . import _native
 
-__all__ = ["FeatureNet"]
+__all__ = ["FeatureNet", "colour_histogram"]
 
 LOSSES = ("ce", "ce+center", "ce+triplet")
+
+#: Bins per colour channel of :func:`colour_histogram` (4 x 4 x 4 = 64-d features).
+HISTOGRAM_BINS = 4
 
 
 def _as_clouds(clouds: Sequence[Any], what: str = "cloud") -> list:
@@ -66,6 +74,34 @@ def _as_labels(labels: Any, n: int, what: str = "labels") -> list:
     if lab.size and not np.issubdtype(lab.dtype, np.integer):
         raise ValueError(f"{what} must be integer ids, got dtype {lab.dtype}")
     return [int(v) for v in lab]
+
+
+def colour_histogram(clouds: Sequence[Any], bins: int = HISTOGRAM_BINS) -> np.ndarray:
+    """A hand-made appearance feature per cloud: the ``bins^3`` RGB histogram of its points,
+    square-rooted and L2-normalised -> ``(M, bins^3)`` float32 unit rows.
+
+    Colours are read as 0-1, or as 0-255 when the cloud's largest colour exceeds 1 (as the
+    network reads them); each channel is cut into ``bins`` equal intervals (values outside
+    are clamped to the end bins). The square root makes the tracker's cosine similarity of two
+    features the Bhattacharyya coefficient of the two normalised histograms (the Hellinger
+    kernel), which weighs a few shared colour bins more than a plain dot product would.
+
+    Raises ValueError naming the cloud: not (N, 6), empty, or a non-finite colour.
+    """
+    if isinstance(bins, bool) or not isinstance(bins, (int, np.integer)) or not 1 <= bins <= 64:
+        raise ValueError(f"bins must be an integer in 1..64, got {bins!r}")
+    clouds = _as_clouds(clouds)
+    out = np.zeros((len(clouds), bins**3), np.float32)
+    for i, c in enumerate(clouds):
+        rgb = c[:, 3:6].astype(np.float64)
+        if not np.isfinite(rgb).all():
+            raise ValueError(f"cloud {i} has a non-finite colour (NaN or inf)")
+        scale = 255.0 if rgb.max() > 1.0 else 1.0
+        q = np.clip(np.floor(rgb * (bins / scale)), 0, bins - 1).astype(np.int64)
+        counts = np.bincount((q[:, 0] * bins + q[:, 1]) * bins + q[:, 2], minlength=bins**3)
+        h = np.sqrt(counts / len(q))
+        out[i] = h / np.linalg.norm(h)
+    return out
 
 
 class FeatureNet:
