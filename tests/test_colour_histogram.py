@@ -91,3 +91,21 @@ def test_histograms_as_tracker_features_keep_two_close_tomatoes_apart():
     feats = colour_histogram(dets["clouds"])
     rows = track_sequence(dets, [1, 2], appearance_weight=0.5, features=feats, feature_gate=0.3)
     assert rows[:, 1].tolist() == [1, 2, 1, 2]
+
+
+def test_feature_gate_of_histograms():
+    """tau = 0.95 quantile of each repeated id's smallest same-id cosine distance."""
+    from minksort.features import feature_gate
+
+    f = np.array([[1.0, 0.0], [0.8, 0.6], [0.0, 1.0], [0.0, 2.0], [1.0, 1.0]])
+    labels = [1, 1, 2, 2, 3]
+    # id 1: 1 - 0.8 = 0.2 for both; id 2: 0 for both (rows normalised first); id 3 alone
+    assert feature_gate(f, labels) == pytest.approx(np.quantile([0.2, 0.2, 0.0, 0.0], 0.95))
+    assert feature_gate(f[:1], [1]) is None
+    feats = colour_histogram([cloud([(0.8, 0.1, 0.1)], seed=s) for s in range(3)]
+                             + [cloud([(0.8, 0.1, 0.1), (0.2, 0.7, 0.1)], seed=s) for s in range(3)])
+    assert feature_gate(feats, [1, 1, 1, 2, 2, 2]) == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="labels"):
+        feature_gate(f, [1, 2])
+    with pytest.raises(ValueError, match="non-zero"):
+        feature_gate(np.zeros((2, 3)), [1, 1])

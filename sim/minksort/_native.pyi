@@ -180,6 +180,9 @@ def view_aligned_covariance(
 
 # ---- net (crates/minksort-py/src/net.rs) -----------------------------------------------------
 
+def feature_gate(features: npt.NDArray[np.float32], labels: npt.NDArray[np.int64]) -> Optional[float]:
+    """The 0.95 quantile of each repeated id's smallest same-id cosine distance (unit rows)."""
+
 #: ``FeatureNet.fit``'s numeric keyword arguments with their defaults.
 TRAIN_DEFAULTS: dict[str, Any]
 

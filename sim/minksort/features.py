@@ -35,7 +35,7 @@ import numpy as np
 
 from . import _native
 
-__all__ = ["FeatureNet", "colour_histogram"]
+__all__ = ["FeatureNet", "colour_histogram", "feature_gate"]
 
 LOSSES = ("ce", "ce+center", "ce+triplet")
 
@@ -102,6 +102,22 @@ def colour_histogram(clouds: Sequence[Any], bins: int = HISTOGRAM_BINS) -> np.nd
         h = np.sqrt(counts / len(q))
         out[i] = h / np.linalg.norm(h)
     return out
+
+
+def feature_gate(features: Any, labels: Any) -> Optional[float]:
+    """The paper's feature gate tau for any features (e.g. :func:`colour_histogram` of
+    validation clouds): the 0.95 quantile, over every occurrence of an id that occurs more than
+    once, of its smallest cosine distance to another occurrence of the same id, as
+    :meth:`FeatureNet.fit` computes it. Rows are L2-normalised first (as the tracker does).
+    None when no id occurs twice."""
+    f = np.asarray(features, dtype=np.float64)
+    if f.ndim != 2:
+        raise ValueError(f"features must be (M, D), got shape {f.shape}")
+    norms = np.linalg.norm(f, axis=1, keepdims=True)
+    if f.size and not (np.isfinite(norms).all() and (norms > 0).all()):
+        raise ValueError("features: every row must be finite and non-zero")
+    unit = np.ascontiguousarray((f / np.where(norms > 0, norms, 1.0)).astype(np.float32))
+    return _native.feature_gate(unit, np.ascontiguousarray(_as_labels(labels, len(f)), dtype=np.int64))
 
 
 class FeatureNet:

@@ -303,8 +303,31 @@ fn train_defaults<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
     Ok(out)
 }
 
+/// The paper's feature gate tau for any features: the 0.95 quantile, over every occurrence of
+/// an id that occurs more than once, of its smallest cosine distance to another occurrence of
+/// the same id (the gate `FeatureNet.fit` computes on its validation clouds). `features`:
+/// (M, D) float32 unit rows; `labels`: (M,) ids. None when no id occurs twice.
+#[pyfunction]
+fn feature_gate(
+    features: PyReadonlyArray2<'_, f32>,
+    labels: numpy::PyReadonlyArray1<'_, i64>,
+) -> PyResult<Option<f64>> {
+    let shape = features.shape();
+    let (m, dim) = (shape[0], shape[1]);
+    if labels.len() != m {
+        return Err(PyValueError::new_err(format!(
+            "labels: expected shape ({m},) for {m} features, got ({},)",
+            labels.len()
+        )));
+    }
+    let feats: Vec<f32> = features.as_array().iter().copied().collect();
+    let labels: Vec<i64> = labels.as_array().iter().copied().collect();
+    Ok(minksort_net::gate::feature_gate(&feats, &labels, dim))
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFeatureNet>()?;
+    m.add_function(wrap_pyfunction!(feature_gate, m)?)?;
     m.add("TRAIN_DEFAULTS", train_defaults(m.py())?)?;
     Ok(())
 }
