@@ -9,10 +9,12 @@
 //! 640 x 480 camera 0.8 m in front of the box that sees most of it (with depth: a depth image
 //! of a wall behind the box, read at every object's pixel). They measure what the visibility
 //! test costs on the same world model as the case without it: `step/*` warms up without a
-//! camera (so the world model is the paper's) and times one step with it; `run/*` uses
-//! `existence_miss = 0` (every test, ray cast and evidence update is still done, but no object
-//! is deactivated). With the default evidence this scene would deactivate real objects, since
-//! its detections are a random 30 % of the objects, all in view, whatever the camera sees.
+//! camera (so the world model is the paper's), takes one empty step with the camera (which
+//! builds the tracker's occluder BVH) and times one further step with it; `run/*` uses a
+//! fresh tracker per run. All use `existence_miss = 0` (every test, ray cast and evidence
+//! update is still done, but no object is deactivated). With the default evidence this scene
+//! would deactivate real objects, since its detections are a random 30 % of the objects, all
+//! in view, whatever the camera sees.
 
 use std::borrow::Cow;
 
@@ -123,9 +125,13 @@ fn bench_camera(depth: bool) -> Camera<'static> {
     Camera::new(k, pose, depth).unwrap()
 }
 
+/// `config` with visibility `mode` and `existence_miss = 0` (no object is ever deactivated,
+/// so the world model stays the one without visibility; every test is still done).
 fn with_visibility(config: TrackerConfig, mode: VisibilityMode) -> TrackerConfig {
+    let mut visibility = VisibilityConfig::with_mode(mode);
+    visibility.existence_miss = 0.0;
     TrackerConfig {
-        visibility: VisibilityConfig::with_mode(mode),
+        visibility,
         ..config
     }
 }
@@ -162,6 +168,13 @@ fn setup_seen(
     for _ in 0..warm.0 {
         let (m, f) = scene.frame(warm.1);
         tracker.step(&detections(&m, &f, with_features)).unwrap();
+    }
+    // then one empty step with it, so that the tracker's occluder BVH is built (steady state:
+    // the timed step only updates it); costs the world model one more prediction
+    if camera.is_some() {
+        tracker
+            .step_with_camera(&[], None, camera.as_ref())
+            .unwrap();
     }
     Case {
         tracker,
@@ -275,8 +288,7 @@ fn bench_run(c: &mut Criterion) {
         ("occlusion_depth", VisibilityMode::Occlusion, true),
     ] {
         let camera = bench_camera(depth);
-        let mut config = with_visibility(config.clone(), mode);
-        config.visibility.existence_miss = 0.0;
+        let config = with_visibility(config.clone(), mode);
         group.bench_function(
             format!("100obj_30det_128d_gallery50_100frames_{name}"),
             |b| {
