@@ -640,3 +640,33 @@ fn bad_visibility_config_is_rejected_by_field() {
     })
     .is_ok());
 }
+
+#[test]
+fn extreme_coordinates_do_not_break_the_occlusion_test() {
+    // f64-finite positions beyond f32's range (or far away) next to ordinary ones, with an
+    // unbounded sensor range: no panic, ordinary objects still tested
+    let cfg = TrackerConfig {
+        visibility: VisibilityConfig {
+            mode: VisibilityMode::Occlusion,
+            sensor_range: (0.0, f64::INFINITY),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut t = Tracker::new(cfg).unwrap();
+    let points = [
+        [1e300, 0.0, 1.0],
+        [0.0, 0.0, 1e300],
+        [0.0, 0.0, 1e30],
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, 2.0],
+        [-1e300, -1e300, 1e300],
+    ];
+    let dets: Vec<_> = points.iter().map(|p| det(*p)).collect();
+    t.step(&dets).unwrap();
+    for _ in 0..3 {
+        t.step_with_camera(&dets, None, Some(&camera())).unwrap();
+    }
+    let v = t.expected_visible(&camera()).unwrap();
+    assert!(v[3] && !v[4], "{v:?}");
+}
