@@ -198,8 +198,8 @@ def dataset(server, work):
             mine = {k[len(d.name) + 1:]: v for k, v in now.items() if k.startswith(d.name + "/")}
             theirs = {k[len(d.name) + 1:]: v for k, v in ref.items() if k.startswith(d.name + "/")}
             if r.is_complete():
-                # the contact sheet and summary are written after the sequence is complete
-                need = {k for k in theirs if k not in ("contact-sheet.png", "summary.json")}
+                # every file, the contact sheet and summary.json (timing: present, not compared) too
+                need = set(theirs)
                 assert need <= set(mine), f"{d.name} is_complete() but lacks {sorted(need - set(mine))[:5]}"
             for n in range(1, r.num_frames + 1):  # the frames an incomplete reader exposes
                 f = r.frame(n)

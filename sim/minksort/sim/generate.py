@@ -473,9 +473,6 @@ def _generate_plant(cfg: dict, preset_name: str, out_dir: str, i: int, seed: int
         objects.append({"id": f["id"], "centre": [round(c, 6) for c in f["centre"]], "radius": round(f["radius"], 6),
                         "ripeness": round(f["ripeness"], 6), "plant": f["plant"], "truss": f["truss"],
                         "oblateness": round(f["oblateness"], 6), "lobes": f["lobes"], "calyx": f["calyx"]})
-    if not writer.complete:
-        gt = np.asarray(all_rows, dtype=np.float64).reshape(-1, 12)
-        writer.finish(gt, {"objects": objects, "visibility": all_vis})
     elapsed = time.perf_counter() - t0
     _contact_sheet(seq_dir, sheet, max(1, int(cfg["views"]["angles"])), os.path.join(seq_dir, "contact-sheet.png"))
     seen = {v["id"] for v in all_vis}
@@ -499,6 +496,11 @@ def _generate_plant(cfg: dict, preset_name: str, out_dir: str, i: int, seed: int
         summary["plant_motion"] = run.plant_motion_summary()
     # timing is not part of the dataset: it lives in summary.json, outside the format
     atomic_write_json(summary_path, summary)
+    # complete last: a sequence marked complete has its contact sheet and summary too (a run
+    # killed in between would otherwise be skipped as finished without them)
+    if not writer.complete:
+        gt = np.asarray(all_rows, dtype=np.float64).reshape(-1, 12)
+        writer.finish(gt, {"objects": objects, "visibility": all_vis})
     return summary
 
 
