@@ -163,6 +163,8 @@ def kill_chain(server, first, resume, points, seconds, rng, out: Path, check) ->
         shutil.rmtree(out) if out.is_dir() else None
         restarts += 1
         argv = first
+        # the machine got faster than during the reference run: scale the delays to this run
+        seconds = min(seconds, r["seconds"])
     r = server.run(resume)
     assert r["rc"] == 0, server.log.read_text()[-3000:]
     check(final=True)
