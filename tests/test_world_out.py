@@ -148,3 +148,12 @@ def test_read_world_round_trip_and_bad_objects(tmp_path):
     bad.write_text("{")
     with pytest.raises(ValueError, match=r"bad.json: invalid JSON"):
         read_world(str(bad))
+
+
+def test_world_radius_prefers_the_fitted_radii_then_the_trackers():
+    from minksort.io.world import DEFAULT_RADIUS, world_model
+
+    objs = {"id": [1, 2, 3], "mean": np.zeros((3, 3)), "cov": np.tile(np.eye(3), (3, 1, 1)),
+            "radius": [0.03, None, float("nan")]}
+    doc = world_model(objs, radius={3: 0.025})
+    assert [o["radius"] for o in doc["objects"]] == [0.03, DEFAULT_RADIUS, 0.025]

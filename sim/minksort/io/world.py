@@ -88,9 +88,19 @@ def world_model(objects: dict, *, frames_seen: Optional[dict] = None, radius: Op
                 o[dst] = _value(np.asarray(objects[src])[i])
         if frames_seen is not None:
             o["frames_seen"] = sorted(int(f) for f in frames_seen.get(oid, []))
-        o["radius"] = float(radius.get(oid, DEFAULT_RADIUS)) if radius is not None else DEFAULT_RADIUS
+        # the fitted radii given (median per object) first, then the tracker's own (it has one
+        # when it was given radii, e.g. with visibility on), then the default
+        mine = extra.get("radius")
+        own = None if mine is None or mine[i] is None else float(mine[i])
+        if radius is not None and oid in radius:
+            o["radius"] = float(radius[oid])
+        elif own is not None and np.isfinite(own):
+            o["radius"] = own
+        else:
+            o["radius"] = DEFAULT_RADIUS
         for key in sorted(extra):
-            o[key] = _value(extra[key][i])
+            if key != "radius":
+                o[key] = _value(extra[key][i])
         out.append(o)
     return {"format": WORLD_FORMAT, "frame": "world", "units": "m", "meta": meta or {}, "objects": out}
 

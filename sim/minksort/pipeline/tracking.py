@@ -8,7 +8,7 @@ frames were processed (:func:`track_sequence`, :func:`renumber_gt`).
 from __future__ import annotations
 
 import os
-from typing import Any, Callable, Mapping, Optional, Sequence, Union
+from typing import Any, Callable, Iterator, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from ..features import FeatureNet
 from ..io.dataset import SequenceReader
 from ..tracking import Camera, Tracker
 
-__all__ = ["track_sequence", "renumber_gt", "embed_detections", "sequence_cameras"]
+__all__ = ["track_sequence", "tracker_steps", "renumber_gt", "embed_detections", "sequence_cameras"]
 
 #: Per-frame cameras: frame number (the sequence's own, 1-based) -> :class:`~minksort.Camera`.
 Cameras = Union[Callable[[int], Camera], Mapping[int, Camera]]
@@ -60,7 +60,7 @@ def sequence_cameras(sequence: Union[str, os.PathLike, SequenceReader],
     return camera
 
 
-def track_sequence(
+def tracker_steps(
     dets: dict,
     frame_order: Sequence[int],
     appearance_weight: float = 0.0,
@@ -70,24 +70,13 @@ def track_sequence(
     visibility: str = "off",
     cameras: Optional[Cameras] = None,
     **tracker_kwargs: Any,
-) -> np.ndarray:
-    """Runs the tracker over the detections, frame by frame in ``frame_order``.
-
-    ``features``: optional (M, D) array aligned with the detections (required when
-    ``appearance_weight > 0``). Returns (M', 13) tracker rows
-    ``frame,id,left,top,width,height,conf,-1,-1,-1,x,y,z`` with frames RENUMBERED 1..K in
-    processing order; one row per processed detection, with the detection's box and score and
-    the world position of the object it was assigned to after the update.
-
-    ``times``: the recording time of each processed frame, aligned with ``frame_order``; with
-    ``process_noise_clock="recording_time"`` it defaults to the frames' ORIGINAL numbers
-    (``frame_order`` itself), with the step clock it must stay None.
-
-    ``visibility``: ``"off"`` (the default: the paper's tracker, results unchanged),
-    ``"frustum"`` or ``"occlusion"`` (the visibility-aware world model, see
-    :class:`~minksort.Tracker`); the latter two need ``cameras``, frame number (the sequence's
-    own) -> :class:`~minksort.Camera`, a callable or a mapping (e.g. :func:`sequence_cameras`),
-    and pass the detections' fitted ``radius`` (when the dict has it) as ``radii``.
+) -> Iterator[tuple]:
+    """The tracker run over the detections, frame by frame in ``frame_order``: yields
+    ``(k, frame, det_index, ids, tracker)`` after each step (``k`` 1-based in processing
+    order, ``det_index`` the indices of the frame's detections, ``ids`` the track id each got;
+    ``tracker`` is live: read what you need before the next step). Arguments as
+    :func:`track_sequence`, which is this loop turned into rows; the viewer's replay keeps the
+    world model of each step from it.
     """
     frames = np.asarray(dets["frame"], dtype=np.int64)
     m = len(frames)
@@ -120,7 +109,6 @@ def track_sequence(
         radii = np.asarray(dets["radius"], dtype=np.float64)
         if radii.shape != (m,):
             raise ValueError(f"dets['radius'] must be ({m},), got {radii.shape}")
-    rows = []
     for k, f in enumerate(frame_order, start=1):
         idx = np.asarray(by_frame.get(int(f), []), dtype=np.int64)
         camera = None
@@ -132,6 +120,43 @@ def track_sequence(
             time=None if times is None else float(times[k - 1]),
             camera=camera, radii=None if radii is None else radii[idx],
         )
+        yield k, int(f), idx, np.asarray(ids, dtype=np.int64), tracker
+
+
+def track_sequence(
+    dets: dict,
+    frame_order: Sequence[int],
+    appearance_weight: float = 0.0,
+    features: Optional[Any] = None,
+    feature_gate: Optional[float] = None,
+    times: Optional[Sequence[float]] = None,
+    visibility: str = "off",
+    cameras: Optional[Cameras] = None,
+    **tracker_kwargs: Any,
+) -> np.ndarray:
+    """Runs the tracker over the detections, frame by frame in ``frame_order``.
+
+    ``features``: optional (M, D) array aligned with the detections (required when
+    ``appearance_weight > 0``). Returns (M', 13) tracker rows
+    ``frame,id,left,top,width,height,conf,-1,-1,-1,x,y,z`` with frames RENUMBERED 1..K in
+    processing order; one row per processed detection, with the detection's box and score and
+    the world position of the object it was assigned to after the update.
+
+    ``times``: the recording time of each processed frame, aligned with ``frame_order``; with
+    ``process_noise_clock="recording_time"`` it defaults to the frames' ORIGINAL numbers
+    (``frame_order`` itself), with the step clock it must stay None.
+
+    ``visibility``: ``"off"`` (the default: the paper's tracker, results unchanged),
+    ``"frustum"`` or ``"occlusion"`` (the visibility-aware world model, see
+    :class:`~minksort.Tracker`); the latter two need ``cameras``, frame number (the sequence's
+    own) -> :class:`~minksort.Camera`, a callable or a mapping (e.g. :func:`sequence_cameras`),
+    and pass the detections' fitted ``radius`` (when the dict has it) as ``radii``.
+    """
+    boxes = np.asarray(dets["box"], dtype=np.float64)
+    scores = np.asarray(dets["score"], dtype=np.float64)
+    rows = []
+    for k, _, idx, ids, tracker in tracker_steps(dets, frame_order, appearance_weight, features, feature_gate,
+                                                 times, visibility, cameras, **tracker_kwargs):
         if len(idx) == 0:
             continue
         objs = tracker.objects()

@@ -3,8 +3,8 @@ detections in processing order with the world model after every step, a tracks f
 back onto the detections it was made from, and the CLEAR-MOT errors (ID switches, false
 positives, misses) frame by frame.
 
-The replay is :func:`minksort.pipeline.tracking.track_sequence`'s loop with the world model kept
-after each step (that function returns rows only); :func:`steps_to_rows` turns it back into
+The replay is :func:`minksort.pipeline.tracking.tracker_steps` (the loop of ``track_sequence``)
+with the world model kept after each step; :func:`steps_to_rows` turns it back into
 those rows, and the tests hold the two equal. It is the package's one replay: ``minksort view``
 draws it and ``minksort track --world-out`` writes its last step. The errors follow TrackEval's CLEAR matching (the rules
 :mod:`minksort.evaluation` reproduces, docs/metrics.md): per frame, boxes match at IoU >= 0.5,
@@ -62,42 +62,21 @@ def _by_frame(frames: np.ndarray) -> dict:
 def replay_tracker(dets: dict, frame_order: Sequence[int], appearance_weight: float = 0.0,
                    features: Optional[Any] = None, feature_gate: Optional[float] = None,
                    times: Optional[Sequence[float]] = None, **tracker_kwargs: Any) -> list[Step]:
-    """Run the tracker as ``track_sequence`` does and keep every step's world model."""
-    from ..tracking import Tracker
+    """Run the tracker as ``track_sequence`` does (the same loop,
+    :func:`minksort.pipeline.tracking.tracker_steps`) and keep every step's world model."""
+    from ..pipeline.tracking import tracker_steps
 
-    frames = np.asarray(dets["frame"], dtype=np.int64)
-    m = len(frames)
-    if features is not None:
-        features = np.asarray(features)
-        if features.ndim != 2 or len(features) != m:
-            raise ValueError(f"features must be (M, D) with M = {m} detections, got {features.shape}")
-    elif appearance_weight > 0:
-        raise ValueError("appearance_weight > 0 needs features")
-    tracker = Tracker(appearance_weight=appearance_weight, feature_gate=feature_gate, **tracker_kwargs)
-    if times is None and tracker.process_noise_clock == "recording_time":
-        times = [float(f) for f in frame_order]
-    if times is not None and len(times) != len(frame_order):
-        raise ValueError(f"times must have one entry per processed frame ({len(frame_order)}), got {len(times)}")
-    idx_of = _by_frame(frames)
-    means = np.asarray(dets["mean"], dtype=np.float64)
-    covs = np.asarray(dets["cov"], dtype=np.float64)
-    boxes = np.asarray(dets["box"], dtype=np.float64)
-    scores = np.asarray(dets["score"], dtype=np.float64)
     steps = []
     known = np.zeros(0, np.int64)
-    for k, f in enumerate(frame_order, start=1):
-        idx = idx_of.get(int(f), np.zeros(0, np.int64))
-        ids = np.asarray(tracker.step(
-            means[idx].reshape(-1, 3), covs[idx].reshape(-1, 3, 3), boxes[idx].reshape(-1, 4),
-            None if features is None else features[idx], scores[idx],
-            time=None if times is None else float(times[k - 1])), dtype=np.int64)
+    for k, f, idx, ids, tracker in tracker_steps(dets, frame_order, appearance_weight, features, feature_gate,
+                                                 times, **tracker_kwargs):
         objs = {key: np.array(v) for key, v in tracker.objects().items()}
         where = {int(i): j for j, i in enumerate(objs["id"])}
         pos = np.asarray(objs["mean"])[[where[int(i)] for i in ids]].reshape(-1, 3)
         new = np.setdiff1d(ids, known)
         old_hit = np.intersect1d(ids, known)
         now = np.asarray(objs["id"], dtype=np.int64)
-        steps.append(Step(k, int(f), idx, ids, pos, objs, created=new, matched=old_hit,
+        steps.append(Step(k, f, idx, ids, pos, objs, created=new, matched=old_hit,
                           unmatched=np.setdiff1d(np.intersect1d(now, known), ids)))
         known = np.union1d(known, now)
     return steps
