@@ -310,7 +310,7 @@ def test_experiment_survives_kills(server, work):
 
 def test_killed_writers_temporaries_are_recognised_and_ignored(tmp_path):
     from minksort.experiments.stages import Stages
-    from minksort.io.atomic import atomic_open, remove_temporaries
+    from minksort.io.atomic import atomic_open, remove_temporaries, remove_temporaries_of
 
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "ce.safetensors").write_bytes(b"model")
@@ -336,3 +336,8 @@ def test_killed_writers_temporaries_are_recognised_and_ignored(tmp_path):
     removed = sorted(os.path.basename(p) for p in remove_temporaries(tmp_path))
     assert removed == [".checkpoint.safetensors.tmp-4242", live]
     assert sorted(os.listdir(det)) == [".keep-me", "plant-0000-paper.npz"]
+    # beside one output (train, track, detect clean theirs under their lock)
+    (det / ".t.txt.tmp-ab12cd34.tmp").write_bytes(b"half")
+    (det / ".other.txt.tmp-ab12cd34.tmp").write_bytes(b"another output's")
+    assert [os.path.basename(p) for p in remove_temporaries_of(det / "t.txt")] == [".t.txt.tmp-ab12cd34.tmp"]
+    assert sorted(os.listdir(det)) == [".keep-me", ".other.txt.tmp-ab12cd34.tmp", "plant-0000-paper.npz"]

@@ -203,6 +203,16 @@ def test_commands_refuse_a_locked_output(tmp_path, capsys):
         assert f"pid {p.pid}" in capsys.readouterr().err
     finally:
         _stop(p)
+    dets = tmp_path / "d.npz"
+    p = _hold(dets, "file")
+    try:
+        seq = tmp_path / "seq"
+        seq.mkdir()
+        (seq / "sequence.json").write_text("{}")
+        assert main(["detect", "--dataset", str(seq), "--out", str(dets), "--quiet"]) == 1
+        assert f"pid {p.pid}" in capsys.readouterr().err
+    finally:
+        _stop(p)
     tracks = tmp_path / "tracks.txt"
     p = _hold(tracks, "file")
     try:

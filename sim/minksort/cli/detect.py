@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 
+from ..io.atomic import remove_temporaries_of
 from ..io.dataset import sequence_dirs
 from ..io.detections import save_detections
+from ..io.lock import output_lock
 from ..perception.detectors import DETECTOR_PRESETS
 from ..perception.localise import detect_sequence
 
@@ -17,23 +19,30 @@ def _cmd_detect(args) -> int:
         raise ValueError("--detector coco needs --coco-json PRED.json (a COCO results file)")
     if args.coco_json and args.detector != "coco":
         raise ValueError("--coco-json goes with --detector coco")
-    for sd in seqs:
-        out = args.out if single else os.path.join(args.out, os.path.basename(os.path.normpath(sd)) + ".npz")
-        detector = args.detector
-        if detector == "coco":
-            from ..io.dataset import SequenceReader
-            from ..perception.detectors import CocoDetector
-
-            r = SequenceReader(sd)
-            detector = CocoDetector(args.coco_json, height=r.intrinsics["height"], width=r.intrinsics["width"],
-                                    num_frames=r.num_frames, sequence=os.path.basename(os.path.normpath(sd)),
-                                    image_map=args.image_map, categories=args.category_id)
-        dets = detect_sequence(sd, detector=detector, threshold=args.threshold,
-                               seed=args.seed, progress=not args.quiet, covariance=args.covariance,
-                               cloud_voxel=args.cloud_voxel)
-        save_detections(out, dets)
-        print(f"{len(dets['frame'])} detections over {dets['meta']['num_frames']} frames -> {out}")
+    # one detect per output: it removes what a killed earlier run left half-written there
+    with output_lock(args.out, is_file=single):
+        for sd in seqs:
+            _detect_one(args, sd, args.out if single else
+                        os.path.join(args.out, os.path.basename(os.path.normpath(sd)) + ".npz"))
     return 0
+
+
+def _detect_one(args, sd: str, out: str) -> None:
+    remove_temporaries_of(out)
+    detector = args.detector
+    if detector == "coco":
+        from ..io.dataset import SequenceReader
+        from ..perception.detectors import CocoDetector
+
+        r = SequenceReader(sd)
+        detector = CocoDetector(args.coco_json, height=r.intrinsics["height"], width=r.intrinsics["width"],
+                                num_frames=r.num_frames, sequence=os.path.basename(os.path.normpath(sd)),
+                                image_map=args.image_map, categories=args.category_id)
+    dets = detect_sequence(sd, detector=detector, threshold=args.threshold,
+                           seed=args.seed, progress=not args.quiet, covariance=args.covariance,
+                           cloud_voxel=args.cloud_voxel)
+    save_detections(out, dets)
+    print(f"{len(dets['frame'])} detections over {dets['meta']['num_frames']} frames -> {out}")
 
 
 def register_cli(subparsers) -> None:

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 
+from ..io.atomic import remove_temporaries_of
 from ..io.dataset import SequenceReader
 from ..io.detections import filter_detections, load_detections
 from ..io.lock import output_lock
@@ -47,6 +48,8 @@ def _cmd_track(args) -> int:
         check_world_path(args.world_out)  # a wrong extension fails before the work
     # tracks, world model and renumbered GT are one set: two runs into OUT would mix theirs
     with output_lock(args.out, is_file=True):
+        # ours now: what a killed earlier run left half-written beside them goes
+        remove_temporaries_of(args.out, args.world_out, args.gt_out)
         return _track(args)
 
 

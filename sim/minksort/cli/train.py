@@ -8,6 +8,7 @@ from typing import Any
 from .._native import TRAIN_DEFAULTS
 from ..experiments.report import plot_training_curves, write_curves_csv
 from ..features import LOSSES, FeatureNet
+from ..io.atomic import remove_temporaries_of
 from ..io.lock import output_lock
 from ..perception.training import detect_training_set
 from ..progress import progress_bar
@@ -30,6 +31,9 @@ def _train_command(args: Any) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
     # the checkpoint and its curves are one set: two trainings into OUT would mix theirs
     with output_lock(out, is_file=True):
+        # ours now: what a killed earlier run left half-written beside them goes
+        stem = out.with_suffix("") if out.suffix else out
+        remove_temporaries_of(out, f"{stem}.curves.csv", f"{stem}.curves.png")
         return _train(args, plants, out)
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "file_digest",
     "named_os_error",
     "remove_temporaries",
+    "remove_temporaries_of",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -128,6 +129,27 @@ def remove_temporaries(folder: PathLike) -> list:
         for name in files:
             if _TEMP_NAME.match(name):
                 p = os.path.join(root, name)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(p)
+                    removed.append(p)
+    return removed
+
+
+def remove_temporaries_of(*paths: PathLike) -> list:
+    """Remove the temporaries a killed writer left beside each of ``paths`` (``.NAME.tmp-...``
+    of :func:`atomic_open`, ``.NAME.tmp-PID`` of the Rust checkpoint writer); returns them.
+    Only while holding those outputs' lock (a live writer's temporary looks the same)."""
+    removed = []
+    for path in paths:
+        if path is None:
+            continue
+        folder, name = os.path.split(os.path.abspath(os.fspath(path)))
+        prefix = f".{name}.{TEMP_MARK}"
+        if not os.path.isdir(folder):
+            continue
+        for entry in os.listdir(folder):
+            if entry.startswith(prefix) and _TEMP_NAME.match(entry):
+                p = os.path.join(folder, entry)
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(p)
                     removed.append(p)
