@@ -1,0 +1,206 @@
+"""The baselines and visibility configurations on a finished run (experiments/baselines.py):
+every configuration in the table, the run's own numbers reproduced, choices made on the
+training plants only, stars from paired t-tests, atomic outputs, the depth cache and the
+evidence-rate measurement on an analytic scene."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from minksort import Camera
+from minksort.experiments import baselines as bl
+from minksort.experiments.config import get_preset
+from minksort.experiments.runner import Experiment
+from minksort.io.dataset import SequenceReader
+from minksort.io.detections import load_detections, save_detections
+
+SMALL = dict(q_grid=(1e-4, 1e-3), gate_grid=(bl.CHI2_95_3DOF, 16.2662))
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A tiny finished run with both networks of the table, and the module's entry point run
+    on it (serially)."""
+    out = tmp_path_factory.mktemp("baselines-run")
+    Experiment(get_preset("tiny", losses=("ce", "ce+center")), out, seed=0, workers=1, progress=False,
+               log=lambda _: None).run()
+    assert bl.main([str(out), "--workers", "1"]) == 0
+    return out, json.loads((out / "baselines" / "baselines.json").read_text())
+
+
+def test_table_has_every_configuration(finished):
+    out, res = finished
+    best = res["selection"]["best_features"]["features"]
+    expected = ["3D-SORT", "3D-SORT tuned", "colour histogram", "colour histogram (detector gate)",
+                "MinkSORT (CE)", "MinkSORT (CE+centre)", "3D-SORT + frustum", "3D-SORT + occlusion",
+                f"{best} + frustum", f"{best} + occlusion", "combination"]
+    md = (out / "baselines" / "baselines.md").read_text()
+    tables = md.split("## ")[1:3]
+    assert [t.splitlines()[0] for t in tables] == ["sequential order", "random order"]
+    for order, table in zip(("sequential", "random"), tables):
+        names = [r["configuration"] for r in res["rows"] if r["order"] == order]
+        assert names == expected
+        for n in expected:
+            assert f"| {n} |" in table, (order, n)
+    for r in res["rows"]:
+        assert len(r["HOTA_subsets"]) == res["subsets"] == 2
+        for m in ("HOTA", "AssA", "IDSW", "DetRe", "DetPr"):
+            assert np.isfinite(r[m])
+    assert (out / "baselines" / "idsw.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the visibility rows do track with visibility (their setups say so)
+    vis = {r["configuration"]: r["setup"]["visibility"] for r in res["rows"]}
+    assert vis["3D-SORT + occlusion"] == "occlusion" and vis["3D-SORT + frustum"] == "frustum"
+
+
+def test_reproduces_the_runs_own_table(finished):
+    """Same subsets, orders, detections and metrics as the run: its 3D-SORT and MinkSORT
+    numbers come out again, per subset."""
+    _, res = finished
+    assert set(res["reproduces_run"]) == {f"{m} / {o}" for m in ("3D-SORT", "MinkSORT (CE)", "MinkSORT (CE+centre)")
+                                          for o in ("sequential", "random")}
+    assert max(res["reproduces_run"].values()) < 1e-9
+
+
+def _selection(run):
+    b = bl.Baselines(run, log=lambda _: None, **SMALL)
+    sel = bl._jsonable_selection(b.select())
+    b.close()
+    return sel
+
+
+def test_choices_come_from_the_training_plants(finished, tmp_path):
+    out, _ = finished
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("baselines"))
+    before = _selection(copy)
+    # test plants unreadable: a choice that looked at them would fail
+    for f in (copy / "detections" / "test").glob("*.npz"):
+        f.write_bytes(b"not an npz")
+    assert _selection(copy) == before
+    # training plants changed: the choices' training scores move with them
+    for f in (copy / "detections" / "train").glob("*.paper.npz"):
+        dets = load_detections(f)
+        dets["mean"] = dets["mean"] + np.random.default_rng(0).normal(0, 0.02, dets["mean"].shape)
+        save_detections(f, dets)
+    after = _selection(copy)
+    grid = lambda s: [c["train_HOTA"] for c in s["3D-SORT tuned"]["grid"]]  # noqa: E731
+    assert grid(after) != grid(before)
+
+
+def test_stars_are_paired_t_tests():
+    """Subsets shared between configurations: a constant offset over very different subsets is
+    highly significant paired, not at all unpaired."""
+    base = [30.0, 40.0, 50.0, 60.0, 70.0]
+    rows = [{"configuration": "3D-SORT", "order": "random", **_metric_rows(base)},
+            {"configuration": "x", "order": "random", **_metric_rows([b + 1.0 + 0.1 * (i % 2) for i, b in enumerate(base)])}]
+    bl._stars(rows, "3D-SORT", "3D-SORT")
+    x = rows[1]
+    paired = stats.ttest_rel(x["HOTA_subsets"], base).pvalue
+    assert x["HOTA_p_vs_3D-SORT"] == pytest.approx(paired)
+    assert paired < 0.001 < stats.ttest_ind(x["HOTA_subsets"], base).pvalue
+    assert x["HOTA_stars_vs_3D-SORT"] == "***"
+    assert x["HOTA_vs_3D-SORT"] == pytest.approx(1.04)
+    assert np.isnan(rows[0]["HOTA_p_vs_3D-SORT"]) and rows[0]["HOTA_stars_vs_3D-SORT"] == ""
+
+
+def _metric_rows(vals):
+    return {f"{m}_subsets": list(vals) for m in ("HOTA", "AssA", "IDSW")} | {
+        m: float(np.mean(vals)) for m in ("HOTA", "AssA", "IDSW")}
+
+
+def test_stars_in_the_run_match_scipy(finished):
+    _, res = finished
+    rows = {(r["configuration"], r["order"]): r for r in res["rows"]}
+    for (name, order), r in rows.items():
+        for ref, tag in (("3D-SORT", "3D-SORT"), (bl.REFERENCE, "reference")):
+            a, b = np.array(r["HOTA_subsets"]), np.array(rows[ref, order]["HOTA_subsets"])
+            p = r[f"HOTA_p_vs_{tag}"]
+            d = a - b
+            if name == ref or np.allclose(d, 0):
+                assert p is None  # nan in JSON: no test
+            elif np.allclose(d, d[0]):
+                assert p == 0.0
+            else:
+                assert p == pytest.approx(stats.ttest_rel(a, b).pvalue)
+
+
+def test_outputs_are_written_atomically(finished, tmp_path, monkeypatch):
+    out, res = finished
+    folder = out / "baselines"
+    md, js = (folder / "baselines.md").read_bytes(), (folder / "baselines.json").read_bytes()
+
+    def broken(_res):
+        raise RuntimeError("disk gone")
+
+    monkeypatch.setattr(bl, "markdown", broken)
+    changed = dict(res, rows=[dict(r, IDSW=r["IDSW"] + 1) for r in res["rows"]])
+    with pytest.raises(RuntimeError):
+        bl.write_outputs(out, changed)
+    # the completion marker (JSON, written last) and the table are the old ones, whole
+    assert (folder / "baselines.md").read_bytes() == md
+    assert (folder / "baselines.json").read_bytes() == js
+    assert not [p for p in folder.iterdir() if ".tmp" in p.name]
+
+
+def test_depth_cache_is_the_readers_depth(finished):
+    out, _ = finished
+    path = bl.ensure_depth_cache(out, "test", 0)
+    reader = SequenceReader(out / "data" / "test" / "plant-0000")
+    stack = np.load(path)
+    assert stack.shape == (reader.num_frames, reader.intrinsics["height"], reader.intrinsics["width"])
+    for n in range(1, reader.num_frames + 1):
+        assert np.array_equal(stack[n - 1], reader.depth(n))
+    mtime = path.stat().st_mtime_ns
+    assert bl.ensure_depth_cache(out, "test", 0) == path and path.stat().st_mtime_ns == mtime
+    path.write_bytes(b"truncated")  # a damaged cache is rebuilt, not read
+    bl.ensure_depth_cache(out, "test", 0)
+    assert np.array_equal(np.load(path), stack)
+
+
+def test_parallel_equals_serial(finished, monkeypatch):
+    out, _ = finished
+    setups = [bl.TrackerSetup(), bl.TrackerSetup(visibility="occlusion")]
+    serial = bl.Baselines(out, workers=1, log=lambda _: None).evaluate(setups, "test")
+    monkeypatch.setattr(bl, "MIN_PARALLEL_JOBS", 0)
+    b = bl.Baselines(out, workers=2, log=lambda _: None)
+    try:
+        assert b.evaluate(setups, "test") == serial
+    finally:
+        b.close()
+
+
+def test_unfinished_run_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="results.json"):
+        bl.Baselines(tmp_path)
+
+
+def test_choice_and_evidence_arithmetic():
+    assert bl.choose_cell(["a", "b", "c"], [[1, 3], [2, 2], [0, 1]]) == (0, [2.0, 2.0, 0.5])  # tie: first
+    assert bl.choose_cell(["a", "b"], [[1, 1], [1, 2]])[0] == 1
+    d = bl.Tracker(visibility="occlusion").visibility_options
+    assert bl.assumed_match_rates(d["existence_hit"], d["existence_miss"]) == pytest.approx((0.7, 0.2))
+    inc = bl.fitted_increments(0.7, 0.2)
+    assert inc["existence_hit"] == pytest.approx(d["existence_hit"])
+    assert inc["existence_miss"] == pytest.approx(d["existence_miss"])
+
+
+def test_evidence_run_counts_on_an_analytic_scene():
+    """A tomato detected in all 6 frames, a false positive in the first only, both in plain
+    view of a fixed camera: 5 expected-visible steps each, all matched for the tomato, none for
+    the false positive, which the default evidence deactivates (1.25 - 5 x 0.98 < -2.2) and
+    measuring-only evidence keeps."""
+    K = {"fx": 100.0, "fy": 100.0, "cx": 79.5, "cy": 59.5, "width": 160, "height": 120}
+    frames = [1, 1, 2, 3, 4, 5, 6]
+    means = [[0, 0, 1], [0.1, 0, 1]] + [[0, 0, 1]] * 5
+    m = len(frames)
+    dets = {"frame": np.array(frames), "mean": np.array(means, float), "cov": np.tile(np.eye(3) * 1e-4, (m, 1, 1)),
+            "box": np.tile([1.0, 1.0, 5.0, 5.0], (m, 1)), "score": np.ones(m), "radius": np.full(m, 0.03),
+            "gt_id": np.array([1, 0, 1, 1, 1, 1, 1])}
+    cam = Camera(K, np.eye(4))
+    measured = bl._evidence_run(dets, list(range(1, 7)), lambda n: cam, existence_miss=0.0)
+    assert measured == {"real": [5, 5, 1, 0], "spurious": [5, 0, 1, 0]}
+    default = bl._evidence_run(dets, list(range(1, 7)), lambda n: cam)
+    assert default["spurious"][2:] == [1, 1] and default["real"][2:] == [1, 0]
