@@ -2,8 +2,8 @@
 crop-like compound leaves (sizes, shape, nesting up to the occlusion knob's top level, the twin
 row, the top level's rendered visible fraction)."""
 
-import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -219,15 +219,34 @@ def test_crop_leaves_nested_up_to_the_top_level_fruits_unchanged():
     assert max(leaf["candidate"] for leaf in ps[-1]["leaves"]) >= 6
 
 
+def _assert_same_tree(got, want, where="plant"):
+    """Equal structure, equal strings and integers, floats within 1e-9 (libm's last bits differ
+    between CPUs: an exact-bits hash recorded on one machine failed on another with the same
+    code and the same numpy)."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and sorted(got) == sorted(want), where
+        for k in want:
+            _assert_same_tree(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, (list, tuple)) and len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want)):
+            _assert_same_tree(g, w, f"{where}[{i}]")
+    elif isinstance(want, float):
+        assert got == pytest.approx(want, rel=0, abs=1e-9), where
+    else:
+        assert got == want, where
+
+
 def test_fruits_trusses_and_stem_did_not_move():
-    # sha256 of the default plant's stem, trusses and fruits, recorded before the crop-like leaves
-    # (commit 12d39ae): the leaf model has its own random streams
-    want = {0: "aaf0e12473b13a75d5db0dcfeba1f237e39bf5d7554861cd9d80397cf242fe55",
-            5: "e4527292a1eac25672c79887a7698a0fd94121f1e66c1f6e09008484a52a1e16"}
-    for seed, h in want.items():
-        p = generate_plant(PLANT_DEFAULTS, seed)
-        got = hashlib.sha256(json.dumps([p["stem"], p["trusses"], p["fruits"]], sort_keys=True).encode()).hexdigest()
-        assert got == h
+    # the default plant's stem, trusses and fruits must not move (the leaf model has its own
+    # random streams). Values re-recorded 2026-12-17 in tests/fixtures/plant_geometry.json: the
+    # exact-bits sha256 recorded at 12d39ae failed on a new machine with the code unchanged
+    # (d3b22bf, which had passed CI), so it checked the CPU's libm, not the geometry
+    want = json.loads((Path(__file__).parent / "fixtures" / "plant_geometry.json").read_text())
+    for seed, w in want.items():
+        p = generate_plant(PLANT_DEFAULTS, int(seed))
+        got = json.loads(json.dumps({"stem": p["stem"], "trusses": p["trusses"], "fruits": p["fruits"]}))
+        _assert_same_tree(got, w, f"seed {seed}")
 
 
 def test_crop_leaves_deterministic_closed_and_cheap():
