@@ -147,7 +147,11 @@ impl FeatureNet {
             path: path.display().to_string(),
             source: e,
         };
-        std::fs::write(&tmp, &buf).map_err(io)?;
+        // a failed write (a full disk) must not leave its partial temporary file behind
+        std::fs::write(&tmp, &buf).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            io(e)
+        })?;
         std::fs::rename(&tmp, path).map_err(|e| {
             let _ = std::fs::remove_file(&tmp);
             io(e)
@@ -208,6 +212,16 @@ impl FeatureNet {
         arch.validate().map_err(|e| ck_err(path, e.to_string()))?;
         let classes: Vec<i64> = serde_json::from_str(get("classes")?)
             .map_err(|e| ck_err(path, format!("metadata \"classes\" unreadable: {e}")))?;
+        // class index i is id classes[i]: two indices for one id would make its
+        // classification target ambiguous
+        let mut sorted = classes.clone();
+        sorted.sort_unstable();
+        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            return Err(ck_err(
+                path,
+                format!("metadata \"classes\" lists id {} more than once", w[0]),
+            ));
+        }
         let fd: usize = get("feature_dim")?
             .parse()
             .map_err(|_| ck_err(path, "metadata \"feature_dim\" is not an integer"))?;
@@ -287,6 +301,16 @@ impl FeatureNet {
                     path,
                     format!("tensor {name:?} holds non-finite values"),
                 ));
+            }
+            // batch norm divides by sqrt(running_var + eps): a negative variance gives NaN
+            // features (or a division by ~0) on the first embed
+            if name.ends_with(".running_var") {
+                if let Some(x) = v.iter().find(|x| **x < 0.0) {
+                    return Err(ck_err(
+                        path,
+                        format!("tensor {name:?} holds a negative variance ({x})"),
+                    ));
+                }
             }
             values.insert(name.clone(), v);
         }

@@ -475,3 +475,42 @@ fn embedding_is_unit_norm_batched_consistently_and_independent_of_batch_mates() 
         );
     }
 }
+
+#[test]
+fn checkpoint_metadata_garbage_is_refused_naming_what() {
+    // a valid checkpoint's bytes, edited in place: each edit is one kind of garbage a
+    // hand-edited or foreign file can carry, and each is refused with the file and the field
+    let arch = small_arch();
+    let mut net = FeatureNet::new(arch.clone(), 3).unwrap();
+    net.params.init_classifier(&arch, 3, 0);
+    net.classes = vec![5, 6, 7];
+    let good = net.to_bytes().unwrap();
+    let path = std::path::Path::new("edited.safetensors");
+    FeatureNet::from_bytes(&good, path).unwrap();
+
+    // duplicate classes (same-length edit of the header)
+    let (from, to) = (&b"[5,6,7]"[..], &b"[5,6,6]"[..]);
+    let at = good.windows(from.len()).position(|w| w == from).unwrap();
+    let mut dup = good.clone();
+    dup[at..at + from.len()].copy_from_slice(to);
+    let e = FeatureNet::from_bytes(&dup, path).unwrap_err().to_string();
+    assert!(
+        e.contains("edited.safetensors") && e.contains("classes") && e.contains("id 6"),
+        "{e}"
+    );
+
+    // a negative running variance in one batch-norm layer
+    let mut neg = net.clone();
+    neg.params.bn_var[2][1] = -0.5;
+    let e = FeatureNet::from_bytes(&neg.to_bytes().unwrap(), path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("bn2.running_var") && e.contains("negative"),
+        "{e}"
+    );
+    // zero is a valid (degenerate) variance: batch norm adds eps
+    let mut zero = net.clone();
+    zero.params.bn_var[2][1] = 0.0;
+    FeatureNet::from_bytes(&zero.to_bytes().unwrap(), path).unwrap();
+}

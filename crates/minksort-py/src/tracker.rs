@@ -10,13 +10,86 @@ use minksort::{
     CovarianceMode, Detection, ProcessNoiseClock, Tracker, TrackerConfig, TrackerError,
 };
 use numpy::prelude::*;
-use numpy::{AllowTypeChange, Element, PyArray1, PyArrayLikeDyn};
+use numpy::{AllowTypeChange, Element, PyArray1, PyArrayLikeDyn, PyUntypedArray};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBool, PyDict, PyString};
 
 fn value_error(e: TrackerError) -> PyErr {
     PyValueError::new_err(e.to_string())
+}
+
+/// `obj` as an array of `T`. NumPy would convert strings ("1.5"), bools (0/1) and complex
+/// numbers (dropping the imaginary part) without a word; those are refused here, naming the
+/// field, and so is anything NumPy cannot turn into an array (ragged lists, dicts): a
+/// `ValueError`, never a `TypeError` that does not name the field.
+fn numeric<'py, T: Element + for<'a> pyo3::FromPyObject<'a, 'py> + 'py>(
+    field: &str,
+    obj: &Bound<'py, PyAny>,
+) -> PyResult<PyArrayLikeDyn<'py, T, AllowTypeChange>> {
+    let py = obj.py();
+    let arr = if obj.is_instance_of::<PyUntypedArray>() {
+        obj.clone()
+    } else {
+        py.import("numpy")?
+            .getattr("asarray")?
+            .call1((obj,))
+            .map_err(|e| PyValueError::new_err(format!("{field}: not an array ({e})")))?
+    };
+    let dtype = arr.cast::<PyUntypedArray>()?.dtype();
+    // 'i' signed, 'u' unsigned integers, 'f' floats; an empty array has no values to mistake
+    let empty = arr.cast::<PyUntypedArray>()?.len() == 0;
+    if !matches!(dtype.kind(), b'i' | b'u' | b'f') && !empty {
+        return Err(PyValueError::new_err(format!(
+            "{field}: expected a numeric (integer or float) array, got dtype {}",
+            dtype.str()?
+        )));
+    }
+    arr.extract::<PyArrayLikeDyn<'py, T, AllowTypeChange>>()
+        .map_err(|e| PyValueError::new_err(format!("{field}: {e}")))
+}
+
+/// An optional real-number argument; bools and strings are refused (Python would take
+/// `True` as 1.0), as is anything not convertible, naming the field.
+fn real_arg(field: &str, obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<f64>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    if obj.is_instance_of::<PyBool>() || obj.is_instance_of::<PyString>() {
+        return Err(PyValueError::new_err(format!(
+            "{field}: must be a number, got {}",
+            obj.repr()?
+        )));
+    }
+    obj.extract::<f64>().map(Some).map_err(|_| {
+        PyValueError::new_err(format!(
+            "{field}: must be a number, got {}",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+    })
+}
+
+/// An optional integer argument; bools, floats and integers beyond i64 (pyo3's
+/// `OverflowError`, which names no field) are refused with the field named.
+fn int_arg(field: &str, obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<i64>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    let bad = || {
+        PyValueError::new_err(format!(
+            "{field}: must be an integer, got {}",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+    };
+    if obj.is_instance_of::<PyBool>() || !obj.hasattr("__index__")? {
+        return Err(bad());
+    }
+    obj.extract::<i64>().map(Some).map_err(|_| {
+        PyValueError::new_err(format!(
+            "{field}: {} is out of range",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+    })
 }
 
 /// A contiguous row-major copy (or view) of an array with its shape.
@@ -119,15 +192,21 @@ impl PyTracker {
                         process_noise_clock=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        appearance_weight: Option<f64>,
-        position_gate: Option<f64>,
-        feature_gate: Option<f64>,
-        process_noise: Option<f64>,
+        appearance_weight: Option<&Bound<'_, PyAny>>,
+        position_gate: Option<&Bound<'_, PyAny>>,
+        feature_gate: Option<&Bound<'_, PyAny>>,
+        process_noise: Option<&Bound<'_, PyAny>>,
         covariance: Option<&str>,
-        gallery_budget: Option<i64>,
-        max_age: Option<i64>,
+        gallery_budget: Option<&Bound<'_, PyAny>>,
+        max_age: Option<&Bound<'_, PyAny>>,
         process_noise_clock: Option<&str>,
     ) -> PyResult<Self> {
+        let appearance_weight = real_arg("appearance_weight", appearance_weight)?;
+        let position_gate = real_arg("position_gate", position_gate)?;
+        let feature_gate = real_arg("feature_gate", feature_gate)?;
+        let process_noise = real_arg("process_noise", process_noise)?;
+        let gallery_budget = int_arg("gallery_budget", gallery_budget)?;
+        let max_age = int_arg("max_age", max_age)?;
         let defaults = TrackerConfig::default();
         let covariance = match covariance {
             None => defaults.covariance,
@@ -204,20 +283,44 @@ impl PyTracker {
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        means: PyArrayLikeDyn<'py, f64, AllowTypeChange>,
-        covs: PyArrayLikeDyn<'py, f64, AllowTypeChange>,
-        boxes: Option<PyArrayLikeDyn<'py, f64, AllowTypeChange>>,
-        features: Option<PyArrayLikeDyn<'py, f32, AllowTypeChange>>,
-        scores: Option<PyArrayLikeDyn<'py, f64, AllowTypeChange>>,
-        time: Option<f64>,
+        means: &Bound<'py, PyAny>,
+        covs: &Bound<'py, PyAny>,
+        boxes: Option<&Bound<'py, PyAny>>,
+        features: Option<&Bound<'py, PyAny>>,
+        scores: Option<&Bound<'py, PyAny>>,
+        time: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let means = numeric::<f64>("means", means)?;
+        let covs = numeric::<f64>("covs", covs)?;
+        let boxes = match boxes.filter(|b| !b.is_none()) {
+            Some(b) => Some(numeric::<f64>("boxes", b)?),
+            None => None,
+        };
+        let features = match features.filter(|f| !f.is_none()) {
+            Some(f) => Some(numeric::<f32>("features", f)?),
+            None => None,
+        };
+        let scores = match scores.filter(|s| !s.is_none()) {
+            Some(s) => Some(numeric::<f64>("scores", s)?),
+            None => None,
+        };
+        let time = real_arg("time", time)?;
         let (means, shape) = flat(&means);
         let n = check_shape("means", &shape, None, &[3])?;
         let (covs, shape) = flat(&covs);
         check_shape("covs", &shape, Some(n), &[3, 3])?;
         let boxes = boxes.as_ref().map(flat);
-        if let Some((_, shape)) = &boxes {
+        if let Some((b, shape)) = &boxes {
             check_shape("boxes", shape, Some(n), &[4])?;
+            // left, top, width, height: a box cannot have a negative extent (NaN is left to
+            // the crate's finiteness check)
+            if let Some(j) = (0..n).find(|&j| b[4 * j + 2] < 0.0 || b[4 * j + 3] < 0.0) {
+                return Err(PyValueError::new_err(format!(
+                    "boxes: detection {j} has a negative width or height ({}, {})",
+                    b[4 * j + 2],
+                    b[4 * j + 3]
+                )));
+            }
         }
         let scores = scores.as_ref().map(flat);
         if let Some((_, shape)) = &scores {
