@@ -12,7 +12,7 @@ mask_utils = pytest.importorskip("pycocotools.mask")
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
 
 from minksort.cli import main as cli_main  # noqa: E402
-from minksort.io.coco import export_coco, frame_of_file_name  # noqa: E402
+from minksort.io.coco import export_coco, frame_of_file_name, read_coco_results  # noqa: E402
 from minksort.io.dataset import SequenceReader  # noqa: E402
 from minksort.io.detections import load_detections  # noqa: E402
 from minksort.perception.detectors import CocoDetector  # noqa: E402
@@ -131,6 +131,9 @@ def test_one_results_file_for_several_sequences_and_polygons(data, tmp_path):
     assert [len(only_cat.masks(SequenceReader(data / "plant-0001").frame(n))) for n in range(1, 7)] == [0, 1, 0, 0, 0, 0]
     with pytest.raises(ValueError, match=r"covers the sequences \['plant-0000', 'plant-0001'\], none named 'renamed'"):
         CocoDetector(str(pred), height=120, width=160, num_frames=6, sequence="renamed", image_map=str(ann))
+    # no sequence named: refused, not an empty result (every entry belongs to one of the two)
+    with pytest.raises(ValueError, match=r"covers the sequences \['plant-0000', 'plant-0001'\]: say which one"):
+        read_coco_results(str(pred), height=120, width=160, num_frames=6, image_map=str(ann))
 
 
 def test_bad_results_name_the_entry(data, tmp_path):
@@ -144,11 +147,25 @@ def test_bad_results_name_the_entry(data, tmp_path):
 
     with pytest.raises(ValueError, match=r"bad.json: invalid JSON"):
         make("[{")
+    # what the package's JSON reader turns into a named error (json raises RecursionError on
+    # deep nesting, a bare ValueError on a 5000-digit integer)
+    for text in ("[" * 200_000, "[" + "1" * 5000 + "]"):
+        with pytest.raises(ValueError, match=r"bad.json: invalid JSON"):
+            make(text)
     with pytest.raises(ValueError, match=r"bad.json: entry 1: needs segmentation"):
         make([good[0], {"image_id": 1, "category_id": 1}])
     wrong = dict(good[2], segmentation=dict(good[2]["segmentation"], size=[240, 320]))
     with pytest.raises(ValueError, match=r"bad.json: entry 2: mask is 320x240, the image 160x120"):
         make([good[0], good[1], wrong])
+    # runs covering fewer pixels than the image: pycocotools would fill the rest of the mask
+    # from uninitialised memory, so they are refused (compressed and uncompressed alike)
+    short = mask_utils.frPyObjects({"size": [120, 160], "counts": [5, 10]}, 120, 160)["counts"].decode()
+    for counts, total in ((short, 15), ([5, 10], 15), ([19000, 150, 51], 19201)):
+        with pytest.raises(ValueError, match=rf"bad.json: entry 0: RLE counts cover {total} pixels, the 160x120 "
+                                             r"image has 19200"):
+            make([dict(good[0], segmentation={"size": [120, 160], "counts": counts})])
+    with pytest.raises(ValueError, match=r"entry 0: RLE counts string ends inside a run"):
+        make([dict(good[0], segmentation={"size": [120, 160], "counts": "5h"})])
     with pytest.raises(ValueError, match=r"entry 0: image_id 9 is frame 9, outside 1..6"):
         make([dict(good[0], image_id=9)])
     with pytest.raises(ValueError, match=r"entry 0: score must be in \[0, 1\]"):

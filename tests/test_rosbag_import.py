@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 from minksort.cli import _parser_for  # noqa: E402
 from minksort.cli import main as cli_main  # noqa: E402
 from minksort.io.dataset import SequenceReader, SequenceWriter  # noqa: E402
-from minksort.io.rosbag import PoseTrajectory, import_rosbag  # noqa: E402
+from minksort.io.rosbag import PoseTrajectory, import_rosbag, read_stamped_poses  # noqa: E402
 from minksort.sim.generate import generate_dataset  # noqa: E402
 
 T0 = 1_700_000_000 * 10**9  # a ROS epoch stamp: beyond float64's exact integers in ns
@@ -217,6 +217,17 @@ def test_realsense_ros_bag_round_trip_and_same_metrics(sim, tmp_path):
     mid = r2.frame(2)["T_world_camera"]
     A, B = r0.frame(1)["T_world_camera"], r0.frame(2)["T_world_camera"]
     assert not np.allclose(mid, A, atol=1e-3) and not np.allclose(mid, B, atol=1e-3)
+    # half-way in time between the tool's last sample at view 1 and its first at view 2: the
+    # dynamic link (base_link -> tool0) is interpolated, translation linear, rotation SLERP, and
+    # the static mount applied after it (not the camera pose interpolated)
+    from scipy.spatial.transform import Slerp
+
+    mount = T_TOOL_LINK @ T_LINK_OPT
+    tool_a, tool_b = A @ np.linalg.inv(mount), B @ np.linalg.inv(mount)
+    tool_mid = np.eye(4)
+    tool_mid[:3, :3] = Slerp([0, 1], Rotation.from_matrix([tool_a[:3, :3], tool_b[:3, :3]]))([0.5]).as_matrix()[0]
+    tool_mid[:3, 3] = (tool_a[:3, 3] + tool_b[:3, 3]) / 2
+    np.testing.assert_allclose(mid, tool_mid @ mount, rtol=0, atol=1e-9)
 
 
 def test_import_cli_and_lazy_command(sim, tmp_path):
@@ -353,7 +364,17 @@ def test_bad_bags_fail_cleanly(sim, tmp_path):
     b.close()
     with pytest.raises(ValueError, match=r"order.bag: /camera/color/image_raw message 3: header stamps out of order"):
         import_rosbag(tmp_path / "order.bag", tmp_path / "o8")
-    for k in range(1, 9):
+    # /tf of another message type: named, not an AttributeError on its first message
+    b = BagWriter(tmp_path / "tftype.bag")
+    b.write("/tf", "std_msgs/msg/String", b.ts.types["std_msgs/msg/String"](data="x"), T0)
+    b.info("/camera/color/camera_info", T0, "cam", r.intrinsics)
+    b.image("/camera/color/image_raw", T0, "cam", r.frame(1)["rgb"], "rgb8")
+    b.image("/camera/aligned_depth_to_color/image_raw", T0, "cam", np.zeros((120, 160), np.uint16), "16UC1")
+    b.close()
+    with pytest.raises(ValueError, match=r"tftype.bag: tf topic /tf has type std_msgs/msg/String, expected one of "
+                                         r"\['tf2_msgs/msg/TFMessage'"):
+        import_rosbag(tmp_path / "tftype.bag", tmp_path / "o9")
+    for k in range(1, 10):
         assert not (tmp_path / f"o{k}").exists() or k == 7
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".")]
 
@@ -398,6 +419,28 @@ def test_trajectory_interpolates_with_slerp_and_never_extrapolates():
     np.testing.assert_allclose(T[2][:3, :3], Rotation.from_euler("z", 0.3).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(T[1], A, atol=1e-12)
     np.testing.assert_allclose(T[3], B, atol=1e-12)
+
+
+def test_bad_poses_files_name_file_and_entry(tmp_path):
+    p = tmp_path / "poses.json"
+    with pytest.raises(OSError, match=r"poses.json: file missing"):
+        read_stamped_poses(p)
+    eye = np.eye(4).tolist()
+    for text, message in (("{", r"invalid JSON"),
+                          (json.dumps({"poses": []}), r"expected \{\"poses\""),
+                          (json.dumps({"poses": [{"stamp": 1.0}]}), r"poses\[0\]: needs T_world_camera"),
+                          (json.dumps({"poses": [{"stamp_ns": 1.5, "T_world_camera": eye}]}),
+                           r"poses\[0\]: stamp_ns must be an integer"),
+                          (json.dumps({"poses": [{"stamp": 2.0, "T_world_camera": eye},
+                                                 {"stamp": 1.0, "T_world_camera": eye}]}),
+                           r"poses\[1\]: stamps out of order"),
+                          (json.dumps({"poses": [{"stamp": 2.0, "T_world_camera": [[1, 0], [0, 1]]}]}),
+                           r"poses\[0\]: T_world_camera")):
+        p.write_text(text)
+        with pytest.raises(ValueError, match=r"poses.json: " + message):
+            read_stamped_poses(p)
+    p.write_text(json.dumps({"poses": [{"stamp": 1.5, "T_world_camera": eye}]}))
+    assert read_stamped_poses(p).range == (1_500_000_000, 1_500_000_000)
 
 
 def test_missing_extra_is_named(sim, tmp_path, monkeypatch):

@@ -15,11 +15,12 @@ from minksort.cli import main as cli_main
 from minksort.io.dataset import SequenceReader
 from minksort.io.detections import save_detections
 from minksort.io.mot import write_mot
+from minksort.io.world import read_world
 from minksort.perception.localise import detect_sequence
 from minksort.pipeline.orders import frame_order
 from minksort.pipeline.tracking import renumber_gt, track_sequence
 from minksort.sim.generate import generate_dataset
-from minksort.viewer.log import ELLIPSOID_SCALE, ENTITIES, covariance_ellipsoids, load_run, load_world
+from minksort.viewer.log import ELLIPSOID_SCALE, ENTITIES, covariance_ellipsoids, load_run
 from minksort.viewer.replay import clear_errors, replay_tracker, steps_to_rows
 
 rr = pytest.importorskip("rerun", minversion="0.23")
@@ -73,7 +74,7 @@ def test_random_order_run_reads_back(seq, tmp_path):
     out = tmp_path / "run.rrd"
     assert cli_main(["view", "--dataset", str(d), "--detections", str(dets_path), "--tracks",
                      str(tmp_path / "tracks.txt"), "--order", "random", "--seed", "3", "--out", str(out)]) == 0
-    assert not [p for p in os.listdir(tmp_path) if "partial" in p]
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".")]
     data = read_rrd(out)
     entities = {e for e, _ in data}
     for name in ("ENTITY_CAMERA", "ENTITY_IMAGE", "ENTITY_RGB", "ENTITY_DEPTH", "ENTITY_INSTANCES", "ENTITY_BOXES",
@@ -184,6 +185,15 @@ def test_clear_errors_hand_made():
     assert e[3].id_switches == [] and list(e[3].missed) == [1] and list(e[3].false_positives) == [1]
     m = evaluate_arrays(gt, tr)
     assert (m["IDSW"], m["CLR_FP"], m["CLR_FN"]) == (2, 1, 1)
+    # a pair matched in the previous step is kept although another box overlaps better: no
+    # switch, the better box is a false positive (TrackEval's score + 1000)
+    gt = np.array([[f, 1, 10, 10, 20, 20, 1, 1, 1, 0, 0, 0] for f in (1, 2)], float)
+    tr = np.array([[1, 7, 10, 10, 20, 20], [2, 7, 13, 10, 20, 20], [2, 8, 10, 10, 20, 20]], float)
+    tr = np.hstack([tr, np.tile([1, -1, -1, -1, 0, 0, 0], (3, 1))])
+    e = clear_errors(gt, tr)
+    assert e[2].matches == [(1, 7)] and e[2].id_switches == [] and list(e[2].false_positives) == [1]
+    m = evaluate_arrays(gt, tr)
+    assert (m["IDSW"], m["CLR_FP"]) == (0, 1)
 
 
 def test_tracks_of_another_order_are_refused(seq, tmp_path):
@@ -194,6 +204,41 @@ def test_tracks_of_another_order_are_refused(seq, tmp_path):
     assert cli_main(["view", "--dataset", str(d), "--detections", str(dets_path), "--tracks", str(tmp_path / "t.txt"),
                      "--out", str(tmp_path / "x.rrd")]) == 1
     assert not os.path.exists(tmp_path / "x.rrd")
+
+
+def test_interrupted_logging_leaves_a_temporary_of_the_package(seq, tmp_path, monkeypatch):
+    import minksort.viewer.log as log
+    from minksort.io.atomic import remove_temporaries
+
+    d, _, _ = seq
+    seen = []
+
+    def killed(rr, rec, run, *a):
+        rec.flush()
+        seen.extend(remove_temporaries(tmp_path))  # what a run's clean-up takes after a kill
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(log, "_log_all", killed)
+    with pytest.raises(KeyboardInterrupt):
+        log.log_run(load_run(str(d)), out=str(tmp_path / "run.rrd"), images=False, plant=False)
+    assert [os.path.basename(p) for p in seen] == [f".run.rrd.tmp-{os.getpid()}"]
+    assert os.listdir(tmp_path) == []
+
+
+def test_runs_of_one_sequence_are_separate_recordings(seq, tmp_path):
+    from rerun.chunk import RrdReader
+
+    d, dets_path, _ = seq
+    ids = []
+    for order, name in (("sequential", "a"), ("random", "b"), ("sequential", "c")):
+        out = tmp_path / f"{name}.rrd"
+        assert cli_main(["view", "--dataset", str(d), "--detections", str(dets_path), "--order", order,
+                         "--no-images", "--no-plant", "--out", str(out)]) == 0
+        (entry,) = RrdReader(str(out)).recordings()
+        ids.append(entry.recording_id)
+    # rerun merges recordings of one id: two runs opened together must not share one, and the
+    # same run keeps its id (same input, same recording)
+    assert ids[0] == ids[2] != ids[1] and all(i.startswith("plant-0000-") for i in ids)
 
 
 def test_covariance_ellipsoids():
@@ -209,11 +254,13 @@ def test_covariance_ellipsoids():
 
 def test_world_file_with_existence(seq, tmp_path):
     d, _, _ = seq
-    w = {"objects": [{"id": 3, "mean": [0.6, 0.0, 0.3], "covariance": (np.eye(3) * 1e-4).tolist(),
-                      "existence": 0.9, "active": True},
-                     {"id": 5, "mean": [0.7, 0.1, 0.2], "covariance": (np.eye(3) * 4e-4).tolist(),
-                      "existence": 0.1, "active": False}]}
-    (tmp_path / "w.json").write_text(json.dumps(w))
+    from minksort.io.world import world_model, write_world
+
+    # as `track --world-out` writes it, with the visibility-aware tracker's extra keys
+    w = world_model({"id": np.array([3, 5]), "mean": np.array([[0.6, 0.0, 0.3], [0.7, 0.1, 0.2]]),
+                     "cov": np.array([np.eye(3) * 1e-4, np.eye(3) * 4e-4]), "hits": np.array([4, 1]),
+                     "existence": np.array([0.9, 0.1]), "active": np.array([True, False])})
+    write_world(str(tmp_path / "w.json"), w)
     out = tmp_path / "w.rrd"
     assert cli_main(["view", "--dataset", str(d), "--world", str(tmp_path / "w.json"), "--no-images", "--no-plant",
                      "--out", str(out)]) == 0
@@ -225,9 +272,12 @@ def test_world_file_with_existence(seq, tmp_path):
     bad["objects"] = [{"id": 1, "mean": [0, 0]}]
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match=r"bad.json: objects\[0\]"):
-        load_world(str(tmp_path / "bad.json"))
-    with pytest.raises(OSError, match="no such world-model file"):
-        load_world(str(tmp_path / "none.json"))
+        read_world(str(tmp_path / "bad.json"))
+    (tmp_path / "other.json").write_text(json.dumps(dict(w, format="something-else/2")))
+    with pytest.raises(ValueError, match="minksort-world/1"):
+        read_world(str(tmp_path / "other.json"))
+    with pytest.raises(OSError, match="none.json: file missing"):
+        read_world(str(tmp_path / "none.json"))
 
 
 def test_missing_rerun_names_the_extra(seq, tmp_path, monkeypatch, capsys):

@@ -8,50 +8,49 @@ import numpy as np
 
 from ..io.dataset import SequenceReader
 from ..io.detections import filter_detections, load_detections
+from ..io.lock import output_lock
 from ..io.mot import write_mot, write_mot_gt
 from ..io.world import check_world_path, world_model, write_world
 from ..pipeline.orders import ORDERS, SUBSET_FRACTION, frame_order
 from ..pipeline.tracking import embed_detections, renumber_gt, track_sequence
 from ..tracking import Tracker
+from ..viewer.replay import replay_tracker, steps_to_rows
 
 
 def final_world_model(dets: dict, order, rows: np.ndarray, appearance_weight: float = 0.0,
                       features=None, feature_gate=None) -> tuple:
     """``(objects, frames_seen, radius)`` of the tracker after the run that gave ``rows``.
 
-    :func:`track_sequence` returns rows only, so its steps are taken again here on a second
-    tracker, with the same inputs in the same order (the tracker is deterministic). The ids
-    it gives are checked against ``rows``: a replay that ever diverged from the run would be
+    :func:`track_sequence` returns rows only, so the run is replayed by the one replay of the
+    package (:func:`minksort.viewer.replay.replay_tracker`, which ``minksort view`` draws), with
+    the same inputs in the same order (the tracker is deterministic). Its rows are checked
+    against ``rows`` (ids, boxes, positions): a replay that ever diverged from the run would be
     an error, never a silently different world model.
     """
-    tracker = Tracker(appearance_weight=appearance_weight, feature_gate=feature_gate)
-    times = [float(f) for f in order] if tracker.process_noise_clock == "recording_time" else None
-    by_frame: dict = {}
-    for i, f in enumerate(np.asarray(dets["frame"], dtype=np.int64)):
-        by_frame.setdefault(int(f), []).append(i)
-    means, covs = np.asarray(dets["mean"], dtype=np.float64), np.asarray(dets["cov"], dtype=np.float64)
-    boxes, scores = np.asarray(dets["box"], dtype=np.float64), np.asarray(dets["score"], dtype=np.float64)
+    steps = replay_tracker(dets, order, appearance_weight=appearance_weight, features=features,
+                           feature_gate=feature_gate)
+    if not np.array_equal(steps_to_rows(steps, dets), rows):
+        raise RuntimeError("the world model's replay of the run gave other rows than the run")
     frames_seen: dict = {}
     radii: dict = {}
-    replayed = []
-    for k, f in enumerate(order):
-        idx = np.asarray(by_frame.get(int(f), []), dtype=np.int64)
-        ids = tracker.step(means[idx].reshape(-1, 3), covs[idx].reshape(-1, 3, 3), boxes[idx].reshape(-1, 4),
-                           None if features is None else features[idx], scores[idx],
-                           time=None if times is None else times[k])
-        for i, oid in zip(idx.tolist(), np.asarray(ids).tolist()):
-            frames_seen.setdefault(int(oid), set()).add(int(f))
+    for s in steps:
+        for i, oid in zip(s.det_index.tolist(), s.ids.tolist()):
+            frames_seen.setdefault(int(oid), set()).add(s.frame)
             if bool(dets["fit_ok"][i]):
                 radii.setdefault(int(oid), []).append(float(dets["radius"][i]))
-        replayed.extend(np.asarray(ids).tolist())
-    if replayed != np.asarray(rows[:, 1], dtype=np.int64).tolist():
-        raise RuntimeError("the world model's replay of the run assigned different ids than the run")
-    return tracker.objects(), frames_seen, {oid: float(np.median(r)) for oid, r in radii.items()}
+    objects = steps[-1].objects if steps else Tracker().objects()
+    return objects, frames_seen, {oid: float(np.median(r)) for oid, r in radii.items()}
 
 
 def _cmd_track(args) -> int:
     if args.world_out:
         check_world_path(args.world_out)  # a wrong extension fails before the work
+    # tracks, world model and renumbered GT are one set: two runs into OUT would mix theirs
+    with output_lock(args.out, is_file=True):
+        return _track(args)
+
+
+def _track(args) -> int:
     reader = SequenceReader(args.dataset)
     dets = load_detections(args.detections)
     if args.threshold is not None:
@@ -66,12 +65,14 @@ def _cmd_track(args) -> int:
         raise ValueError("--appearance-weight > 0 needs --features MODEL")
     rows = track_sequence(dets, order, appearance_weight=args.appearance_weight,
                           features=features, feature_gate=gate)
-    write_mot(args.out, rows)
     msg = f"{len(rows)} rows, {len(np.unique(rows[:, 1])) if len(rows) else 0} objects -> {args.out}"
     if args.world_out:
         objects, seen, radius = final_world_model(dets, order, rows, args.appearance_weight, features, gate)
+        # every option that changes the world model, so that the file says how to make it again
         meta = {"dataset": os.path.abspath(args.dataset), "detections": os.path.abspath(args.detections),
-                "order": args.order, "seed": args.seed, "subset": args.subset,
+                "threshold": args.threshold, "order": args.order, "seed": args.seed, "subset": args.subset,
+                "subset_fraction": args.subset_fraction, "plant": plant,
+                "features": os.path.abspath(args.features) if args.features else None,
                 "appearance_weight": args.appearance_weight, "frames_processed": [int(f) for f in order]}
         write_world(args.world_out, world_model(objects, frames_seen=seen, radius=radius, meta=meta))
         msg += f"; world model -> {args.world_out}"
@@ -81,6 +82,8 @@ def _cmd_track(args) -> int:
             raise ValueError(f"{args.dataset}: no gt.txt to renumber for --gt-out")
         write_mot_gt(args.gt_out, renumber_gt(gt, order))
         msg += f"; renumbered GT -> {args.gt_out}"
+    # the tracks last: their presence means the world model and GT beside them are this run's
+    write_mot(args.out, rows)
     print(msg)
     return 0
 

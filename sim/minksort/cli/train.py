@@ -8,6 +8,7 @@ from typing import Any
 from .._native import TRAIN_DEFAULTS
 from ..experiments.report import plot_training_curves, write_curves_csv
 from ..features import LOSSES, FeatureNet
+from ..io.lock import output_lock
 from ..perception.training import detect_training_set
 from ..progress import progress_bar
 
@@ -27,6 +28,12 @@ def _train_command(args: Any) -> int:
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
+    # the checkpoint and its curves are one set: two trainings into OUT would mix theirs
+    with output_lock(out, is_file=True):
+        return _train(args, plants, out)
+
+
+def _train(args: Any, plants: list, out: Path) -> int:
     clouds, labels, centres = detect_training_set(args.dataset, plants, seed=args.seed,
                                            detections_cache=args.detections_cache)
     kw = {}
@@ -49,12 +56,13 @@ def _train_command(args: Any) -> int:
                        batch_size=args.batch_size, train_seed=args.seed, callback=on_epoch)
     finally:
         bar.close()
-    net.save(out)
     stem = out.with_suffix("") if out.suffix else out
     csv_path = Path(f"{stem}.curves.csv")
     png_path = Path(f"{stem}.curves.png")
     write_curves_csv(hist, csv_path)
     plot_training_curves({args.loss: hist}, png_path, title=f"MinkSORT features, loss {args.loss}")
+    # the checkpoint last: its presence means the whole set (curves too) was written
+    net.save(out)
     va = hist["val_acc"][-1]
     print(f"wrote {out} (feature_gate tau = {net.feature_gate:.4f}, from {hist['gate_source']}; "
           f"train top-1 {100 * hist['train_acc'][-1]:.1f} %"

@@ -16,7 +16,6 @@ any COCO tool reads what we write and we read what they write.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import warnings
@@ -25,7 +24,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from .atomic import atomic_write_json
-from .dataset import SequenceReader
+from .dataset import SequenceReader, _read_json
 
 __all__ = ["COCO_CATEGORY", "export_coco", "read_coco_results", "decode_segmentation", "frame_of_file_name",
            "need_pycocotools"]
@@ -140,22 +139,12 @@ def export_coco(datasets: Sequence[str], out: str, *, image_root: Optional[str] 
 # --------------------------------------------------------------------------- results in
 
 
-def _load_json(path: str, what: str) -> Any:
-    try:
-        with open(path, "rb") as f:
-            return json.loads(f.read())
-    except FileNotFoundError:
-        raise OSError(f"{path}: {what} missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: invalid JSON ({exc})") from None
-
-
 def _image_map(path: Optional[str]) -> Optional[dict]:
     """image id (as a string) -> (sequence or None, frame), from a COCO dataset file (its
     ``images``) or a plain ``{"image_id": frame or file name}`` object."""
     if path is None:
         return None
-    data = _load_json(path, "image map")
+    data = _read_json(path)
     out = {}
     if isinstance(data, dict) and isinstance(data.get("images"), list):
         for k, im in enumerate(data["images"]):
@@ -185,17 +174,26 @@ def _check_segmentation(seg: Any, H: int, W: int, where: str) -> None:
     """Shape checks that need no decoding (sizes, polygon bounds)."""
     if isinstance(seg, dict):
         size, counts = seg.get("size"), seg.get("counts")
-        if not (isinstance(size, list) and len(size) == 2) or counts is None:
-            raise ValueError(f"{where}: an RLE segmentation needs size [h, w] and counts")
-        if [int(size[0]), int(size[1])] != [H, W]:
+        if (not (isinstance(size, list) and len(size) == 2) or counts is None
+                or not all(isinstance(v, int) and not isinstance(v, bool) for v in size)):
+            raise ValueError(f"{where}: an RLE segmentation needs size [h, w] (integers) and counts")
+        if [size[0], size[1]] != [H, W]:
             raise ValueError(f"{where}: mask is {size[1]}x{size[0]}, the image {W}x{H}")
         if not isinstance(counts, (str, list)):
             raise ValueError(f"{where}: RLE counts must be a string or a list")
+        runs = _rle_string_runs(counts, where) if isinstance(counts, str) else counts
+        if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in runs):
+            raise ValueError(f"{where}: RLE counts must be non-negative integers")
+        # pycocotools decodes into an uninitialised buffer and does not check the total: runs
+        # that cover fewer pixels than the image would leave the rest of the mask as whatever
+        # the memory held (a different mask on every run)
+        if sum(runs) != H * W:
+            raise ValueError(f"{where}: RLE counts cover {sum(runs)} pixels, the {W}x{H} image has {H * W}")
         return
     if isinstance(seg, list) and seg and all(isinstance(p, list) and len(p) >= 6 and len(p) % 2 == 0 for p in seg):
         try:
             pts = np.asarray([x for p in seg for x in p], dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(f"{where}: polygon coordinates must be numbers") from None
         if not np.all(np.isfinite(pts)):
             raise ValueError(f"{where}: polygon has non-finite coordinates")
@@ -204,6 +202,32 @@ def _check_segmentation(seg: Any, H: int, W: int, where: str) -> None:
             raise ValueError(f"{where}: polygon reaches outside the {W}x{H} image")
         return
     raise ValueError(f"{where}: segmentation must be RLE {{size, counts}} or polygons [[x, y, ...], ...]")
+
+
+def _rle_string_runs(counts: str, where: str) -> list:
+    """The run lengths of a compressed RLE string (COCO's encoding, pycocotools' maskApi.c: each
+    run a little-endian group of 5-bit digits offset by 48, bit 6 set on all but the last digit,
+    bit 5 of the last the sign; from the third run on, a difference to the run two back)."""
+    runs: list = []
+    data = counts.encode("ascii", errors="replace")
+    p = 0
+    while p < len(data):
+        x = k = 0
+        while True:
+            if p >= len(data):
+                raise ValueError(f"{where}: RLE counts string ends inside a run")
+            c = data[p] - 48
+            if not 0 <= c < 64:
+                raise ValueError(f"{where}: RLE counts string has a character outside '0'..'o'")
+            x |= (c & 0x1F) << (5 * k)
+            p += 1
+            k += 1
+            if not c & 0x20:
+                if c & 0x10:
+                    x |= -1 << (5 * k)
+                break
+        runs.append(x + runs[-2] if len(runs) > 2 else x)
+    return runs
 
 
 def decode_segmentation(seg: Any, H: int, W: int, where: str) -> np.ndarray:
@@ -241,11 +265,12 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
     Images are matched through ``image_map`` (:func:`_image_map`), else an integer
     ``image_id`` is the frame number and a string one a file name. When the images name
     several sequences, only those of ``sequence`` are kept (one results file may cover a whole
-    dataset; none of that name is an error); when they name one, all entries are kept;
+    dataset; no ``sequence``, or none of that name, is an error); when they name one, all
+    entries are kept;
     ``categories`` keeps only those category ids. Errors name the file and the entry.
     """
     need_pycocotools()
-    data = _load_json(path, "COCO results file")
+    data = _read_json(path)
     if isinstance(data, dict) and isinstance(data.get("annotations"), list):
         data = data["annotations"]  # a COCO dataset file: its annotations as results
     if not isinstance(data, list):
@@ -277,7 +302,9 @@ def read_coco_results(path: str, *, height: int, width: int, num_frames: int, se
     # a file naming several sequences is told apart by folder name; one naming a single
     # sequence (or none) is all this sequence's, whatever the folder is called now
     named = sorted({seq for _, _, _, seq, _ in located if seq is not None})
-    if len(named) > 1 and sequence is not None and sequence not in named:
+    if len(named) > 1 and sequence is None:
+        raise ValueError(f"{path}: covers the sequences {named}: say which one (sequence=, the folder's name)")
+    if len(named) > 1 and sequence not in named:
         raise ValueError(f"{path}: covers the sequences {named}, none named {sequence!r}")
     out: dict = {}
     for k, e, where, seq, n in located:

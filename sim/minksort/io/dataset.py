@@ -37,6 +37,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -46,7 +47,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .atomic import atomic_write_bytes, atomic_write_json, json_bytes
+from .atomic import atomic_write_bytes, atomic_write_json, json_bytes, named_os_error
 from .mot import format_mot_rows, parse_gt_text
 from .png import read_png, write_png
 
@@ -66,17 +67,45 @@ FRAMES_DIR = "frames"
 JOURNAL_FILE = ".journal.json"  # per-frame pose etc. while the sequence is incomplete
 INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
+# Stated limits: far beyond any depth camera or recording, they keep a corrupt header from
+# asking for an allocation the files cannot justify (a 10^12-frame order, a 10^9-pixel frame).
+MAX_IMAGE_SIDE = 16384
+MAX_FRAMES = 10_000_000
+MAX_JSON_BYTES = 2 << 30  # poses.json takes ~1.5 KiB per frame: 10^6 frames fit
+MAX_JOINTS = 64
+
 
 def _read_json(path: str) -> Any:
     try:
         with open(path, "rb") as f:
-            text = f.read()
+            text = f.read(MAX_JSON_BYTES + 1)
     except FileNotFoundError:
         raise OSError(f"{path}: file missing") from None
+    except OSError as exc:
+        raise OSError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(text) > MAX_JSON_BYTES:
+        raise ValueError(f"{path}: larger than the {MAX_JSON_BYTES >> 20} MiB a dataset JSON file may be")
     try:
         return json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: invalid JSON ({exc})") from None
+    # ValueError: bad JSON, bad UTF-8, an integer beyond Python's digit limit; RecursionError:
+    # nesting deeper than the parser's stack
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"{path}: invalid JSON ({str(exc)[:200]})") from None
+
+
+def _number(v: Any) -> float | None:
+    """``v`` as a finite float, None if it is not a finite number (bools are not numbers)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:  # an integer beyond float range
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _positive_int(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int) and v >= 1
 
 
 def _frame_dir(seq_dir: str, n: int) -> str:
@@ -94,14 +123,12 @@ def _check_intrinsics(intr: Any, where: str) -> dict:
         if k not in intr:
             raise ValueError(f"{where}: intrinsics.{k} missing")
         v = intr[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ValueError(f"{where}: intrinsics.{k} must be a number, got {v!r}")
-        if not math.isfinite(float(v)):
-            raise ValueError(f"{where}: intrinsics.{k} must be finite, got {v!r}")
+        if _number(v) is None:
+            raise ValueError(f"{where}: intrinsics.{k} must be a finite number, got {str(v)[:40]}")
         out[k] = float(v)
     for k in ("width", "height"):
-        if out[k] != int(out[k]) or out[k] < 1:
-            raise ValueError(f"{where}: intrinsics.{k} must be a positive integer, got {intr[k]!r}")
+        if out[k] != int(out[k]) or not 1 <= out[k] <= MAX_IMAGE_SIDE:
+            raise ValueError(f"{where}: intrinsics.{k} must be an integer in 1..{MAX_IMAGE_SIDE}, got {intr[k]!r}")
         out[k] = int(out[k])
     for k in ("fx", "fy"):
         if out[k] <= 0:
@@ -112,7 +139,7 @@ def _check_intrinsics(intr: Any, where: str) -> dict:
 def _check_pose(T: Any, what: str) -> np.ndarray:
     try:
         M = np.asarray(T, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{what}: not a 4x4 numeric matrix") from None
     if M.shape != (4, 4):
         raise ValueError(f"{what}: expected shape (4, 4), got {M.shape}")
@@ -170,8 +197,8 @@ class SequenceReader:
             raise ValueError(f"{self._seq_path}: format must be {FORMAT!r}, got {meta.get('format')!r}")
         self.intrinsics = _check_intrinsics(meta.get("intrinsics"), self._seq_path)
         ds = meta.get("depth_scale", 0.001)
-        if isinstance(ds, bool) or not isinstance(ds, (int, float)) or not (ds > 0 and math.isfinite(ds)):
-            raise ValueError(f"{self._seq_path}: depth_scale must be a positive number, got {ds!r}")
+        if _number(ds) is None or not ds > 0:
+            raise ValueError(f"{self._seq_path}: depth_scale must be a positive number, got {str(ds)[:40]}")
         self.depth_scale = float(ds)
         src = meta.get("source", {})
         if not isinstance(src, dict):
@@ -181,13 +208,14 @@ class SequenceReader:
         self._marked_complete = bool(meta.get("complete", True))
         nf = meta.get("num_frames")
         if self._marked_complete:
-            if isinstance(nf, bool) or not isinstance(nf, int) or nf < 0:
-                raise ValueError(f"{self._seq_path}: num_frames must be a non-negative integer, got {nf!r}")
+            if isinstance(nf, bool) or not isinstance(nf, int) or not 0 <= nf <= MAX_FRAMES:
+                raise ValueError(f"{self._seq_path}: num_frames must be an integer in 0..{MAX_FRAMES}, "
+                                 f"got {str(nf)[:40]}")
             self.num_frames = nf
             self._poses = self._load_poses()
         else:
             n = 0
-            while os.path.isdir(_frame_dir(self.seq_dir, n + 1)):
+            while n < MAX_FRAMES and os.path.isdir(_frame_dir(self.seq_dir, n + 1)):
                 n += 1
             self.num_frames = n
             self._poses = {}
@@ -205,7 +233,12 @@ class SequenceReader:
             None if t is None else _check_pose(t, f"{path}: frame {n}: T_world_camera_true")
         )
         j = e.get("joints")
-        out["joints"] = None if j is None else np.asarray(j, dtype=np.float64)
+        if j is not None:
+            if (not isinstance(j, list) or len(j) > MAX_JOINTS
+                    or any(_number(v) is None for v in j)):
+                raise ValueError(f"{path}: frame {n}: joints must be a list of at most {MAX_JOINTS} finite numbers")
+            j = np.asarray(j, dtype=np.float64)
+        out["joints"] = j
         return out
 
     def _load_poses(self) -> dict:
@@ -213,6 +246,8 @@ class SequenceReader:
         data = _read_json(path)
         if not isinstance(data, dict) or not isinstance(data.get("frames"), list):
             raise ValueError(f"{path}: expected {{\"frames\": [...]}}")
+        if len(data["frames"]) != self.num_frames:
+            raise ValueError(f"{path}: {len(data['frames'])} poses for the {self.num_frames} frames of {SEQUENCE_FILE}")
         poses = {}
         for e in data["frames"]:
             n = e.get("frame") if isinstance(e, dict) else None
@@ -234,10 +269,11 @@ class SequenceReader:
         n = int(n)
         d = _frame_dir(self.seq_dir, n)
         H, W = self.intrinsics["height"], self.intrinsics["width"]
-        rgb = read_png(os.path.join(d, "rgb.png"), "rgb")
-        depth_raw = read_png(os.path.join(d, "depth.png"), "u16")
+        # the size is checked from the PNG header, before any pixel is decoded
+        rgb = read_png(os.path.join(d, "rgb.png"), "rgb", size=(W, H))
+        depth_raw = read_png(os.path.join(d, "depth.png"), "u16", size=(W, H))
         inst_path = os.path.join(d, "instances.png")
-        inst = read_png(inst_path, "u16") if os.path.exists(inst_path) else None
+        inst = read_png(inst_path, "u16", size=(W, H)) if os.path.exists(inst_path) else None
         for name, arr in (("rgb.png", rgb), ("depth.png", depth_raw), ("instances.png", inst)):
             if arr is not None and arr.shape[:2] != (H, W):
                 raise ValueError(
@@ -257,6 +293,24 @@ class SequenceReader:
             "joints": None if p["joints"] is None else p["joints"].copy(),
         }
 
+    def pose(self, n: int) -> np.ndarray:
+        """Frame ``n``'s ``T_world_camera`` (4, 4), without reading its images."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_frames:
+            raise ValueError(f"{self.seq_dir}: frame {n!r} outside 1..{self.num_frames}")
+        return self._poses[int(n)]["T_world_camera"].copy()
+
+    def depth(self, n: int) -> np.ndarray:
+        """Frame ``n``'s z-depth (H, W) float32 metres (0 = no return), reading only depth.png
+        (the same values as ``frame(n)["depth"]``)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_frames:
+            raise ValueError(f"{self.seq_dir}: frame {n!r} outside 1..{self.num_frames}")
+        path = os.path.join(_frame_dir(self.seq_dir, int(n)), "depth.png")
+        raw = read_png(path, "u16")
+        H, W = self.intrinsics["height"], self.intrinsics["width"]
+        if raw.shape[:2] != (H, W):
+            raise ValueError(f"{path}: size {raw.shape[1]}x{raw.shape[0]} differs from intrinsics {W}x{H}")
+        return (raw * self.depth_scale).astype(np.float32)
+
     def frames(self) -> Iterator[dict]:
         """Frame dicts in file order (1, 2, ...)."""
         for n in range(1, self.num_frames + 1):
@@ -268,8 +322,17 @@ class SequenceReader:
         path = os.path.join(self.seq_dir, GT_FILE)
         if not os.path.exists(path):
             return None
-        with open(path, encoding="utf-8") as f:
-            return parse_gt_text(f.read(), path)
+        try:
+            with open(path, "rb") as f:
+                text = f.read().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        rows = parse_gt_text(text, path)
+        late = np.flatnonzero(rows[:, 0] > self.num_frames)
+        if late.size:
+            raise ValueError(f"{path}: row {int(late[0]) + 1} has frame {rows[late[0], 0]:g}, the sequence has "
+                             f"{self.num_frames} frames")
+        return rows
 
     def gt_objects(self) -> dict | None:
         """The dict of gt_objects.json, or None when absent."""
@@ -277,8 +340,23 @@ class SequenceReader:
         if not os.path.exists(path):
             return None
         data = _read_json(path)
-        if not isinstance(data, dict) or not isinstance(data.get("objects", []), list):
+        if (not isinstance(data, dict) or not isinstance(data.get("objects", []), list)
+                or not isinstance(data.get("visibility", []), list)):
             raise ValueError(f"{path}: expected {{\"objects\": [...], \"visibility\": [...]}}")
+        # the fields the package reads (other keys are kept as they are)
+        for i, o in enumerate(data.get("objects", [])):
+            c = o.get("centre") if isinstance(o, dict) else None
+            if (not isinstance(o, dict) or not _positive_int(o.get("id"))
+                    or not (isinstance(c, list) and len(c) == 3 and all(_number(v) is not None for v in c))
+                    or ("radius" in o and (_number(o["radius"]) is None or not o["radius"] > 0))):
+                raise ValueError(f"{path}: objects[{i}] needs an integer id >= 1, a centre of 3 finite numbers "
+                                 f"and a positive radius")
+        for i, v in enumerate(data.get("visibility", [])):
+            if (not isinstance(v, dict) or not _positive_int(v.get("frame")) or v["frame"] > self.num_frames
+                    or not _positive_int(v.get("id")) or _number(v.get("visible_fraction")) is None
+                    or not 0 <= v["visible_fraction"] <= 1):
+                raise ValueError(f"{path}: visibility[{i}] needs frame in 1..{self.num_frames}, an integer id "
+                                 f">= 1 and visible_fraction in [0, 1]")
         return data
 
     def is_complete(self) -> bool:
@@ -359,7 +437,11 @@ class SequenceWriter:
         d = self.seq_dir
         if os.path.exists(d) and not os.path.isdir(d):
             raise OSError(f"{d}: exists and is not a folder")
-        entries = [e for e in os.listdir(d)] if os.path.isdir(d) else []
+        # hidden names are not content: the temporaries of an interrupted write (a killed or
+        # out-of-space run) and a lock; an empty frames/ is what such a run made first
+        entries = [e for e in os.listdir(d) if not e.startswith(".")] if os.path.isdir(d) else []
+        if entries == [FRAMES_DIR] and not os.listdir(os.path.join(d, FRAMES_DIR)):
+            entries = []
         if entries and overwrite:
             self._remove_owned()
         elif entries:
@@ -385,10 +467,10 @@ class SequenceWriter:
             if not resume:
                 raise ValueError(f"{d}: already holds this dataset; use resume to continue or overwrite to redo it")
             self.complete = bool(old.get("complete", True))
-            if not self.complete:
-                self._clean_temporaries()
+            self._clean_temporaries()
             return
-        os.makedirs(os.path.join(d, FRAMES_DIR), exist_ok=True)
+        os.makedirs(d, exist_ok=True)
+        self._clean_temporaries()
         atomic_write_json(self._seq_path, self._header(0, False))
 
     def _remove_owned(self) -> None:
@@ -398,7 +480,7 @@ class SequenceWriter:
                 shutil.rmtree(p)
             elif os.path.exists(p):
                 os.unlink(p)
-        os.makedirs(os.path.join(self.seq_dir, FRAMES_DIR), exist_ok=True)
+        self._clean_temporaries()
         atomic_write_json(self._seq_path, self._header(0, False))
 
     def _clean_temporaries(self) -> None:
@@ -407,9 +489,12 @@ class SequenceWriter:
         for e in os.listdir(fd):
             if e.startswith(".tmp-"):
                 shutil.rmtree(os.path.join(fd, e), ignore_errors=True)
+        # atomic writes' temporaries of the files written here (".poses.json.XXXX.tmp")
+        mine = tuple(f".{name}." for name in _OWNED)
         for e in os.listdir(self.seq_dir):
-            if e.startswith(".tmp-"):
-                os.unlink(os.path.join(self.seq_dir, e))
+            if e.startswith(".tmp-") or (e.startswith(mine) and e.endswith(".tmp")):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(os.path.join(self.seq_dir, e))
 
     # -- frames
     def has_frame(self, n: int) -> bool:
@@ -490,8 +575,12 @@ class SequenceWriter:
             write_png(os.path.join(tmp, "depth.png"), raw)
             if inst is not None:
                 write_png(os.path.join(tmp, "instances.png"), inst.astype(np.uint16))
-            with open(os.path.join(tmp, JOURNAL_FILE), "wb") as f:
-                f.write(journal_bytes)
+            journal_path = os.path.join(tmp, JOURNAL_FILE)
+            try:
+                with open(journal_path, "wb") as f:
+                    f.write(journal_bytes)
+            except OSError as exc:
+                raise named_os_error(exc, journal_path) from None
             target = _frame_dir(self.seq_dir, n)
             if os.path.isdir(target):  # rewriting a frame: the old one goes first
                 shutil.rmtree(target)

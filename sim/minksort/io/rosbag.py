@@ -40,7 +40,6 @@ interrupted import leaves nothing that looks like a dataset.
 from __future__ import annotations
 
 import io
-import json
 import math
 import os
 import re
@@ -51,7 +50,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .dataset import SequenceWriter, _check_pose
+from .dataset import SequenceWriter, _check_pose, _read_json
 from .mot import parse_gt_text
 
 __all__ = [
@@ -88,7 +87,7 @@ _DEPTH_ENCODINGS = {"16UC1": "u2", "mono16": "u2", "32FC1": "f4"}
 _IMAGE = "sensor_msgs/msg/Image"
 _COMPRESSED = "sensor_msgs/msg/CompressedImage"
 _CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-_TF = "tf2_msgs/msg/TFMessage"
+_TF = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")  # the second: ROS 1 bags of the old tf package
 
 
 def _need_rosbags():
@@ -288,13 +287,7 @@ def read_stamped_poses(path: str | os.PathLike) -> PoseTrajectory:
     nanoseconds; strictly increasing. Interpolated at the image stamps like a tf link.
     """
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            data = json.loads(f.read())
-    except FileNotFoundError:
-        raise OSError(f"{path}: poses file missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: invalid JSON ({exc})") from None
+    data = _read_json(path)
     entries = data.get("poses") if isinstance(data, dict) else None
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"{path}: expected {{\"poses\": [{{\"stamp\": s, \"T_world_camera\": 4x4}}, ...]}}")
@@ -559,6 +552,8 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         raise ValueError(f"{bag_s}: missing topic(s) {', '.join(missing)}; the bag has: {_listing(topics)}")
     types = {"colour": (rgb_topic, (_IMAGE, _COMPRESSED)), "depth": (depth_topic, (_IMAGE, _COMPRESSED)),
              "camera_info": (info_topic, (_CAMERA_INFO,))}
+    if trajectory is None:
+        types.update({t.lstrip("/"): (t, _TF) for t in (TF_TOPIC, TF_STATIC_TOPIC) if t in topics})
     for what, (t, ok) in types.items():
         if topics[t].msgtype not in ok:
             raise ValueError(f"{bag_s}: {what} topic {t} has type {topics[t].msgtype}, expected one of {list(ok)}")

@@ -10,8 +10,6 @@ empty when there is nothing, so the viewer never shows a stale one.
 
 from __future__ import annotations
 
-import colorsys
-import json
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -19,16 +17,17 @@ from typing import Any, Optional
 
 import numpy as np
 
+from ..io.atomic import TEMP_MARK
 from . import require_rerun
 from .replay import FrameErrors, Step, clear_errors, replay_tracker, steps_from_tracks, steps_to_rows
 
 __all__ = [
     "Run",
     "load_run",
-    "load_world",
     "log_run",
     "track_colours",
     "covariance_ellipsoids",
+    "recording_id",
     "ENTITIES",
     "ELLIPSOID_SCALE",
 ]
@@ -57,6 +56,9 @@ ENTITY_STATS = "stats"                               # Scalars: objects, cumulat
 
 ENTITIES = {k: v for k, v in globals().items() if k.startswith("ENTITY_")}
 
+#: HTTP port of the web viewer of ``log_run(serve=True)`` (rerun's default).
+WEB_VIEWER_PORT = 9090
+
 #: Ellipsoids are drawn at the chi-square 0.95 quantile (3 dof): for an object's covariance the
 #: surface is the paper's position gate (C_pos = 7.8147), for a detection its 95 % region.
 ELLIPSOID_SCALE = float(np.sqrt(7.814727903251178))
@@ -72,14 +74,11 @@ _MISSED = (0, 200, 255)
 
 
 def track_colours(ids: Any) -> np.ndarray:
-    """(n, 3) uint8: a colour per id, far apart for neighbouring ids (golden-ratio hues), the
-    same in every run."""
+    """(n, 3) uint8: each id's colour, the one world-model files use (``io.world.id_colour``)."""
+    from ..io.world import id_colour
+
     ids = np.asarray(ids, dtype=np.int64).reshape(-1)
-    out = np.empty((len(ids), 3), np.uint8)
-    for k, i in enumerate(ids):
-        r, g, b = colorsys.hsv_to_rgb((int(i) * 0.6180339887498949) % 1.0, 0.75, 0.95)
-        out[k] = (round(r * 255), round(g * 255), round(b * 255))
-    return out
+    return np.array([id_colour(int(i)) for i in ids], dtype=np.uint8).reshape(-1, 3)
 
 
 def covariance_ellipsoids(covs: Any, scale: float = ELLIPSOID_SCALE) -> tuple[np.ndarray, np.ndarray]:
@@ -111,41 +110,6 @@ class Run:
     replayed: bool = False               # world model from a replay of the tracker
 
 
-def load_world(path: str) -> dict:
-    """A world-model JSON file: {"objects": [{"id", "mean": [3], "covariance" (or "cov"): 3x3,
-    optional "existence", "active", "hits"}]} -> arrays id, mean, cov (+ the optional ones)."""
-    try:
-        with open(path) as f:
-            doc = json.load(f)
-    except FileNotFoundError:
-        raise OSError(f"{path}: no such world-model file") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not JSON: {exc}") from None
-    objs = doc.get("objects") if isinstance(doc, dict) else None
-    if not isinstance(objs, list):
-        raise ValueError(f"{path}: a world-model file needs an 'objects' list")
-    ids, means, covs, extra = [], [], [], {"existence": [], "active": [], "hits": []}
-    for k, o in enumerate(objs):
-        where = f"{path}: objects[{k}]"
-        if not isinstance(o, dict) or "id" not in o or "mean" not in o or not ("covariance" in o or "cov" in o):
-            raise ValueError(f"{where}: needs id, mean and covariance")
-        mean = np.asarray(o["mean"], dtype=np.float64)
-        cov = np.asarray(o.get("covariance", o.get("cov")), dtype=np.float64)
-        if mean.shape != (3,) or cov.shape != (3, 3) or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
-            raise ValueError(f"{where}: mean must be 3 finite numbers and covariance 3x3 finite")
-        ids.append(int(o["id"]))
-        means.append(mean)
-        covs.append(cov)
-        for key in extra:
-            extra[key].append(o.get(key))
-    out = {"id": np.asarray(ids, np.int64), "mean": np.asarray(means).reshape(-1, 3),
-           "cov": np.asarray(covs).reshape(-1, 3, 3)}
-    for key, vals in extra.items():
-        if vals and all(v is not None for v in vals):
-            out[key] = np.asarray(vals)
-    return out
-
-
 def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[str] = None,
              world: Optional[str] = None, order: str = "sequential", seed: int = 0, subset: Optional[int] = None,
              fraction: Optional[float] = None, plant: Optional[int] = None, threshold: Optional[float] = None,
@@ -158,6 +122,7 @@ def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[st
     from ..evaluation import read_mot
     from ..io.dataset import SequenceReader
     from ..io.detections import filter_detections, load_detections
+    from ..io.world import read_world
     from ..pipeline.orders import SUBSET_FRACTION, frame_order
     from ..pipeline.tracking import embed_detections, renumber_gt
 
@@ -208,7 +173,7 @@ def load_run(dataset: str, detections: Optional[str] = None, tracks: Optional[st
         if run.tracker_rows is not None:
             run.errors = clear_errors(run.gt_rows, run.tracker_rows)
     if world:
-        run.world = load_world(world)
+        run.world = read_world(world)
     return run
 
 
@@ -220,7 +185,10 @@ def _blueprint(rr):
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="world", name="world (robot base frame)"),
+            # the depth image back-projected by its pinhole would bury the plant in the greenhouse's
+            # points: the 3D view leaves it (and the masks) to the 2D views
+            rrb.Spatial3DView(origin="world", name="world (robot base frame)",
+                              contents=["+ $origin/**", f"- /{ENTITY_DEPTH}", f"- /{ENTITY_INSTANCES}"]),
             rrb.Vertical(
                 rrb.Spatial2DView(origin=ENTITY_IMAGE, name="camera",
                                   contents=["$origin/rgb", "$origin/detections", "$origin/gt"]),
@@ -230,7 +198,9 @@ def _blueprint(rr):
             ),
             column_shares=[3, 2],
         ),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="step"),
     )
 
 
@@ -294,6 +264,18 @@ def _log_world_model(rr, rec, path: str, objs: dict, static: bool = False) -> No
     rec.log(path, _ellipsoids(rr, objs["mean"], objs["cov"], cols, _object_labels(objs)), static=static)
 
 
+def recording_id(run: Run) -> str:
+    """``<sequence>-<12 hex digits>``: the same for the same run, different for runs that differ in
+    order, tracks or world model. rerun merges recordings of one id into one, so two runs of a
+    sequence opened side by side (say sequential and random order) must not share it."""
+    import hashlib
+
+    h = hashlib.sha256(np.asarray(run.frame_order, dtype=np.int64).tobytes())
+    for a in (run.tracker_rows, None if run.world is None else run.world["mean"]):
+        h.update(b"-" if a is None else np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return f"{os.path.basename(os.path.normpath(run.reader.seq_dir))}-{h.hexdigest()[:12]}"
+
+
 def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: bool = False,
             images: bool = True, plant: bool = True, application_id: str = "minksort") -> dict:
     """Log ``run`` to ``out`` (an .rrd file, written to a temporary name and renamed when
@@ -303,9 +285,7 @@ def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: boo
     rr = require_rerun()
     if sum([out is not None, bool(spawn), bool(serve)]) != 1:
         raise ValueError("log_run needs exactly one of out, spawn, serve")
-    reader = run.reader
-    name = os.path.basename(os.path.normpath(reader.seq_dir))
-    rec = rr.RecordingStream(application_id, recording_id=f"{name}", send_properties=False)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id(run), send_properties=False)
     rec.set_log_time_enabled(False)  # wall-clock times of logging say nothing about the run
     bp = _blueprint(rr)
     summary: dict = {"steps": len(run.frame_order)}
@@ -315,15 +295,19 @@ def log_run(run: Run, out: Optional[str] = None, spawn: bool = False, serve: boo
         folder = os.path.dirname(os.path.abspath(out))
         if not os.path.isdir(folder):
             raise OSError(f"{out}: folder {folder} does not exist")
-        tmp = os.path.join(folder, f".{os.path.basename(out)}.partial-{os.getpid()}")
+        # the package's temporary name (io.atomic.TEMP_MARK), so that a killed view's leftover
+        # is what remove_temporaries takes
+        tmp = os.path.join(folder, f".{os.path.basename(out)}.{TEMP_MARK}{os.getpid()}")
         rec.save(tmp, default_blueprint=bp)
         summary["path"] = out
     elif spawn:
         rec.spawn(default_blueprint=bp)
     else:
+        from urllib.parse import quote
+
         url = rec.serve_grpc(default_blueprint=bp)
-        rr.serve_web_viewer(connect_to=url, open_browser=False)
-        summary["url"] = url
+        rr.serve_web_viewer(web_port=WEB_VIEWER_PORT, connect_to=url, open_browser=False)
+        summary["url"] = f"http://localhost:{WEB_VIEWER_PORT}/?url={quote(url, safe='')}"
     try:
         _log_all(rr, rec, run, images, plant, summary)
         rec.flush()
