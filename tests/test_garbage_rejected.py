@@ -26,6 +26,8 @@ COVS = np.eye(3)[None] * 0.01
     ("scores", np.array([True])),
     ("features", np.array([[True, False]])),
     ("features", np.array([[1 + 1j, 0]])),
+    ("radii", np.array(["0.03"])),
+    ("radii", np.array([True])),
 ])
 def test_non_numeric_arrays_are_refused_naming_the_field(field, value):
     t = Tracker()
