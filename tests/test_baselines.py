@@ -36,7 +36,15 @@ def test_table_has_every_configuration(finished):
     best = res["selection"]["best_features"]["features"]
     expected = ["3D-SORT", "3D-SORT tuned", "colour histogram", "colour histogram (detector gate)",
                 "MinkSORT (CE)", "MinkSORT (CE+centre)", "3D-SORT + frustum", "3D-SORT + occlusion",
-                f"{best} + frustum", f"{best} + occlusion", "combination"]
+                f"{best} + frustum", f"{best} + occlusion"]
+    if "fitted_evidence" in res["selection"]:  # refitted on the training plants
+        expected += ["3D-SORT + occlusion (fitted evidence)", f"{best} + occlusion (fitted evidence)"]
+        fitted = res["selection"]["fitted_evidence"]
+        assert fitted == bl.fitted_increments(res["evidence"]["train"]["pooled"]["real"],
+                                              res["evidence"]["train"]["pooled"]["spurious"])
+        row = next(r for r in res["rows"] if r["configuration"] == expected[-1])
+        assert row["setup"]["existence_hit"] == fitted["existence_hit"]
+    expected.append("combination")
     md = (out / "baselines" / "baselines.md").read_text()
     tables = md.split("## ")[1:3]
     assert [t.splitlines()[0] for t in tables] == ["sequential order", "random order"]
@@ -204,3 +212,29 @@ def test_evidence_run_counts_on_an_analytic_scene():
     assert measured == {"real": [5, 5, 1, 0], "spurious": [5, 0, 1, 0]}
     default = bl._evidence_run(dets, list(range(1, 7)), lambda n: cam)
     assert default["spurious"][2:] == [1, 1] and default["real"][2:] == [1, 0]
+
+
+def test_evidence_refitted_on_training_plants_when_the_defaults_do_not_fit(finished, monkeypatch):
+    """Training rates far from the assumed ones: increments refitted from them join the
+    visibility rows and the combination's candidates."""
+    out, _ = finished
+    real = bl.Baselines.evidence_rates
+
+    def off_rates(self, split):
+        ev = real(self, split)
+        if split == "train":
+            ev = dict(ev, fits=False, pooled={"real": 0.6, "spurious": 0.05},
+                      implied_increments=bl.fitted_increments(0.6, 0.05))
+        return ev
+
+    monkeypatch.setattr(bl.Baselines, "evidence_rates", off_rates)
+    res = bl.Baselines(out, log=lambda _: None, **SMALL).measure(per_detector=False)
+    fitted = bl.fitted_increments(0.6, 0.05)
+    assert res["selection"]["fitted_evidence"] == fitted
+    assert {c["visibility"] for c in res["selection"]["combination"]["grid"]} == {
+        "off", "frustum", "occlusion", bl.FITTED_OCCLUSION}
+    rows = {r["configuration"]: r["setup"] for r in res["rows"]}
+    row = rows["3D-SORT + occlusion (fitted evidence)"]
+    assert row["visibility"] == "occlusion"
+    assert (row["existence_hit"], row["existence_miss"]) == (fitted["existence_hit"], fitted["existence_miss"])
+    assert "refitted there" in bl.markdown(res)

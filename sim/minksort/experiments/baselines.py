@@ -20,8 +20,10 @@ subset fraction and plant index; :func:`~minksort.pipeline.tracking.renumber_gt`
 * ``3D-SORT + frustum`` / ``+ occlusion`` and ``<best features> + frustum`` / ``+ occlusion``:
   the visibility-aware world model with its default evidence constants; the best features
   are the feature configuration with the highest training-plant HOTA.
-* ``combination``: the best features with visibility (off / frustum / occlusion), process
-  noise and gate chosen jointly on the training plants.
+* ``... + occlusion (fitted evidence)`` (3D-SORT and the best features), only when the evidence
+  constants do not fit the training plants' match rates (below): increments refitted to them.
+* ``combination``: the best features with visibility (off / frustum / occlusion / fitted, when
+  there is one), process noise and gate chosen jointly on the training plants.
 
 Nothing is chosen on test plants. Stars: two-sided paired t-tests over the subsets
 (:func:`.stats.paired_ttest`, ``scipy.stats.ttest_rel``) against 3D-SORT and against MinkSORT
@@ -31,7 +33,8 @@ Two checks ride along. *Evidence*: the visibility constants assume that an objec
 visible is matched with probability ~0.7 when it is a real tomato and ~0.2 when it is a
 spurious one (``existence_hit = ln(0.7/0.2)``, ``existence_miss = ln(0.3/0.8)``); the rates are
 measured on the test plants (and the training plants, where a refit would be made) and the
-verdict says whether the defaults fit. *Lambda per detector*: lambda chosen on the training
+verdict says whether the defaults fit (both pooled rates within :data:`RATE_TOLERANCE`).
+*Lambda per detector*: lambda chosen on the training
 plants with ground-truth masks as detections, against the paper detector's lambda, on the test
 plants' ground-truth-mask detections.
 
@@ -92,6 +95,8 @@ HISTOGRAM_DETECTOR_GATE_NAME = "colour histogram (detector gate)"
 #: the second reference of the stars
 REFERENCE = model_name("ce+center")
 VISIBILITY_MODES = ("off", "frustum", "occlusion")
+#: the occlusion test with evidence increments refitted to the training plants' match rates
+FITTED_OCCLUSION = "occlusion (fitted evidence)"
 METRICS = ("HOTA", "AssA", "IDSW", "DetRe", "DetPr", "MOTA")
 #: fewer jobs than this run in this process (a spawned worker's start and first loads cost
 #: about as much as 50 small jobs)
@@ -405,8 +410,10 @@ def fitted_increments(real: float, spurious: float) -> dict:
     real = min(max(real, 1e-3), 1 - 1e-3)
     spurious = min(max(spurious, 1e-3), 1 - 1e-3)
     hit = math.log(real / spurious)
+    cap = Tracker(visibility="occlusion").visibility_options["existence_max"]
+    # a new object starts as one matched step would leave it (as the defaults), below the cap
     return {"existence_hit": hit, "existence_miss": math.log((1 - real) / (1 - spurious)),
-            "existence_initial": hit}
+            "existence_initial": min(hit, cap)}
 
 
 def _summary(per_subset: list[dict]) -> dict:
@@ -476,16 +483,19 @@ class Baselines:
         return {o: [m for (oo, _), m in zip(keys, per_key) if oo == o] for o in self.orders}
 
     # -- choices on the training plants ------------------------------------------------------------
-    def grid_choice(self, base: TrackerSetup, visibility: Sequence[str] = ("off",)) -> dict:
-        """Process noise x gate (x visibility) for ``base`` on the training plants."""
-        cells = [(v, q, g) for v in visibility for q in self.q_grid for g in self.gate_grid]
-        setups = [base.with_visibility(v).with_options(process_noise=q, position_gate=g) for v, q, g in cells]
+    def grid_choice(self, base: TrackerSetup,
+                    variants: Sequence[tuple[str, str, dict]] = (("off", "off", {}),)) -> dict:
+        """Process noise x gate (x world-model variants: ``(label, visibility, evidence
+        options)``) for ``base`` on the training plants."""
+        cells = [(var, q, g) for var in variants for q in self.q_grid for g in self.gate_grid]
+        setups = [base.with_visibility(var[1]).with_options(**var[2], process_noise=q, position_gate=g)
+                  for var, q, g in cells]
         res = self.evaluate(setups, "train")
         best, means = choose_cell(cells, [[m["HOTA"] for m in r] for r in res])
-        v, q, g = cells[best]
-        return {"visibility": v, "process_noise": q, "position_gate": g, "setup": setups[best],
+        var, q, g = cells[best]
+        return {"visibility": var[0], "process_noise": q, "position_gate": g, "setup": setups[best],
                 "train_HOTA": means[best],
-                "grid": [{"visibility": c[0], "process_noise": c[1], "position_gate": c[2], "train_HOTA": mean,
+                "grid": [{"visibility": c[0][0], "process_noise": c[1], "position_gate": c[2], "train_HOTA": mean,
                           "train_HOTA_by_order": self._hota_by_order(r)}
                          for c, mean, r in zip(cells, means, res)]}
 
@@ -545,7 +555,19 @@ class Baselines:
                                 "train_HOTA": dict(zip(names, means)),
                                 "train_HOTA_by_order": {n: self._hota_by_order(r) for n, r in zip(names, res)}}
         self.log(f"best features on training plants: {names[best]}")
-        combo = self.grid_choice(feats[names[best]], VISIBILITY_MODES)
+        # the evidence constants against the training plants' rates: refitted there if they
+        # do not fit (the fitted variant then joins the visibility rows and the combination)
+        ev = self.evidence_rates("train")
+        out["evidence_train"] = ev
+        variants = [(v, v, {}) for v in VISIBILITY_MODES]
+        if not ev["fits"] and ev["implied_increments"] is None:
+            self.log("evidence constants do not fit the training plants, and cannot be refitted: real "
+                     "objects are matched no more often than spurious ones there")
+        elif not ev["fits"]:
+            out["fitted_evidence"] = ev["implied_increments"]
+            variants.append((FITTED_OCCLUSION, "occlusion", ev["implied_increments"]))
+            self.log(f"evidence constants do not fit the training plants: refitted {ev['implied_increments']}")
+        combo = self.grid_choice(feats[names[best]], variants)
         out["combination"] = combo
         self.log(f"combination: {names[best]}, visibility {combo['visibility']}, Q = "
                  f"{combo['process_noise']:g}, gate = {combo['position_gate']:g}")
@@ -610,7 +632,10 @@ class Baselines:
                   for k in ("real", "spurious")}
         out["pooled"] = pooled
         out["fits"] = bool(abs(pooled["real"] - a) <= RATE_TOLERANCE and abs(pooled["spurious"] - b) <= RATE_TOLERANCE)
-        out["implied_increments"] = fitted_increments(pooled["real"], pooled["spurious"])
+        # increments only exist where being matched is evidence of being real
+        discriminates = np.isfinite(pooled["real"]) and np.isfinite(pooled["spurious"]) and \
+            pooled["real"] > pooled["spurious"]
+        out["implied_increments"] = fitted_increments(pooled["real"], pooled["spurious"]) if discriminates else None
         return out
 
     # -- lambda per detector -------------------------------------------------------------------
@@ -651,8 +676,13 @@ class Baselines:
                 ("3D-SORT + occlusion", TrackerSetup(visibility="occlusion")),
                 (f"{best_name} + frustum", best_setup.with_visibility("frustum")),
                 (f"{best_name} + occlusion", best_setup.with_visibility("occlusion")),
-                ("combination", sel["combination"]["setup"]),
             ]
+            if "fitted_evidence" in sel:
+                fitted = sel["fitted_evidence"]
+                configs += [(f"3D-SORT + {FITTED_OCCLUSION}", TrackerSetup(visibility="occlusion").with_options(**fitted)),
+                            (f"{best_name} + {FITTED_OCCLUSION}",
+                             best_setup.with_visibility("occlusion").with_options(**fitted))]
+            configs.append(("combination", sel["combination"]["setup"]))
             res = self.evaluate([s for _, s in configs], "test")
             rows = []
             for (name, setup), r in zip(configs, res):
@@ -667,7 +697,7 @@ class Baselines:
                    "q_grid": list(self.q_grid), "gate_grid": list(self.gate_grid),
                    "selection": _jsonable_selection(sel), "rows": rows,
                    "reproduces_run": self.reproduces_run(rows),
-                   "evidence": {"test": self.evidence_rates("test"), "train": self.evidence_rates("train")}}
+                   "evidence": {"test": self.evidence_rates("test"), "train": sel["evidence_train"]}}
             self.log(f"evidence rates measured ({time.perf_counter() - t0:.0f} s)")
             if per_detector and self.losses:
                 out["lambda_per_detector"] = self.lambda_per_detector()
@@ -797,6 +827,8 @@ def _param_text(setup: dict) -> str:
                      else f"{_features_name(setup['features'])}, lambda {setup['lambda']:g}")
     if setup.get("visibility", "off") != "off":
         parts.append(f"visibility {setup['visibility']}")
+    if "existence_hit" in setup:
+        parts.append(f"evidence hit {setup['existence_hit']:+.2f} / miss {setup['existence_miss']:+.2f}")
     if "process_noise" in setup:
         parts.append(f"Q {setup['process_noise']:g}, gate {setup['position_gate']:g}")
     return "; ".join(parts) or "paper defaults"
@@ -852,6 +884,11 @@ def markdown(res: dict) -> str:
                      + " | ".join(f"{e['match_rate'][o]['real']['matched']:.3f} | "
                                   f"{e['match_rate'][o]['spurious']['matched']:.3f}" for o in res["orders"])
                      + f" | {'yes' if e['fits'] else 'no'} |")
+    fitted = res["selection"].get("fitted_evidence")
+    if fitted:
+        lines += ["", f"The defaults do not fit the training plants: refitted there to hit "
+                  f"{fitted['existence_hit']:+.3f}, miss {fitted['existence_miss']:+.3f} (defaults "
+                  f"{math.log(7 / 2):+.3f}, {math.log(3 / 8):+.3f}); rows `... + {FITTED_OCCLUSION}`."]
     lines += ["", "With the default evidence (3D-SORT + occlusion), objects inactive at the end of a run:", "",
               "| plants | " + " | ".join(f"real ({o}) | spurious ({o})" for o in res["orders"]) + " |",
               "|" + "---|" * (1 + 2 * len(res["orders"]))]
