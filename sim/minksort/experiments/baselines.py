@@ -928,7 +928,7 @@ def plot_idsw(res: dict, path: Path) -> Path:
     plt = _plt()
     names = list(dict.fromkeys(r["configuration"] for r in res["rows"]))
     orders = res["orders"]
-    fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(names) * len(orders) + 1.2))
+    fig, ax = plt.subplots(figsize=(7.5, 0.3 * len(names) * len(orders) + 1.4))
     h = 0.8 / len(orders)
     y = np.arange(len(names))
     for k, o in enumerate(orders):
@@ -958,8 +958,10 @@ def write_outputs(run: "str | os.PathLike", res: dict) -> Path:
 def main(argv: Optional[list[str]] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", help="a finished experiment folder")
-    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                    help="tracking processes (default: min(2, cores))")
+    # one process by default: on paper-realistic two spawned workers took as long as one
+    # (59.7 s vs 59.9 s wall, 2 loaded cores; docs/results.md), the serial parts (choices with
+    # few jobs, the evidence runs, caches) dominating
+    ap.add_argument("--workers", type=int, default=1, help="tracking processes (default 1)")
     ap.add_argument("--no-per-detector", action="store_true", help="skip the lambda-per-detector check")
     args = ap.parse_args(argv)
     run = Path(args.run)
