@@ -19,6 +19,7 @@ the whole run; tasks never take it (a task's lock attempt would find the driver'
 
 from __future__ import annotations
 
+import abc
 import logging
 import os
 from typing import Any, Callable, Optional, Sequence
@@ -46,7 +47,7 @@ def require_ray():
     return ray
 
 
-class Engine:
+class Engine(abc.ABC):
     """What the runner asks of an engine (both engines below implement it)."""
 
     name = "?"
@@ -54,18 +55,18 @@ class Engine:
     remote = False
 
     @property
+    @abc.abstractmethod
     def slots(self) -> int:
         """How many one-CPU jobs run at once (sizes the track+eval chunks)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def parallel(self, n_jobs: int, min_jobs: int) -> bool:
         """Whether ``n_jobs`` jobs should go to :meth:`map` rather than run in this process."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def map(self, fn: Callable[[Any], Any], args: Sequence[Any], *, desc: str = "", progress: bool = True,
             chunksize: int = 1, num_cpus: float = 1) -> list:
         """``[fn(a) for a in args]``, in order, run by the engine; ``num_cpus`` per job."""
-        raise NotImplementedError
 
     def close(self) -> None:
         """Release what the engine started (worker processes, a local Ray)."""
