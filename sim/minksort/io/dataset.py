@@ -148,7 +148,10 @@ def _check_pose(T: Any, what: str) -> np.ndarray:
     if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
         raise ValueError(f"{what}: last row must be [0, 0, 0, 1]")
     R = M[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) <= 0:
+    # a huge finite entry overflows R^T R to inf: not a rotation, and no warning to print
+    with np.errstate(over="ignore", invalid="ignore"):
+        proper = np.allclose(R.T @ R, np.eye(3), atol=1e-5) and np.linalg.det(R) > 0
+    if not proper:
         raise ValueError(f"{what}: rotation part is not a proper rotation")
     return M
 
