@@ -11,7 +11,7 @@
 //! - no other active object's sphere is hit by the ray from the camera to its centre more
 //!   than `occlusion_margin` before the object's own front. The spheres of the active
 //!   objects are the leaves of a parry3d [`Bvh`] that the tracker keeps across steps
-//!   ([`OccluderIndex`]): objects are static, so per step only the few that were updated,
+//!   (`OccluderIndex`): objects are static, so per step only the few that were updated,
 //!   created or deactivated change a leaf (parry's partial update, then one refit), which
 //!   costs far less than rebuilding the tree; the rays are cast with parry's best-first
 //!   traversal.
@@ -43,6 +43,11 @@ pub const MAX_IMAGE_SIDE: usize = 1 << 15;
 pub const POSE_TOLERANCE: f64 = 1e-5;
 
 /// Pinhole intrinsics in pixels (the dataset's `fx, fy, cx, cy, width, height`).
+///
+/// `minksort-geom` has a pinhole `Intrinsics` too, but the tracker crate depends on no other
+/// crate of the workspace (DESIGN.md: it knows nothing of clouds or files), and this one also
+/// carries the image size that the frustum test needs; the bindings fill both from the same
+/// dataset dict.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
     /// Focal length along x (pixels), > 0.

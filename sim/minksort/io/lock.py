@@ -87,29 +87,30 @@ def _boot_id() -> Optional[str]:
         return None
 
 
-def _proc_start_ticks(pid: int) -> Optional[int]:
-    """The kernel's start time of ``pid`` (clock ticks since boot; field 22 of /proc/PID/stat),
-    None where /proc is unavailable or the process does not exist."""
+def _proc_stat_fields(pid: int) -> Optional[list]:
+    """Fields 3... of /proc/PID/stat (state first), None where /proc is unavailable or the
+    process does not exist."""
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
             stat = f.read().decode(errors="replace")
     except OSError:
         return None
     # the command name (field 2) is in parentheses and may itself hold spaces or ')'
-    fields = stat[stat.rfind(")") + 2:].split()
+    return stat[stat.rfind(")") + 2:].split()
+
+
+def _proc_start_ticks(pid: int) -> Optional[int]:
+    """The kernel's start time of ``pid`` (clock ticks since boot; field 22 of /proc/PID/stat),
+    None where /proc is unavailable or the process does not exist."""
+    fields = _proc_stat_fields(pid)
     try:
-        return int(fields[19])
+        return int(fields[19]) if fields is not None else None
     except (IndexError, ValueError):
         return None
 
 
 def _proc_state(pid: int) -> Optional[str]:
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            stat = f.read().decode(errors="replace")
-    except OSError:
-        return None
-    fields = stat[stat.rfind(")") + 2:].split()
+    fields = _proc_stat_fields(pid)
     return fields[0] if fields else None
 
 
