@@ -22,6 +22,8 @@ from __future__ import annotations
 import abc
 import logging
 import os
+import signal
+import sys
 from typing import Any, Callable, Optional, Sequence
 
 from ..progress import progress_bar
@@ -111,6 +113,42 @@ class LocalEngine(Engine):
             self._pool = None
 
 
+_DIES_WITH_RAYLET = False
+
+
+def _die_with_raylet() -> None:
+    """Make this Ray worker process die the moment its parent, the node's raylet, dies (Linux:
+    ``PR_SET_PDEATHSIG``); once per process.
+
+    Why: a driver that started its own local Ray and is killed (SIGKILL, the OOM killer) takes
+    its raylet with it (Ray ties its daemons to the driver), but the workers notice the lost
+    raylet only at its next liveness check and kept running their task for up to ~1.6 s,
+    writing into a run folder whose lock a resumed run may already have taken over
+    (tests/test_ray_kill.py measured it). The signal follows the parent *thread* that started
+    the worker: the raylet starts workers on its main thread (its log says so), which lives as
+    long as the raylet. Nothing is set when the parent is not a raylet (a
+    Ray that starts workers otherwise keeps its own behaviour) or off Linux; a worker whose
+    raylet lives (a cluster's node, a ``ray start`` head) is unaffected.
+    """
+    global _DIES_WITH_RAYLET
+    if _DIES_WITH_RAYLET or not sys.platform.startswith("linux"):
+        return
+    _DIES_WITH_RAYLET = True
+    parent = os.getppid()
+    try:
+        with open(f"/proc/{parent}/comm") as f:
+            if f.read().strip() != "raylet":
+                return
+        import ctypes
+
+        if ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0) != 0:  # PR_SET_PDEATHSIG
+            return
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the raylet died before the signal was armed
+        os._exit(1)
+
+
 def _call_chunk(fn: Callable[[Any], Any], chunk: Sequence[Any], cwd: str) -> list:
     """The body of every Ray task: ``fn`` over a chunk of jobs (one round trip for many short jobs;
     the worker's per-plant input cache serves the whole chunk), in the driver's working
@@ -121,6 +159,7 @@ def _call_chunk(fn: Callable[[Any], Any], chunk: Sequence[Any], cwd: str) -> lis
     that lacks ``cwd`` still runs jobs whose paths are absolute (the shared filesystem mounts
     the run folder at the same place on every node, docs/distributed.md).
     """
+    _die_with_raylet()
     if os.path.isdir(cwd) and os.getcwd() != cwd:
         os.chdir(cwd)
     return [fn(a) for a in chunk]
