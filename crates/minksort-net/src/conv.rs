@@ -8,7 +8,7 @@
 //! Input gradient: the same kernel over the transposed map with the weights read transposed.
 //! Weight gradient: one `X_k^T * dY_k` GEMM per offset, the offsets in parallel.
 //!
-//! In f32 on CPUs with AVX-512F the same passes run fused ([`crate::simd`]): rows read in
+//! In f32 on CPUs with AVX-512F or AVX2 + FMA the same passes run fused ([`crate::simd`]): rows read in
 //! place, no gather buffers, no packing, no temporaries, and the weight gradient walks all
 //! offsets along the output rows together; the results are the same bits.
 
@@ -136,7 +136,7 @@ pub fn gather_gemm_scatter_into<F: Float>(
         });
 }
 
-/// `Some` when `F` is `f32` (the AVX-512 kernels are written for it).
+/// `Some` when `F` is `f32` (the fused kernels are written for it).
 fn as_f32<F: Float>(x: &[F]) -> Option<&[f32]> {
     (std::any::TypeId::of::<F>() == std::any::TypeId::of::<f32>())
         // SAFETY: F is f32
@@ -175,7 +175,7 @@ thread_local! {
     static TRANSPOSED: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
-/// [`gather_gemm_scatter`] in f32 with the fused AVX-512 kernels: the same chunks, the same
+/// [`gather_gemm_scatter`] in f32 with the fused kernels: the same chunks, the same
 /// offset order per output row and the same FMA chains, so the same bits.
 #[cfg(target_arch = "x86_64")]
 fn fused_f32(
@@ -218,7 +218,7 @@ fn fused_chunks(
             let bk = |k: usize| b[k * wk_len..(k + 1) * wk_len].as_ptr();
             if map.same_rows {
                 // identity centre offset: rows r0..r1 of src map to the chunk itself
-                // SAFETY: AVX-512F checked by the caller; rows r0..r1 exist in src and chunk
+                // SAFETY: a kernel set checked by the caller (simd::available); rows r0..r1 exist in src and chunk
                 unsafe {
                     crate::simd::accumulate_rows(
                         c_src,
@@ -243,7 +243,7 @@ fn fused_chunks(
                 for &(s, d) in &pk[a..e] {
                     assert!((s as usize) < map.n_src && (d as usize) < r1);
                 }
-                // SAFETY: AVX-512F checked by the caller; pairs checked above; one offset's
+                // SAFETY: a kernel set checked by the caller (simd::available); pairs checked above; one offset's
                 // destinations are distinct
                 unsafe {
                     crate::simd::accumulate_rows(
@@ -346,7 +346,7 @@ impl SparseConv {
     }
 }
 
-/// [`SparseConv::backward_weight`] in f32 with the fused AVX-512 kernel (same blocks, same
+/// [`SparseConv::backward_weight`] in f32 with the fused kernels (same blocks, same
 /// chains: the same bits).
 #[cfg(target_arch = "x86_64")]
 fn weight_gradient_f32(
@@ -419,7 +419,7 @@ fn weight_gradient_f32(
             let block = cur[i]..(cur[i] + crate::simd::KC).min(view.len());
             cur[i] = block.end;
             let (xp, yp, wp) = (x.as_ptr(), dy.as_ptr(), dwk.as_mut_ptr());
-            // SAFETY: AVX-512F checked by the caller; pairs checked above (the identity's rows
+            // SAFETY: a kernel set checked by the caller (simd::available); pairs checked above (the identity's rows
             // exist: n_src == n_dst)
             unsafe {
                 match view {

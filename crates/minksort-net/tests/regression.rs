@@ -1,7 +1,7 @@
 //! Bit-exact regression fingerprints of short training runs and of embeddings.
 //!
 //! The expected values were recorded with the code before the trainer refactor and the
-//! AVX-512 convolution kernels (commit 3ca8e82): both changes are meant to keep every bit of
+//! fused convolution kernels (AVX-512, later AVX2 + FMA; commit 3ca8e82): both changes are meant to keep every bit of
 //! the weights, the curves and the features. The fingerprints hold on x86-64 with FMA (GEMM
 //! sums are FMA chains there, in the kernels of matrixmultiply as in ours); elsewhere the test
 //! only checks that the run is repeatable.
