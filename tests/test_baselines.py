@@ -44,7 +44,7 @@ def test_table_has_every_configuration(finished):
                                               res["evidence"]["train"]["pooled"]["spurious"])
         row = next(r for r in res["rows"] if r["configuration"] == expected[-1])
         assert row["setup"]["existence_hit"] == fitted["existence_hit"]
-    expected.append("combination")
+    expected += ["combination", bl.PER_ORDER]
     md = (out / "baselines" / "baselines.md").read_text()
     tables = md.split("## ")[1:3]
     assert [t.splitlines()[0] for t in tables] == ["sequential order", "random order"]
@@ -96,6 +96,29 @@ def test_choices_come_from_the_training_plants(finished, tmp_path):
     after = _selection(copy)
     grid = lambda s: [c["train_HOTA"] for c in s["3D-SORT tuned"]["grid"]]  # noqa: E731
     assert grid(after) != grid(before)
+
+
+def test_per_order_combination_is_each_orders_best_training_cell(finished):
+    """The per-order configuration takes, for each order, the grid cell with the best
+    training-plant HOTA in that order alone, and its test rows are that cell's."""
+    _, res = finished
+    combo = res["selection"]["combination"]
+    for order in res["orders"]:
+        scores = [c["train_HOTA_by_order"][order] for c in combo["grid"]]
+        best = combo["grid"][int(np.argmax(scores))]  # argmax: the first of ties, as choose_cell
+        chosen = combo["by_order"][order]
+        assert (chosen["visibility"], chosen["process_noise"], chosen["position_gate"]) == (
+            best["visibility"], best["process_noise"], best["position_gate"])
+        assert chosen["train_HOTA"] == pytest.approx(max(scores))
+        row = next(r for r in res["rows"] if r["configuration"] == bl.PER_ORDER and r["order"] == order)
+        assert row["setup"]["process_noise"] == best["process_noise"]
+        assert row["setup"]["position_gate"] == best["position_gate"]
+        assert row["setup"]["visibility"] == chosen["setup"]["visibility"]
+        # the same cell as the joint choice gives the joint choice's test numbers
+        if chosen["setup"] == combo["setup"]:
+            joint = next(r for r in res["rows"] if r["configuration"] == "combination" and r["order"] == order)
+            assert row["HOTA_subsets"] == joint["HOTA_subsets"]
+    assert res["goal_per_order"]["configuration"] == bl.PER_ORDER
 
 
 def test_stars_are_paired_t_tests():

@@ -24,6 +24,8 @@ subset fraction and plant index; :func:`~minksort.pipeline.tracking.renumber_gt`
   constants do not fit the training plants' match rates (below): increments refitted to them.
 * ``combination``: the best features with visibility (off / frustum / occlusion / fitted, when
   there is one), process noise and gate chosen jointly on the training plants.
+* ``combination, chosen per order``: the same grid, its cell chosen on the training plants for
+  each processing order alone (the order is known before a run starts).
 
 Nothing is chosen on test plants. Stars: two-sided paired t-tests over the subsets
 (:func:`.stats.paired_ttest`, ``scipy.stats.ttest_rel``) against 3D-SORT and against MinkSORT
@@ -76,7 +78,7 @@ from .paper import BASELINE, model_name
 from .stages import jsonable
 from .stats import paired_ttest, significance_stars
 
-__all__ = ["Q_GRID", "GATE_GRID", "MODEL_LOSSES", "HISTOGRAM", "REFERENCE", "TrackerSetup",
+__all__ = ["Q_GRID", "GATE_GRID", "MODEL_LOSSES", "HISTOGRAM", "REFERENCE", "PER_ORDER", "TrackerSetup",
            "Baselines", "choose_cell", "assumed_match_rates", "write_outputs", "main"]
 
 #: process noise per step (the paper: 1e-3; docs/results.md found 1e-4 better for 3D-SORT)
@@ -97,6 +99,8 @@ REFERENCE = model_name("ce+center")
 VISIBILITY_MODES = ("off", "frustum", "occlusion")
 #: the occlusion test with evidence increments refitted to the training plants' match rates
 FITTED_OCCLUSION = "occlusion (fitted evidence)"
+# the combination's grid chosen for each processing order alone
+PER_ORDER = "combination, chosen per order"
 METRICS = ("HOTA", "AssA", "IDSW", "DetRe", "DetPr", "MOTA")
 #: fewer jobs than this run in this process (a spawned worker's start and first loads cost
 #: about as much as 50 small jobs)
@@ -493,11 +497,23 @@ class Baselines:
         res = self.evaluate(setups, "train")
         best, means = choose_cell(cells, [[m["HOTA"] for m in r] for r in res])
         var, q, g = cells[best]
+        # the same grid chosen for each order alone: the processing order is known before a
+        # run starts, so a tracker may be tuned for it (on training plants, like the rest)
+        by_order = {}
+        for o, per_cell in zip(self.orders, zip(*[self._hota_list_by_order(r) for r in res])):
+            i, m = choose_cell(cells, per_cell)
+            by_order[o] = {"visibility": cells[i][0][0], "process_noise": cells[i][1],
+                           "position_gate": cells[i][2], "setup": setups[i], "train_HOTA": m[i]}
         return {"visibility": var[0], "process_noise": q, "position_gate": g, "setup": setups[best],
-                "train_HOTA": means[best],
+                "train_HOTA": means[best], "by_order": by_order,
                 "grid": [{"visibility": c[0][0], "process_noise": c[1], "position_gate": c[2], "train_HOTA": mean,
                           "train_HOTA_by_order": self._hota_by_order(r)}
                          for c, mean, r in zip(cells, means, res)]}
+
+    def _hota_list_by_order(self, per_key: list[dict]) -> list[list[float]]:
+        """Per order (in :attr:`orders`), the HOTA of every subset."""
+        by = self._by_order(per_key)
+        return [[m["HOTA"] for m in by[o]] for o in self.orders]
 
     def _hota_by_order(self, per_key: list[dict]) -> dict:
         return {o: float(np.mean([m["HOTA"] for m in ms])) for o, ms in self._by_order(per_key).items()}
@@ -571,6 +587,9 @@ class Baselines:
         out["combination"] = combo
         self.log(f"combination: {names[best]}, visibility {combo['visibility']}, Q = "
                  f"{combo['process_noise']:g}, gate = {combo['position_gate']:g}")
+        for o, c in combo["by_order"].items():
+            self.log(f"combination for {o} order alone: visibility {c['visibility']}, Q = "
+                     f"{c['process_noise']:g}, gate = {c['position_gate']:g}")
         out["features"] = feats
         return out
 
@@ -683,11 +702,17 @@ class Baselines:
                             (f"{best_name} + {FITTED_OCCLUSION}",
                              best_setup.with_visibility("occlusion").with_options(**fitted))]
             configs.append(("combination", sel["combination"]["setup"]))
-            res = self.evaluate([s for _, s in configs], "test")
+            per_order = sel["combination"]["by_order"]
+            # one configuration per order's choice; each contributes the rows of its own order
+            order_setups = [(o, per_order[o]["setup"]) for o in self.orders]
+            res = self.evaluate([s for _, s in configs] + [s for _, s in order_setups], "test")
             rows = []
             for (name, setup), r in zip(configs, res):
                 for o, per in self._by_order(r).items():
                     rows.append({"configuration": name, "order": o, "setup": setup.describe(), **_summary(per)})
+            for (o, setup), r in zip(order_setups, res[len(configs):]):
+                rows.append({"configuration": PER_ORDER, "order": o, "setup": setup.describe(),
+                             **_summary(self._by_order(r)[o])})
             _stars(rows, BASELINE, "3D-SORT")
             if any(r["configuration"] == REFERENCE for r in rows):
                 _stars(rows, REFERENCE, "reference")
@@ -703,6 +728,7 @@ class Baselines:
                 out["lambda_per_detector"] = self.lambda_per_detector()
                 self.log(f"lambda per detector ({time.perf_counter() - t0:.0f} s)")
             out["goal"] = goal_check(rows, self.orders)
+            out["goal_per_order"] = goal_check(rows, self.orders, PER_ORDER)
             return out
         finally:
             self.close()
@@ -857,15 +883,19 @@ def markdown(res: dict) -> str:
         lines.append("")
     lines += ["## Configurations (chosen on the training plants)", "", "| configuration | parameters |", "|---|---|"]
     for n in names:
-        r = next(x for x in res["rows"] if x["configuration"] == n)
-        lines.append(f"| {n} | {_param_text(r['setup'])} |")
+        per = [x for x in res["rows"] if x["configuration"] == n]
+        texts = list(dict.fromkeys(_param_text(x["setup"]) for x in per))
+        text = texts[0] if len(texts) == 1 else "; ".join(
+            f"{x['order']}: {_param_text(x['setup'])}" for x in per)
+        lines.append(f"| {n} | {text} |")
     sel = res["selection"]
     lines += ["", f"Best features on the training plants: **{sel['best_features']['features']}** "
               "(training HOTA at the chosen lambda: " + ", ".join(
                   f"{k} {v:.2f}" for k, v in sel["best_features"]["train_HOTA"].items()) + ").", ""]
-    g = res.get("goal", {})
-    if g.get("evaluated"):
-        lines += [f"**Goal** (combination vs {REFERENCE}): random order {g['random']['HOTA_diff']:+.2f} HOTA "
+    for g in (res.get("goal", {}), res.get("goal_per_order", {})):
+        if not g.get("evaluated"):
+            continue
+        lines += [f"**Goal** ({g['configuration']} vs {REFERENCE}): random order {g['random']['HOTA_diff']:+.2f} HOTA "
                   f"(p = {g['random']['p']:.3g}): {'met' if g['random_beats_by_5'] else 'not met'} "
                   "(>= 5 with p < 0.01); sequential "
                   f"{g['sequential']['HOTA_diff']:+.2f} (p = {g['sequential']['p']:.3g}): "
