@@ -261,3 +261,33 @@ def test_evidence_refitted_on_training_plants_when_the_defaults_do_not_fit(finis
     assert row["visibility"] == "occlusion"
     assert (row["existence_hit"], row["existence_miss"]) == (fitted["existence_hit"], fitted["existence_miss"])
     assert "refitted there" in bl.markdown(res)
+
+
+def test_experiment_stage_resumes_a_finished_run_with_the_baselines(finished, tmp_path):
+    """``baselines=True`` (``minksort experiment --baselines``) resumes a finished run without
+    redoing any stage, and its stage writes what the module's entry point writes."""
+    out, res = finished
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("baselines"))
+    def results() -> dict:
+        r = json.loads((copy / "results.json").read_text())
+        r.pop("seconds")  # the run's wall time
+        r["config"].pop("baselines", None)  # the option itself
+        return r
+
+    before = results()
+    logs: list[str] = []
+    cfg = get_preset("tiny", losses=("ce", "ce+center"), baselines=True)
+    Experiment(cfg, copy, seed=0, workers=1, progress=False, log=logs.append).run()
+    assert results() == before
+    stages = json.loads((copy / "stages.json").read_text())["stages"]
+    # every stage of the first run was skipped or resumed; only the baselines ran
+    assert [s["stage"] for s in stages if s["status"] == "done"] == ["baselines"], stages
+    mine = json.loads((copy / "baselines" / "baselines.json").read_text())
+    assert [(r["configuration"], r["order"], r["HOTA_subsets"]) for r in mine["rows"]] == [
+        (r["configuration"], r["order"], r["HOTA_subsets"]) for r in res["rows"]]
+    assert any("[baselines]" in line for line in logs)
+    # and once present, the stage is skipped
+    Experiment(cfg, copy, seed=0, workers=1, progress=False, log=lambda _: None).run()
+    last = json.loads((copy / "stages.json").read_text())["stages"][-1]
+    assert last["stage"] == "baselines" and last["status"].startswith("skipped")

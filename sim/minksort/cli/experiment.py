@@ -32,6 +32,11 @@ def register_cli(subparsers) -> None:
                    help="parallel processes for the track+eval runs (default 0: one per core; "
                         "results do not depend on it)")
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    p.add_argument("--baselines", action="store_true",
+                   help="after the main tables, the fair baselines and visibility configurations "
+                        "(tuned 3D-SORT, colour histogram, frustum/occlusion, their combination; "
+                        "chosen on the training plants) in OUT/baselines/; a finished run resumes "
+                        "with it")
     add_engine_arguments(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cli)
@@ -42,7 +47,9 @@ def _cli(args) -> int:
     from ..experiments.engines import RayMissing
     from ..experiments.runner import Experiment
 
-    overrides = {} if args.epochs is None else {"epochs": args.epochs}
+    overrides: dict = {} if args.epochs is None else {"epochs": args.epochs}
+    if args.baselines:
+        overrides["baselines"] = True
     cfg = get_preset(args.preset, **overrides)
     try:
         exp = Experiment(cfg, args.out, seed=args.seed, workers=args.workers,

@@ -57,6 +57,10 @@ class ExperimentConfig:
     # test-bench extras
     test_sweep: bool = True  # report the lambda sweep on test plants (Figure 6)
     gt_experiment: bool = True
+    # after the main tables: the fair baselines and the visibility-aware configurations on the
+    # run's test plants, every choice on its training plants (experiments/baselines.py), in
+    # DIR/baselines/. Only adds a stage after results.json: a finished run resumes with it.
+    baselines: bool = False
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

@@ -102,7 +102,12 @@ class Experiment:
             # an option added to ExperimentConfig since that run counts as its default value
             defaults = json.loads(json.dumps(ExperimentConfig(name=self.cfg.name).to_json()))
             theirs["config"] = {**defaults, **theirs.get("config", {})}
-            if theirs != json.loads(json.dumps(mine)):
+            # the baselines stage comes after every stage the folder holds and changes none of
+            # them: a finished run may be resumed with it (or without it)
+            ours = json.loads(json.dumps(mine))
+            for c in (theirs["config"], ours["config"]):
+                c.pop("baselines", None)
+            if theirs != ours:
                 raise ValueError(
                     f"{self.out} holds an experiment with another configuration or seed "
                     f"(see {path}); use a new --out folder"
@@ -426,9 +431,30 @@ class Experiment:
             # the lock is ours: temporaries in the folder are a killed run's, never a live one's
             remove_temporaries(self.out)
             try:
-                return self._run()
+                results = self._run()
+                if self.cfg.baselines:
+                    self.baselines()
+                return results
             finally:
                 self.close()
+
+    def baselines(self) -> None:
+        """The fair baselines and visibility configurations on the finished run
+        (:mod:`.baselines`), written to DIR/baselines/ (``baselines.json`` last)."""
+        from . import baselines as bl
+
+        done = (self.out / "baselines" / "baselines.json").exists()
+
+        def run() -> None:
+            with output_lock(self.out / "baselines", "experiments.baselines", is_file=False):
+                res = bl.Baselines(self.out, log=self.log).measure()
+                bl.write_outputs(self.out, res)
+            g = res["goal"]
+            self.log(f"[baselines] combination vs {bl.REFERENCE}: random {g['random']['HOTA_diff']:+.2f} HOTA, "
+                     f"sequential {g['sequential']['HOTA_diff']:+.2f} (DIR/baselines/baselines.md)")
+
+        (self.out / "baselines").mkdir(parents=True, exist_ok=True)
+        self.stages.run("baselines", done, run, detail="" if not done else "present")
 
     def _run(self) -> dict:
         cfg = self.cfg
