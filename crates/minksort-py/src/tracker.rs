@@ -154,6 +154,9 @@ fn check_shape(
 /// process_noise:
 ///     ``q``: each step adds ``q * I`` to every object's covariance (static Kalman filter),
 ///     or ``q * I`` per unit of recording time with ``process_noise_clock="recording_time"``.
+///     In ``[0, 1e6]`` (m^2 per step): with the step clock a covariance then stays finite and
+///     usable for any number of steps (at most ``1e24 + 1e6 * 2**64``); with the recording
+///     clock a ``time`` that would predict a variance above ``1e24`` m^2 is refused.
 /// process_noise_clock:
 ///     ``"step"`` (the default and the paper: every processed step adds ``q * I``, wherever in
 ///     the recording its frame comes from) or ``"recording_time"``: every ``step`` then takes
@@ -338,10 +341,11 @@ impl PyTracker {
     /// unmatched detections in input order. Zero detections is a valid frame.
     ///
     /// Raises ``ValueError`` (naming the field) for wrong shapes, NaN/inf, non-symmetric or
-    /// non-positive-definite covariances, zero features, a feature dimension that differs
-    /// from earlier frames, a missing, refused or non-finite ``time``, a camera with
-    /// visibility off, or radii that are not finite and positive; the tracker is then exactly
-    /// as before the call.
+    /// non-positive-definite covariances or ones with a variance above ``1e24`` m^2, zero
+    /// features, a feature dimension that differs from earlier frames, a missing, refused or
+    /// non-finite ``time`` (or one that would predict some object's variance above ``1e24``
+    /// m^2, naming the object), a camera with visibility off, or radii that are not finite
+    /// and positive; the tracker is then exactly as before the call.
     #[pyo3(signature = (means, covs, boxes=None, features=None, scores=None, time=None,
                         camera=None, radii=None))]
     #[allow(clippy::too_many_arguments)]

@@ -47,7 +47,8 @@ pub struct TrackerConfig {
     /// `None`: no feature gate.
     pub feature_gate: Option<f64>,
     /// Process noise variance `q`; prediction adds `Q = q I` to every covariance, per step
-    /// or per unit of recording time (see `process_noise_clock`).
+    /// or per unit of recording time (see `process_noise_clock`). In `[0, MAX_PROCESS_NOISE]`
+    /// (`1e6`; see the crate's "Covariance growth" rule).
     pub process_noise: f64,
     /// What `Q` is counted per: processed steps (the paper) or recording time.
     pub process_noise_clock: ProcessNoiseClock,
@@ -119,15 +120,41 @@ impl TrackerConfig {
                 );
             }
         }
-        if q > 1e6 {
+        if q > MAX_PROCESS_NOISE {
             return bad(
                 "process_noise",
-                format!("must be <= 1e6 m^2 per step, got {q}"),
+                format!(
+                    "must be <= {MAX_PROCESS_NOISE:e} m^2 per step (or per unit of recording \
+                     time), got {q}"
+                ),
             );
         }
         self.visibility.validate()
     }
 }
+
+/// Largest accepted `process_noise` `q` (m^2 per step, or per unit of recording time).
+///
+/// With the step clock a covariance grows by exactly `q I` per step, so by at most
+/// `1e6 x 2^64 ~ 1.8e25` m^2 over any number of steps a `u64` can count: starting from a
+/// detection's covariance (at most [`MAX_VARIANCE`] per variance) it stays below `2e25`
+/// m^2, where its determinant and inverse are far inside `f64` range, so gating and the
+/// Kalman update keep working however long an object goes unseen (see [`MAX_VARIANCE`]
+/// for the recording-time clock).
+pub const MAX_PROCESS_NOISE: f64 = 1e6;
+
+/// Largest variance (m^2, a diagonal entry) of a covariance the tracker accepts or
+/// predicts: a detection's covariance above it is refused (`covs`), and with the
+/// recording-time clock a step whose `time` would predict some object's variance above it
+/// is refused (`time`, naming the object). `1e24` m^2 is a standard deviation of `1e12` m.
+///
+/// Why there: a covariance is only useful while the gate and the update can use it. Up to
+/// here every 3x3 covariance has a finite determinant (at most ~`1e72`; `f64` overflows it
+/// near `5e102`) and inverse, so the Mahalanobis gate is computed, never silently failed;
+/// and the Joseph-form update after a prior `P` is exact up to rounding of `1 - K`, an
+/// excess of about `2^-106 P` (measured: `1.2e-32 P`), which is `1e-8` m^2 at `1e24` (and
+/// `2.4e-7` m^2 at the step clock's `2e25` after `2^64` steps), against `0.01` m^2 at `1e30`.
+pub const MAX_VARIANCE: f64 = 1e24;
 
 /// Largest accepted `gallery_budget` (features kept per object).
 pub const MAX_GALLERY_BUDGET: usize = 100_000;

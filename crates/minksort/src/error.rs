@@ -64,6 +64,19 @@ pub enum TrackerError {
         /// The detection whose covariance is wrong.
         index: usize,
     },
+    /// A covariance has a variance above [`MAX_VARIANCE`](crate::MAX_VARIANCE).
+    #[error(
+        "covs: covariance of detection {index} has a variance of {variance:e} m^2, above the \
+         limit of {limit:e} m^2 (MAX_VARIANCE)"
+    )]
+    VarianceTooLarge {
+        /// The detection whose covariance is wrong.
+        index: usize,
+        /// Its largest diagonal entry.
+        variance: f64,
+        /// [`MAX_VARIANCE`](crate::MAX_VARIANCE).
+        limit: f64,
+    },
     /// A feature vector has length zero, so it cannot be normalised to unit length.
     #[error("features: feature of detection {index} has zero norm and cannot be normalised")]
     ZeroFeature {

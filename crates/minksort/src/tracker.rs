@@ -3,7 +3,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::assignment;
-use crate::config::{ProcessNoiseClock, TrackerConfig, VisibilityMode};
+use crate::config::{ProcessNoiseClock, TrackerConfig, VisibilityMode, MAX_VARIANCE};
 use crate::costs::{gated_costs, AssociationStats, PreparedDetection};
 use crate::detection::Detection;
 use crate::error::TrackerError;
@@ -142,15 +142,18 @@ impl Tracker {
         // 2. Predict.
         match time {
             None => {
+                // P grows by at most MAX_PROCESS_NOISE per step: finite and invertible for
+                // any u64 count of steps (see MAX_PROCESS_NOISE), so no check is needed here
                 for object in &mut self.objects {
                     kalman::predict(&mut object.cov, &self.process_noise);
-                    object.time_since_update += 1;
+                    object.time_since_update = object.time_since_update.saturating_add(1);
                 }
             }
             Some(t) => {
+                // check_time refused a time that would predict a variance above MAX_VARIANCE
                 for object in &mut self.objects {
                     object.cov = predict_at(object, t, &self.process_noise);
-                    object.time_since_update += 1;
+                    object.time_since_update = object.time_since_update.saturating_add(1);
                 }
             }
         }
@@ -310,8 +313,8 @@ impl Tracker {
     }
 
     /// Checks a step's `time` against the clock: required, finite, and close enough to every
-    /// object's last update that its predicted covariance is finite, with the recording-time
-    /// clock; absent with the step clock.
+    /// object's last update that its predicted variances are at most [`MAX_VARIANCE`], with
+    /// the recording-time clock; absent with the step clock.
     fn check_time(&self, time: Option<f64>) -> Result<(), TrackerError> {
         let bad = |reason: String| {
             Err(TrackerError::InvalidArgument {
@@ -336,10 +339,13 @@ impl Tracker {
             (ProcessNoiseClock::RecordingTime, Some(t)) => {
                 for object in &self.objects {
                     let p = predict_at(object, t, &self.process_noise);
-                    if !p.iter().all(|v| v.is_finite()) {
+                    // an overflow to inf (or 0 x inf = NaN) fails the first test
+                    let variance = p.diagonal().max();
+                    if !p.iter().all(|v| v.is_finite()) || variance > MAX_VARIANCE {
                         return bad(format!(
                             "{t} is so far from the last update of object {} (at {}) that \
-                             its predicted covariance overflows",
+                             its predicted variance ({variance:e} m^2) would exceed the limit \
+                             of {MAX_VARIANCE:e} m^2 (MAX_VARIANCE)",
                             object.id,
                             object.last_update_time.unwrap_or(f64::NAN)
                         ));
@@ -538,5 +544,62 @@ fn validate_covariance(cov: &[[f64; 3]; 3], index: usize) -> Result<Matrix3<f64>
     if !kalman::is_positive_definite(&sym) {
         return Err(TrackerError::NotPositiveDefinite { index });
     }
+    // (a positive-definite matrix's largest entry is on its diagonal)
+    let variance = sym.diagonal().max();
+    if variance > MAX_VARIANCE {
+        return Err(TrackerError::VarianceTooLarge {
+            index,
+            variance,
+            limit: MAX_VARIANCE,
+        });
+    }
     Ok(sym)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::MAX_PROCESS_NOISE;
+
+    /// The step clock's claim for any u64 count of steps, without running 2^64 of them: an
+    /// object whose covariance has taken the largest process noise 2^64 times (on top of the
+    /// widest detection) and whose step counter is at its end still predicts, saturates its
+    /// counter, is gated and is updated to a finite positive-definite posterior.
+    #[test]
+    fn an_object_unseen_for_u64_max_steps_at_the_bound_still_works() {
+        let config = TrackerConfig {
+            process_noise: MAX_PROCESS_NOISE,
+            max_age: Some(u64::MAX),
+            ..Default::default()
+        };
+        let mut t = Tracker::new(config).unwrap();
+        t.step(&[Detection::isotropic([0.0, 0.0, 1.0], MAX_VARIANCE)])
+            .unwrap();
+        let most = MAX_VARIANCE + MAX_PROCESS_NOISE * 2f64.powi(64);
+        t.objects[0].cov = Matrix3::identity() * most;
+        t.objects[0].time_since_update = u64::MAX - 1;
+        for _ in 0..3 {
+            t.step(&[]).unwrap();
+        }
+        let o = &t.objects[0];
+        assert_eq!(o.time_since_update, u64::MAX);
+        assert!(o.cov.iter().all(|v| v.is_finite()) && o.cov[(0, 0)] >= most);
+        assert!(spd_inverse_exists(&o.cov));
+        // 1e12 m away: inside a gate of sqrt(7.8 x 1.9e25) m
+        let ids = t
+            .step(&[Detection::isotropic([1e12, 0.0, 1.0], 0.01)])
+            .unwrap();
+        assert_eq!(ids, vec![1]);
+        let o = &t.objects[0];
+        assert_eq!((o.time_since_update, o.hits), (0, 2));
+        assert!(o.cov.iter().all(|v| v.is_finite()));
+        assert!(kalman::is_positive_definite(&o.cov), "{}", o.cov);
+        // R up to the rounding of 1 - K: ~1.2e-32 x 1.9e25 = 2.4e-7
+        assert!((o.cov[(0, 0)] - 0.01).abs() < 1e-5, "{}", o.cov);
+        assert!((o.mean.x - 1e12).abs() < 1e-2, "{}", o.mean);
+    }
+
+    fn spd_inverse_exists(m: &Matrix3<f64>) -> bool {
+        kalman::spd_inverse(m).is_some()
+    }
 }

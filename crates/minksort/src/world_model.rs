@@ -79,7 +79,8 @@ impl TrackedObject {
         self.last_update_time
     }
 
-    /// Steps since the object was last detected (0 = detected in the latest step).
+    /// Steps since the object was last detected (0 = detected in the latest step); stays at
+    /// `u64::MAX` once there.
     pub fn time_since_update(&self) -> u64 {
         self.time_since_update
     }

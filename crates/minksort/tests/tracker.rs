@@ -2,6 +2,7 @@
 
 use minksort::{
     CovarianceMode, Detection, ProcessNoiseClock, Tracker, TrackerConfig, TrackerError,
+    MAX_PROCESS_NOISE, MAX_VARIANCE,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -619,17 +620,27 @@ fn recording_time_is_validated_and_errors_change_nothing() {
     assert_time_rejected(&mut t, &good, Some(f64::NAN), "must be finite");
     assert_time_rejected(&mut t, &good, Some(f64::INFINITY), "must be finite");
     assert_time_rejected(&mut t, &good, Some(f64::NEG_INFINITY), "must be finite");
-    // a finite time whose gap (or Q times it) overflows: an error, not an infinite covariance
+    // a finite time whose gap (or Q times it) predicts a variance above MAX_VARIANCE, or
+    // overflows: an error, not a huge or infinite covariance (the boundary itself is tested
+    // in recording_time_refusal_at_max_variance)
     let mut huge = tracker(TrackerConfig {
         process_noise: 1e6,
         ..recording_time()
     });
     huge.step_at(&[det(0.0)], Some(0.0)).unwrap();
-    huge.step_at(&[], Some(1e300)).unwrap();
-    assert_time_rejected(&mut huge, &good, Some(1e303), "overflows");
+    assert_time_rejected(&mut huge, &good, Some(1e300), "MAX_VARIANCE");
+    assert_time_rejected(&mut huge, &good, Some(1e303), "MAX_VARIANCE");
     let mut far = tracker(recording_time());
     far.step_at(&[det(0.0)], Some(f64::MAX)).unwrap();
-    assert_time_rejected(&mut far, &good, Some(-f64::MAX), "overflows");
+    // |t - t_last| = inf: inf m^2
+    assert_time_rejected(&mut far, &good, Some(-f64::MAX), "(inf m^2)");
+    // q = 0 with an infinite gap is 0 x inf = NaN: refused too
+    let mut still = tracker(TrackerConfig {
+        process_noise: 0.0,
+        ..recording_time()
+    });
+    still.step_at(&[det(0.0)], Some(f64::MAX)).unwrap();
+    assert_time_rejected(&mut still, &good, Some(-f64::MAX), "MAX_VARIANCE");
     // a good time with a bad detection: nothing changes either
     let mut nan_mean = det(0.0);
     nan_mean.mean[0] = f64::NAN;
@@ -643,4 +654,231 @@ fn recording_time_is_validated_and_errors_change_nothing() {
     s.step(&[det(0.0)]).unwrap();
     assert_time_rejected(&mut s, &good, Some(1.0), "process_noise_clock is step");
     assert_time_rejected(&mut s, &good, Some(f64::NAN), "process_noise_clock is step");
+}
+
+// ---- covariance growth at the process-noise bound (the crate's "Covariance growth" rule) -----
+
+/// Finite, exactly symmetric, positive definite (all three leading minors).
+fn assert_usable_covariance(c: [[f64; 3]; 3], what: &str) {
+    assert!(c.iter().flatten().all(|v| v.is_finite()), "{what}: {c:?}");
+    for r in 0..3 {
+        for k in 0..3 {
+            assert_eq!(c[r][k], c[k][r], "{what}: not symmetric {c:?}");
+        }
+    }
+    let minor2 = c[0][0] * c[1][1] - c[0][1] * c[0][1];
+    let det = c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[1][2])
+        - c[0][1] * (c[0][1] * c[2][2] - c[0][2] * c[1][2])
+        + c[0][2] * (c[0][1] * c[1][2] - c[0][2] * c[1][1]);
+    assert!(
+        c[0][0] > 0.0 && minor2 > 0.0 && det > 0.0,
+        "{what}: not PD {c:?}"
+    );
+}
+
+fn expect_config_error(cfg: TrackerConfig, field: &str) -> String {
+    match Tracker::new(cfg) {
+        Err(e @ TrackerError::InvalidConfig { .. }) => {
+            let msg = e.to_string();
+            assert!(msg.starts_with(&format!("{field}: ")), "{msg}");
+            msg
+        }
+        other => panic!("{field}: expected InvalidConfig, got {other:?}"),
+    }
+}
+
+#[test]
+fn process_noise_is_accepted_up_to_its_bound_and_refused_just_above() {
+    assert_eq!(MAX_PROCESS_NOISE, 1e6);
+    for clock in [ProcessNoiseClock::Step, ProcessNoiseClock::RecordingTime] {
+        for q in [0.0, 1e-3, MAX_PROCESS_NOISE] {
+            let cfg = TrackerConfig {
+                process_noise: q,
+                process_noise_clock: clock,
+                ..Default::default()
+            };
+            assert_eq!(Tracker::new(cfg).unwrap().config().process_noise, q);
+        }
+        for q in [
+            MAX_PROCESS_NOISE.next_up(),
+            1e7,
+            f64::MAX,
+            0.0f64.next_down(),
+        ] {
+            let msg = expect_config_error(
+                TrackerConfig {
+                    process_noise: q,
+                    process_noise_clock: clock,
+                    ..Default::default()
+                },
+                "process_noise",
+            );
+            if q > 0.0 {
+                assert!(msg.contains("must be <= 1e6 m^2 per step"), "{msg}");
+            }
+        }
+    }
+}
+
+#[test]
+fn detection_variance_is_accepted_up_to_max_variance_and_refused_just_above() {
+    assert_eq!(MAX_VARIANCE, 1e24);
+    let mut t = tracker(TrackerConfig::default());
+    t.step(&[det(0.0)]).unwrap();
+    let before = t.clone();
+    for k in 0..3 {
+        let mut cov = [[R, 0.0, 0.0], [0.0, R, 0.0], [0.0, 0.0, R]];
+        cov[k][k] = MAX_VARIANCE.next_up();
+        let bad = Detection::new([5.0, 0.0, 1.0], cov);
+        let err = t.step(&[det(0.0), bad]).unwrap_err();
+        assert!(
+            matches!(err, TrackerError::VarianceTooLarge { index: 1, .. }),
+            "{err:?}"
+        );
+        let msg = err.to_string();
+        assert!(msg.starts_with("covs: covariance of detection 1"), "{msg}");
+        assert!(
+            msg.contains("above the limit of 1e24 m^2 (MAX_VARIANCE)"),
+            "{msg}"
+        );
+        assert_eq!(t, before, "a refused step changed the tracker");
+    }
+    // at the limit: accepted, and such an object is still gated and updated
+    let widest = Detection::isotropic([5.0, 0.0, 1.0], MAX_VARIANCE);
+    assert_eq!(t.step(&[det(0.0), widest]).unwrap(), vec![1, 2]);
+    for _ in 0..1000 {
+        t.step(&[]).unwrap();
+    }
+    // (1e6 per step is below half the spacing of floats at 1e24, 1.3e8: P stays 1e24)
+    let p = t.objects()[1].cov();
+    assert_usable_covariance(p, "after 1000 steps");
+    assert!(
+        p[0][0] <= MAX_VARIANCE + 1000.0 * MAX_PROCESS_NOISE,
+        "{p:?}"
+    );
+    // a detection 1e11 m away is inside its gate (1e22 / 1e24 = 0.01), and the update
+    // lands on it: the posterior is R up to the rounding of 1 - K (~1.2e-32 P = 1.2e-8)
+    let ids = t
+        .step(&[Detection::isotropic([5.0, 1e11, 1.0], R)])
+        .unwrap();
+    assert_eq!(ids, vec![2]);
+    let o = &t.objects()[1];
+    assert_usable_covariance(o.cov(), "posterior");
+    assert!((o.cov()[1][1] - R).abs() < 1e-7, "{:?}", o.cov());
+    assert!((o.mean()[1] - 1e11).abs() <= 1e-3, "{:?}", o.mean());
+    // beyond its gate: 1e13 m away gives (1e26 / 1e24) = 100 > 7.81, a new object
+    let mut far = before.clone();
+    far.step(&[Detection::isotropic([5.0, 0.0, 1.0], MAX_VARIANCE)])
+        .unwrap();
+    assert_eq!(
+        far.step(&[Detection::isotropic([5.0, 1e13, 1.0], R)])
+            .unwrap(),
+        vec![3]
+    );
+}
+
+/// 10^5 steps without a detection at the largest process noise, then detections inside and
+/// outside the (by then 884 km wide) gate, in both covariance modes.
+#[test]
+fn a_long_unseen_run_at_the_process_noise_bound_stays_finite_and_gated() {
+    const STEPS: u64 = 100_000;
+    for mode in [CovarianceMode::Track, CovarianceMode::Innovation] {
+        let mut t = tracker(TrackerConfig {
+            process_noise: MAX_PROCESS_NOISE,
+            covariance: mode,
+            ..Default::default()
+        });
+        t.step(&[det(0.0)]).unwrap();
+        for _ in 0..STEPS {
+            assert!(t.step(&[]).unwrap().is_empty());
+        }
+        let o = &t.objects()[0];
+        assert_eq!(o.time_since_update(), STEPS);
+        let p = o.cov();
+        assert_usable_covariance(p, "predicted");
+        // exactly q per step: R + n q (n additions of 1e6 to a value below 2^53 are exact
+        // up to the 0.01)
+        let expected = R + STEPS as f64 * MAX_PROCESS_NOISE;
+        assert!(
+            (p[0][0] - expected).abs() <= 1e-3,
+            "{} vs {expected}",
+            p[0][0]
+        );
+        assert_eq!(p[0][1], 0.0);
+
+        // gate radius sqrt(7.8147 x 1e11) = 884 km (with innovation, + R: the same here)
+        let inside = Detection::isotropic([0.0, 880e3, 1.0], R);
+        let outside = Detection::isotropic([0.0, -890e3, 1.0], R);
+        let ids = t.step(&[outside, inside]).unwrap();
+        assert_eq!(ids, vec![2, 1], "{mode:?}");
+        let stats = t.last_stats();
+        assert_eq!(
+            (stats.pairs, stats.position_allowed, stats.matched),
+            (2, 1, 1)
+        );
+        let o = &t.objects()[0];
+        assert_eq!((o.hits(), o.time_since_update()), (2, 0));
+        assert_usable_covariance(o.cov(), "posterior");
+        // K = P / (P + R) ~ 1 - 1e-13: the posterior is the detection's
+        assert!(
+            (o.cov()[0][0] - R).abs() < 1e-9 * R.max(1.0),
+            "{:?}",
+            o.cov()
+        );
+        assert!((o.mean()[1] - 880e3).abs() < 1e-6, "{:?}", o.mean());
+        assert!(o.mean().iter().all(|v| v.is_finite()));
+        // and the next step is an ordinary one: P = R + q, a detection 1 km away matches
+        let ids = t
+            .step(&[Detection::isotropic([0.0, 881e3, 1.0], R)])
+            .unwrap();
+        assert_eq!(ids, vec![1]);
+        assert_usable_covariance(t.objects()[0].cov(), "second posterior");
+    }
+}
+
+/// The recording-time clock refuses a time whose prediction would take some object's variance
+/// above MAX_VARIANCE, naming that object, and accepts one just below (where gating and the
+/// update still work).
+#[test]
+fn recording_time_refusal_at_max_variance() {
+    let cfg = TrackerConfig {
+        process_noise: MAX_PROCESS_NOISE,
+        ..recording_time()
+    };
+    let mut t = tracker(cfg);
+    // object 1 with R = 0.01, object 2 with 1e23: object 2 reaches the limit first, at
+    // |t| = (1e24 - 1e23) / 1e6 = 9e17
+    let wide = Detection::isotropic([0.0, 0.0, 100.0], 1e23);
+    assert_eq!(t.step_at(&[det(0.0), wide], Some(0.0)).unwrap(), vec![1, 2]);
+    let good = [det(0.0)];
+    for sign in [1.0, -1.0] {
+        for edge in [9e17, 1e18] {
+            let over = sign * edge * (1.0 + 1e-12);
+            let who = if edge == 9e17 {
+                "object 2 "
+            } else {
+                "object 1 "
+            };
+            assert_time_rejected(&mut t, &good, Some(over), who);
+            assert_time_rejected(&mut t, &good, Some(over), "MAX_VARIANCE");
+        }
+    }
+    let at = 9e17 * (1.0 - 1e-12);
+    let mut probe = t.clone();
+    probe.step_at(&[], Some(at)).unwrap();
+    let p2 = probe.objects()[1].cov();
+    assert_usable_covariance(p2, "object 2 at the limit");
+    assert!(
+        p2[0][0] <= MAX_VARIANCE && p2[0][0] > 0.99 * MAX_VARIANCE,
+        "{p2:?}"
+    );
+    // a detection at object 1's centre: both gates pass (P ~ 1e24), object 1 is nearer
+    let ids = t.step_at(&good, Some(at)).unwrap();
+    assert_eq!(ids, vec![1]);
+    for o in t.objects() {
+        assert_usable_covariance(o.cov(), "after the step at the limit");
+        assert!(o.mean().iter().all(|v| v.is_finite()));
+    }
+    assert!((t.objects()[0].cov()[0][0] - R).abs() < 1e-7);
+    assert_eq!(t.objects()[0].last_update_time(), Some(at));
 }
