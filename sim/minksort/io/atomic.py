@@ -1,15 +1,22 @@
 """Atomic file writes: the one helper every writer of the package uses.
 
 A file is written to a temporary file in the destination folder, flushed and fsynced, then
-renamed over the destination (``os.replace`` is atomic on POSIX and Windows). A reader
-therefore sees either the old file or the complete new one, never a partial write; on any
-failure (including KeyboardInterrupt) the temporary file is removed and the destination is
-untouched.
+renamed over the destination (``os.replace`` is atomic on POSIX and Windows), and the folder
+is fsynced so that the rename itself survives a power loss. A reader therefore sees either
+the old file or the complete new one, never a partial write, also after a crash of the
+machine; on any failure (including KeyboardInterrupt) the temporary file is removed and the
+destination is untouched.
+
+Durability order (docs/reliability.md, "Power loss"): a completeness marker is written with
+:func:`atomic_open` only after everything it vouches for is durable (fsynced files, fsynced
+folders holding their names), so a marker that survived a crash never vouches for data that
+did not.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
@@ -26,6 +33,8 @@ __all__ = [
     "atomic_save_npy",
     "json_bytes",
     "file_digest",
+    "fsync_dir",
+    "fsync_paths",
     "named_os_error",
     "remove_temporaries",
     "remove_temporaries_of",
@@ -61,12 +70,44 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        tmp = None
+        fsync_dir(folder)
     except BaseException as exc:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
         if isinstance(exc, OSError) and exc.filename is None:
             raise named_os_error(exc, path) from exc
         raise
+
+
+#: errors of an fsync on a folder from filesystems that cannot sync one (it is then a no-op:
+#: there is nothing more this process can do to make the names durable)
+_DIR_FSYNC_UNSUPPORTED = (errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EBADF, errno.EACCES)
+
+
+def fsync_dir(folder: PathLike) -> None:
+    """fsync the folder ``folder``: makes the creation, rename or removal of its entries
+    durable (POSIX needs this on top of the files' own fsync; a rename that only sits in the
+    page cache can be lost in a power cut while the renamed file's data survived). A no-op
+    where folders cannot be opened (Windows) or synced; a real I/O error is an OSError naming
+    the folder."""
+    flag = getattr(os, "O_DIRECTORY", None)
+    if flag is None:
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY | flag)
+    except OSError as exc:
+        if exc.errno in _DIR_FSYNC_UNSUPPORTED:
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in _DIR_FSYNC_UNSUPPORTED:
+            raise named_os_error(exc, folder) from None
+    finally:
+        os.close(fd)
 
 
 def named_os_error(exc: OSError, path: PathLike) -> OSError:
@@ -76,6 +117,39 @@ def named_os_error(exc: OSError, path: PathLike) -> OSError:
         return exc
     out = OSError(exc.errno, exc.strerror or str(exc), os.fspath(path))
     return out
+
+
+#: threads of :func:`fsync_paths`: concurrent fsyncs share the filesystem's journal commits
+#: (measured on ext4 here: 800 files of 40 kB in 0.2-0.3 s with 16 threads, 2.2-2.4 s one by one)
+FSYNC_THREADS = 16
+
+
+def fsync_paths(paths: list) -> None:
+    """fsync every file or folder of ``paths`` (already written and closed), concurrently: on a
+    journaling filesystem one commit then serves many of them. Errors are OSErrors naming the
+    path (the first one met is raised, after every fsync has ended)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(path):
+        if os.path.isdir(path):
+            fsync_dir(path)
+            return
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        except OSError as exc:
+            raise named_os_error(exc, path) from None
+        finally:
+            os.close(fd)
+
+    paths = list(paths)
+    if len(paths) <= 1:
+        for p in paths:
+            one(p)
+        return
+    with ThreadPoolExecutor(max_workers=min(FSYNC_THREADS, len(paths))) as pool:
+        for _ in pool.map(one, paths):
+            pass
 
 
 def atomic_write_bytes(path: PathLike, data: bytes, *, make_parents: bool = False) -> None:

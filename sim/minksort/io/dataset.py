@@ -17,6 +17,15 @@ Why it is written the way it is:
   is continuing the same dataset) and rewritten with ``"complete": true`` as the very last step
   of :meth:`SequenceWriter.finish`. Until then each frame's pose lives in a hidden journal file
   inside its frame folder; ``finish`` gathers them into ``poses.json`` and removes them.
+* Power loss (docs/reliability.md, "Power loss"): frames are written without fsync (one
+  fsync per file made a tiny dataset's generation 1.16-1.27x slower and the writer alone
+  1.24-3.3x); each frame's journal records the size and CRC-32 of its files.
+  :meth:`SequenceWriter.finish` makes everything durable before it vouches for it: every
+  frame file and frame folder fsynced (concurrently: one journal commit serves many), then
+  ``frames/``, then poses.json, gt.txt, gt_objects.json (atomic: fsynced, their folder
+  fsynced), then the ``"complete": true`` header (and its folder). A frame kept from an
+  earlier, interrupted run is checked against its journal first (:meth:`has_frame`), so a
+  frame damaged by a crash of the machine is written again, never marked complete.
 * PNGs are written by a small fixed encoder (:func:`encode_png`: no timestamps, fixed zlib
   level), so the same arrays give the same bytes; they are read with Pillow.
 
@@ -43,11 +52,12 @@ import math
 import os
 import shutil
 import tempfile
+import zlib
 from typing import Any, Iterator
 
 import numpy as np
 
-from .atomic import atomic_write_bytes, atomic_write_json, json_bytes, named_os_error
+from .atomic import atomic_write_bytes, atomic_write_json, fsync_dir, fsync_paths, json_bytes, named_os_error
 from .mot import format_mot_rows, parse_gt_text
 from .png import read_png, write_png
 
@@ -424,6 +434,9 @@ class SequenceWriter:
             raise ValueError("SequenceWriter: resume and overwrite exclude each other")
         self._seq_path = os.path.join(self.seq_dir, SEQUENCE_FILE)
         self.complete = False
+        # frames this writer wrote, and frames of an earlier run checked against their journal
+        self._written: set = set()
+        self._verified: set = set()
         self._prepare(resume, overwrite)
 
     def _header(self, num_frames: int, complete: bool) -> dict:
@@ -475,6 +488,8 @@ class SequenceWriter:
         os.makedirs(d, exist_ok=True)
         self._clean_temporaries()
         atomic_write_json(self._seq_path, self._header(0, False))
+        # the sequence folder's own name (its parent's entry), once
+        fsync_dir(os.path.dirname(os.path.abspath(d)))
 
     def _remove_owned(self) -> None:
         for name in _OWNED:
@@ -501,9 +516,44 @@ class SequenceWriter:
 
     # -- frames
     def has_frame(self, n: int) -> bool:
-        """True when frame ``n`` was finished (by this writer or by an earlier, resumed run)."""
-        d = _frame_dir(self.seq_dir, int(n))
-        return os.path.isdir(d) and (self.complete or os.path.isfile(os.path.join(d, JOURNAL_FILE)))
+        """True when frame ``n`` was finished (by this writer or by an earlier, resumed run).
+
+        A frame of an earlier run counts only if its files still have the sizes and CRC-32s
+        its journal recorded (a crash of the machine can leave a renamed frame folder with
+        empty or partial files, since frames are fsynced only by :meth:`finish`); otherwise it
+        is to be written again."""
+        n = int(n)
+        d = _frame_dir(self.seq_dir, n)
+        if not os.path.isdir(d):
+            return False
+        if self.complete or n in self._written or n in self._verified:
+            return True
+        if self._frame_damage(n) is not None:
+            return False
+        self._verified.add(n)
+        return True
+
+    def _frame_damage(self, n: int) -> str | None:
+        """What is wrong with frame ``n`` of an earlier run against its journal, or None."""
+        d = _frame_dir(self.seq_dir, n)
+        jp = os.path.join(d, JOURNAL_FILE)
+        try:
+            files = _read_json(jp).get("files")
+        except (OSError, ValueError, AttributeError):
+            return f"{jp}: missing or unreadable"
+        if not isinstance(files, dict) or "rgb.png" not in files:
+            return f"{jp}: records no file sizes and checksums"
+        for name, rec in files.items():
+            path = os.path.join(d, os.path.basename(str(name)))
+            try:
+                with open(path, "rb") as f:
+                    data = f.read()
+            except OSError:
+                return f"{path}: missing or unreadable"
+            if not (isinstance(rec, list) and rec == [len(data), zlib.crc32(data)]):
+                return (f"{path}: {len(data)} bytes, CRC-32 {zlib.crc32(data)}; its journal recorded "
+                        f"{str(rec)[:40]}")
+        return None
 
     def frame_meta(self, n: int) -> Any:
         """The ``meta`` stored with frame ``n`` by ``write_frame`` (for resuming), or None."""
@@ -574,10 +624,13 @@ class SequenceWriter:
         os.makedirs(frames_dir, exist_ok=True)
         tmp = tempfile.mkdtemp(prefix=f".tmp-{n:06d}-", dir=frames_dir)
         try:
-            write_png(os.path.join(tmp, "rgb.png"), rgb)
-            write_png(os.path.join(tmp, "depth.png"), raw)
+            # no fsync here (see the module docstring): finish makes the frames durable;
+            # the journal, written last, records what its files must hold
+            files = {"rgb.png": write_png(os.path.join(tmp, "rgb.png"), rgb),
+                     "depth.png": write_png(os.path.join(tmp, "depth.png"), raw)}
             if inst is not None:
-                write_png(os.path.join(tmp, "instances.png"), inst.astype(np.uint16))
+                files["instances.png"] = write_png(os.path.join(tmp, "instances.png"), inst.astype(np.uint16))
+            journal_bytes = json_bytes({**journal, "files": {k: [len(v), zlib.crc32(v)] for k, v in files.items()}})
             journal_path = os.path.join(tmp, JOURNAL_FILE)
             try:
                 with open(journal_path, "wb") as f:
@@ -591,6 +644,8 @@ class SequenceWriter:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        self._written.add(n)
+        self._verified.discard(n)
 
     def finish(self, gt_rows: Any, gt_objects: dict | None) -> None:
         """Gather poses, write gt.txt / gt_objects.json (None: not written), mark complete.
@@ -604,6 +659,14 @@ class SequenceWriter:
         if numbers != list(range(1, len(numbers) + 1)):
             missing = sorted(set(range(1, (numbers[-1] if numbers else 0) + 1)) - set(numbers))
             raise ValueError(f"{self.seq_dir}: frames must be 1..N without gaps; missing {missing[:10]}")
+        # frames of an earlier run checked against their journals first (a crash of the
+        # machine may have damaged them)
+        for n in numbers:
+            if n not in self._written and n not in self._verified:
+                damage = self._frame_damage(n)
+                if damage is not None:
+                    raise ValueError(f"{damage}: frame {n} was damaged after it was written (a crash "
+                                     f"of the machine?); write it again (resume) before finishing")
         entries = []
         for n in numbers:
             p = os.path.join(_frame_dir(self.seq_dir, n), JOURNAL_FILE)
@@ -622,6 +685,15 @@ class SequenceWriter:
                 raise ValueError(f"gt rows: frame {int(a[:, 0].max())} beyond the {len(numbers)} frames written")
         if gt_objects is not None and not isinstance(gt_objects, dict):
             raise ValueError("finish: gt_objects must be a dict or None")
+        # durable before anything vouches for it: every frame file and folder, then frames/
+        # (the frames' names), then the files below, the complete header last
+        durable = []
+        for n in numbers:
+            d = _frame_dir(self.seq_dir, n)
+            durable += [os.path.join(d, e) for e in sorted(os.listdir(d)) if not e.startswith(".")]
+            durable.append(d)
+        fsync_paths(durable)
+        fsync_dir(frames_dir)
         atomic_write_json(os.path.join(self.seq_dir, POSES_FILE), {"frames": entries})
         if gt_bytes is not None:
             atomic_write_bytes(os.path.join(self.seq_dir, GT_FILE), gt_bytes)

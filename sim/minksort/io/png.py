@@ -55,8 +55,9 @@ def encode_png(array: np.ndarray) -> bytes:
             + chunk(b"IDAT", zlib.compress(raw.tobytes(), PNG_COMPRESS_LEVEL)) + chunk(b"IEND", b""))
 
 
-def write_png(path: str, array: np.ndarray) -> None:
-    """Write an 8-bit RGB (H,W,3) or a 16-bit grey (H,W) PNG (see :func:`encode_png`)."""
+def write_png(path: str, array: np.ndarray) -> bytes:
+    """Write an 8-bit RGB (H,W,3) or a 16-bit grey (H,W) PNG (see :func:`encode_png`);
+    returns the bytes written."""
     data = encode_png(array)
     try:
         with open(path, "wb") as f:
@@ -65,6 +66,7 @@ def write_png(path: str, array: np.ndarray) -> None:
         from .atomic import named_os_error
 
         raise named_os_error(exc, path) from None
+    return data
 
 
 def read_png(path: str, kind: str, size: tuple | None = None) -> np.ndarray:

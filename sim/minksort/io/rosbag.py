@@ -50,6 +50,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .atomic import fsync_dir
 from .dataset import SequenceWriter, _check_pose, _read_json
 from .mot import parse_gt_text
 
@@ -752,6 +753,7 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.rename(tmp, out)
+        fsync_dir(parent)  # the imported sequence's name, durable (its files already are)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
