@@ -17,6 +17,13 @@ use std::path::Path;
 /// Value of the `format` metadata key.
 pub const FORMAT: &str = "minksort-featurenet/1";
 
+/// Largest JSON header a checkpoint may have (16 MiB; the safetensors crate allows 100 MB).
+/// Ours are a few kB plus the training history (~300 bytes per epoch). Parsing JSON
+/// allocates up to ~34x its length (a `serde_json::Value` per number of a long array), so
+/// this bounds what a header can make the loader allocate; the tensor data costs ~3x its
+/// length (read, converted, and the architecture's buffers).
+pub const MAX_HEADER_BYTES: u64 = 16 << 20;
+
 fn ck_err(path: &Path, reason: impl Into<String>) -> NetError {
     NetError::Checkpoint {
         path: path.display().to_string(),
@@ -187,6 +194,18 @@ impl FeatureNet {
 
     /// Parses checkpoint bytes (`path` only names the source in errors).
     pub fn from_bytes(buf: &[u8], path: &Path) -> Result<FeatureNet> {
+        if let Some(prefix) = buf.get(..8) {
+            let n = u64::from_le_bytes(prefix.try_into().unwrap_or([0; 8]));
+            if n > MAX_HEADER_BYTES {
+                return Err(ck_err(
+                    path,
+                    format!(
+                        "not a safetensors file or corrupt header (its length field says \
+                         {n} bytes, more than the limit of {MAX_HEADER_BYTES}, MAX_HEADER_BYTES)"
+                    ),
+                ));
+            }
+        }
         let (_, header) = SafeTensors::read_metadata(buf).map_err(|e| {
             ck_err(
                 path,
