@@ -31,9 +31,11 @@ although only its CPU is used; spconv 2.3.8 pins cumm 0.7.x):
     /tmp/spconv-venv/bin/python benches/bench_spconv.py --bin /tmp/spconv-target/release/examples/dump_maps
 
 On a machine shared with other jobs (load above the core count), torch's OpenMP threads spin
-at every barrier waiting for a descheduled partner: a 2-thread spconv step took 5 s instead of
-0.7 s here; `OMP_WAIT_POLICY=PASSIVE` (set before Python starts) avoids that, and 1 thread
-(`--threads 1`) compares single-core cost.
+at every barrier waiting for a descheduled partner: at load 8-10 on 2 cores a 2-thread stock
+spconv step took 4.9 s with the default policy and 0.7 s with `OMP_WAIT_POLICY=PASSIVE` (set it
+before Python starts); `--threads 1` compares single-core cost, least disturbed by load. Our side
+can be run several times with different environments, e.g. `--ours "ours AVX2:MINKSORT_SIMD=avx2"
+--ours "ours gathered:MINKSORT_SIMD=off"` (the fused kernels and the gathered matrixmultiply path).
 
 Without torch and spconv (e.g. `make bench` with the project venv) it prints why and exits 0.
 spconv 2.3.8's CPU backward asks torch for the current CUDA stream, which fails without an
