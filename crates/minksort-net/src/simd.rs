@@ -415,6 +415,43 @@ macro_rules! fused_kernels {
     };
 }
 
+/// The unmasked vector primitives of one instruction set (`zero`, `set1`, `load`, `fmadd`,
+/// `add`, `store`), each `#[target_feature]` of the set so that they inline into its kernels.
+macro_rules! vector_primitives {
+    ($feat:literal, $v:ty, $zero:ident, $set1:ident, $load:ident, $fmadd:ident, $add:ident, $store:ident) => {
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn zero() -> $v {
+            $zero()
+        }
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn set1(x: f32) -> $v {
+            $set1(x)
+        }
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn load(p: *const f32) -> $v {
+            $load(p)
+        }
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn fmadd(a: $v, b: $v, c: $v) -> $v {
+            $fmadd(a, b, c)
+        }
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn add(a: $v, b: $v) -> $v {
+            $add(a, b)
+        }
+        #[inline]
+        #[target_feature(enable = $feat)]
+        unsafe fn store(p: *mut f32, v: $v) {
+            $store(p, v)
+        }
+    };
+}
+
 /// 16-lane kernels: up to 4 vectors (64 columns) per tile, 32 zmm registers.
 mod avx512 {
     use std::arch::x86_64::*;
@@ -445,40 +482,21 @@ mod avx512 {
         }
     }
 
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn zero() -> __m512 {
-        _mm512_setzero_ps()
-    }
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn set1(v: f32) -> __m512 {
-        _mm512_set1_ps(v)
-    }
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn load(p: *const f32) -> __m512 {
-        _mm512_loadu_ps(p)
-    }
+    vector_primitives!(
+        "avx512f",
+        __m512,
+        _mm512_setzero_ps,
+        _mm512_set1_ps,
+        _mm512_loadu_ps,
+        _mm512_fmadd_ps,
+        _mm512_add_ps,
+        _mm512_storeu_ps
+    );
+
     #[inline]
     #[target_feature(enable = "avx512f")]
     unsafe fn load_tail(p: *const f32, m: Mask) -> __m512 {
         _mm512_maskz_loadu_ps(m, p)
-    }
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn fmadd(a: __m512, b: __m512, c: __m512) -> __m512 {
-        _mm512_fmadd_ps(a, b, c)
-    }
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn add(a: __m512, b: __m512) -> __m512 {
-        _mm512_add_ps(a, b)
-    }
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn store(p: *mut f32, v: __m512) {
-        _mm512_storeu_ps(p, v)
     }
     #[inline]
     #[target_feature(enable = "avx512f")]
@@ -521,40 +539,21 @@ mod avx2 {
         unsafe { std::ptr::read_unaligned(LANE_BITS.as_ptr().add(LANES - r) as *const __m256i) }
     }
 
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn zero() -> __m256 {
-        _mm256_setzero_ps()
-    }
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn set1(v: f32) -> __m256 {
-        _mm256_set1_ps(v)
-    }
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn load(p: *const f32) -> __m256 {
-        _mm256_loadu_ps(p)
-    }
+    vector_primitives!(
+        "avx2,fma",
+        __m256,
+        _mm256_setzero_ps,
+        _mm256_set1_ps,
+        _mm256_loadu_ps,
+        _mm256_fmadd_ps,
+        _mm256_add_ps,
+        _mm256_storeu_ps
+    );
+
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn load_tail(p: *const f32, m: Mask) -> __m256 {
         _mm256_maskload_ps(p, m)
-    }
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn fmadd(a: __m256, b: __m256, c: __m256) -> __m256 {
-        _mm256_fmadd_ps(a, b, c)
-    }
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn add(a: __m256, b: __m256) -> __m256 {
-        _mm256_add_ps(a, b)
-    }
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn store(p: *mut f32, v: __m256) {
-        _mm256_storeu_ps(p, v)
     }
     #[inline]
     #[target_feature(enable = "avx2,fma")]
