@@ -190,3 +190,44 @@ def test_fsync_dir_ignores_filesystems_that_cannot_and_names_the_folder_on_io_er
     with pytest.raises(OSError) as e:
         fsync_dir(tmp_path)
     assert e.value.errno == errno.EIO and e.value.filename == str(tmp_path)
+
+
+@pytest.mark.parametrize("damage", ["no journal", "empty journal"])
+def test_generate_resumes_past_a_frame_whose_journal_a_crash_lost(tmp_path, damage):
+    """The generator opens a SequenceReader on the incomplete sequence to reuse its intact
+    frames; a lost or empty journal of another frame must not make that fail (has_frame
+    reports the frame unfinished and it is rendered again)."""
+    from minksort.sim.generate import generate_dataset
+
+    ref = tmp_path / "ref"
+    generate_dataset(ref, preset="tiny", plants=1, seed=0, progress=False)
+    out = tmp_path / "out"
+    real = SequenceWriter.write_frame
+    calls = {"n": 0}
+
+    def dying(self, n, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt("killed")
+        return real(self, n, *a, **k)
+
+    SequenceWriter.write_frame = dying
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            generate_dataset(out, preset="tiny", plants=1, seed=0, progress=False)
+    finally:
+        SequenceWriter.write_frame = real
+    journal = out / "plant-0000" / "frames" / "000002" / ".journal.json"
+    if damage == "no journal":
+        journal.unlink()
+    else:
+        journal.write_bytes(b"")
+    s = generate_dataset(out, preset="tiny", plants=1, seed=0, resume=True, progress=False)
+    assert s[0]["views_rendered"] == s[0]["views_reached"] - 2  # frames 1 and 3 reused
+    def files(d):
+        return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()
+                and not any(part.startswith(".") for part in p.relative_to(d).parts) and p.name != "summary.json"}
+
+    a, b = files(ref), files(out)
+    assert sorted(a) == sorted(b) and "plant-0000/frames/000002/depth.png" in a
+    assert all(a[k] == b[k] for k in a)

@@ -231,12 +231,19 @@ class SequenceReader:
             while n < MAX_FRAMES and os.path.isdir(_frame_dir(self.seq_dir, n + 1)):
                 n += 1
             self.num_frames = n
+            # each frame's pose is read from its journal when the frame is asked for: a frame
+            # damaged by a crash of the machine (an empty or lost journal) must not make the
+            # others unreadable (a resumed generator reads its intact frames, writes that one again)
             self._poses = {}
-            for i in range(1, n + 1):
-                j = _read_json(os.path.join(_frame_dir(self.seq_dir, i), JOURNAL_FILE))
-                self._poses[i] = self._check_pose_entry(j, os.path.join(_frame_dir(self.seq_dir, i), JOURNAL_FILE), i)
 
     # -- poses
+    def _pose_entry(self, n: int) -> dict:
+        p = self._poses.get(n)
+        if p is None:  # an incomplete sequence: from the frame's journal
+            path = os.path.join(_frame_dir(self.seq_dir, n), JOURNAL_FILE)
+            p = self._poses[n] = self._check_pose_entry(_read_json(path), path, n)
+        return p
+
     def _check_pose_entry(self, e: Any, path: str, n: int) -> dict:
         if not isinstance(e, dict) or "T_world_camera" not in e:
             raise ValueError(f"{path}: frame {n}: entry needs T_world_camera")
@@ -295,7 +302,7 @@ class SequenceReader:
                 )
         # in float64 first, so each value is the float32 nearest to value * depth_scale
         depth = (depth_raw * self.depth_scale).astype(np.float32)
-        p = self._poses[n]
+        p = self._pose_entry(n)
         return {
             "frame": n,
             "rgb": rgb,
@@ -310,7 +317,7 @@ class SequenceReader:
         """Frame ``n``'s ``T_world_camera`` (4, 4), without reading its images."""
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= self.num_frames:
             raise ValueError(f"{self.seq_dir}: frame {n!r} outside 1..{self.num_frames}")
-        return self._poses[int(n)]["T_world_camera"].copy()
+        return self._pose_entry(int(n))["T_world_camera"].copy()
 
     def depth(self, n: int) -> np.ndarray:
         """Frame ``n``'s z-depth (H, W) float32 metres (0 = no return), reading only depth.png
