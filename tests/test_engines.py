@@ -205,3 +205,38 @@ def test_engine_choices_are_checked():
     with pytest.raises(ValueError, match="--ray-address needs --engine ray"):
         make_engine("local", ray_address="auto")
     assert isinstance(make_engine("local", workers=3), LocalEngine) and make_engine("local", 3).slots == 3
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG and /proc are Linux's")
+def test_a_worker_whose_raylet_died_before_its_first_task_does_not_run_it(monkeypatch):
+    """``engines._die_with_raylet``: Ray names the worker's raylet in ``RAY_RAYLET_PID``; when
+    that raylet is gone (the worker was re-parented before the task body ran) the worker exits
+    at once; a worker started by a live process that is not a raylet is left alone."""
+    from minksort.experiments import engines
+
+    class Exited(Exception):
+        pass
+
+    def fake_exit(code):
+        raise Exited(code)
+
+    import subprocess
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    dead = child.pid  # a pid that no longer exists
+    monkeypatch.setattr(engines.os, "_exit", fake_exit)
+    # the raylet named is gone: exit before the task runs
+    monkeypatch.setattr(engines, "_DIES_WITH_RAYLET", False)
+    monkeypatch.setenv("RAY_RAYLET_PID", str(dead))
+    with pytest.raises(Exited):
+        engines._die_with_raylet()
+    # a pid that is alive but no raylet (the raylet's pid reused): the same
+    monkeypatch.setattr(engines, "_DIES_WITH_RAYLET", False)
+    monkeypatch.setenv("RAY_RAYLET_PID", str(os.getpid()))
+    with pytest.raises(Exited):
+        engines._die_with_raylet()
+    # the raylet named lives but is not our parent (a worker started some other way): left alone
+    monkeypatch.setattr(engines, "_DIES_WITH_RAYLET", False)
+    monkeypatch.setattr(engines, "_is_raylet", lambda pid: pid == os.getpid())
+    engines._die_with_raylet()

@@ -135,18 +135,38 @@ def _die_with_raylet() -> None:
         return
     _DIES_WITH_RAYLET = True
     parent = os.getppid()
+    # Ray names the raylet that started a worker in its environment: when that raylet is no
+    # longer our parent it died before this ran (we were re-parented to init), so the task
+    # must not start at all; a worker started some other way (another parent, alive) is left
+    # alone.
+    started_by = os.environ.get("RAY_RAYLET_PID", "")
+    if started_by.isdigit() and int(started_by) != parent:
+        if not _is_raylet(int(started_by)):
+            os._exit(1)
+        return
     try:
-        with open(f"/proc/{parent}/comm") as f:
-            if f.read().strip() != "raylet":
-                return
+        if not _is_raylet(parent):
+            return
         import ctypes
 
-        if ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0) != 0:  # PR_SET_PDEATHSIG
+        libc = ctypes.CDLL(None)
+        # prctl is variadic and reads unsigned longs
+        if libc.prctl(ctypes.c_int(1), ctypes.c_ulong(signal.SIGKILL), ctypes.c_ulong(0),  # PR_SET_PDEATHSIG
+                      ctypes.c_ulong(0), ctypes.c_ulong(0)) != 0:
             return
     except (OSError, AttributeError):
         return
     if os.getppid() != parent:  # the raylet died before the signal was armed
         os._exit(1)
+
+
+def _is_raylet(pid: int) -> bool:
+    """Whether process ``pid`` exists and is a raylet (Linux ``/proc``)."""
+    try:
+        with open(f"/proc/{pid}/comm") as f:
+            return f.read().strip() == "raylet"
+    except OSError:
+        return False
 
 
 def _call_chunk(fn: Callable[[Any], Any], chunk: Sequence[Any], cwd: str) -> list:
