@@ -11,7 +11,7 @@ STAMP := $(VENV)/.deps-stamp
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup lint test test-rust test-python demo bench apt-deps clean
+.PHONY: setup lint test test-rust test-python demo bench apt-deps clean mutants
 
 # Mesa's EGL software renderer for headless MuJoCo. Only installs what is missing.
 apt-deps:
@@ -61,6 +61,40 @@ demo: setup
 bench: setup
 	cargo bench --workspace
 	for b in benches/bench_*.py; do $(VPY) $$b; done
+
+# Mutation testing (issue 17, "Tests with teeth"): not part of `make test` or CI (a full run is
+# thousands of mutants, hours on this 2-core machine). cargo-mutants (pinned version, installed
+# into ~/.cargo/bin if missing) mutates each crate in turn and runs that crate's cargo tests only
+# (each crate is meant to be usable from Rust alone). minksort-py is excluded: pyo3 bindings,
+# tested from Python (pytest), which cargo-mutants does not run.
+# Results: mutants.out/CRATE/ (caught.txt, missed.txt, timeout.txt, unviable.txt, outcomes.json).
+#   make mutants                                          # every mutant of every crate (hours)
+#   make mutants MUTANTS_SHARD=1/10                       # a 1-in-10 sample (round-robin)
+#   make mutants MUTANTS_CRATES="minksort-eval" MUTANTS_SHARD=1/20 MUTANTS_IN_PLACE=1
+# MUTANTS_IN_PLACE=1 mutates this tree itself and reuses ./target (no copy, no rebuild of the
+# dependencies); only on a tree of your own with nothing else building in it.
+CARGO_MUTANTS_VERSION ?= 27.1.0
+MUTANTS_CRATES ?= minksort minksort-geom minksort-net minksort-eval
+MUTANTS_SHARD ?=
+MUTANTS_JOBS ?= 1
+MUTANTS_IN_PLACE ?=
+MUTANTS_ARGS ?=
+mutants:
+	@command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants@$(CARGO_MUTANTS_VERSION)
+	@cargo mutants --version
+	@status=0; for c in $(MUTANTS_CRATES); do \
+	  echo "== cargo mutants -p $$c $(if $(MUTANTS_SHARD),--shard $(MUTANTS_SHARD))"; \
+	  rm -rf mutants.out/$$c; mkdir -p mutants.out; \
+	  cargo mutants -p $$c --test-tool cargo \
+	    --timeout-multiplier 3 --minimum-test-timeout 60 --build-timeout 900 \
+	    $(if $(MUTANTS_SHARD),--shard $(MUTANTS_SHARD) --sharding round-robin) \
+	    $(if $(MUTANTS_IN_PLACE),--in-place,--jobs $(MUTANTS_JOBS)) --output mutants.out/.run $(MUTANTS_ARGS); \
+	  rc=$$?; [ $$rc -gt $$status ] && status=$$rc; \
+	  [ -d mutants.out/.run/mutants.out ] || continue; \
+	  mv mutants.out/.run/mutants.out mutants.out/$$c && rm -rf mutants.out/.run; \
+	  for k in caught missed timeout unviable; do \
+	    printf '%s %s: %s\n' "$$c" "$$k" "$$(cat mutants.out/$$c/$$k.txt 2>/dev/null | wc -l)"; done; \
+	done; exit $$status
 
 clean:
 	rm -rf target $(VENV)
