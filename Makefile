@@ -71,6 +71,8 @@ bench: setup
 #   make mutants                                          # every mutant of every crate (hours)
 #   make mutants MUTANTS_SHARD=1/10                       # a 1-in-10 sample (round-robin)
 #   make mutants MUTANTS_CRATES="minksort-eval" MUTANTS_SHARD=1/20 MUTANTS_IN_PLACE=1
+# A mutant is caught at its first failing case: proptest neither shrinks it nor records it in
+# proptest-regressions/ (which, in place, would land in the tree).
 # MUTANTS_IN_PLACE=1 mutates this tree itself and reuses ./target (no copy, no rebuild of the
 # dependencies); only on a tree of your own with nothing else building in it.
 CARGO_MUTANTS_VERSION ?= 27.1.0
@@ -85,6 +87,7 @@ mutants:
 	@status=0; for c in $(MUTANTS_CRATES); do \
 	  echo "== cargo mutants -p $$c $(if $(MUTANTS_SHARD),--shard $(MUTANTS_SHARD))"; \
 	  rm -rf mutants.out/$$c; mkdir -p mutants.out; \
+	  PROPTEST_DISABLE_FAILURE_PERSISTENCE=1 PROPTEST_MAX_SHRINK_ITERS=0 \
 	  cargo mutants -p $$c --test-tool cargo \
 	    --timeout-multiplier 3 --minimum-test-timeout 60 --build-timeout 900 \
 	    $(if $(MUTANTS_SHARD),--shard $(MUTANTS_SHARD) --sharding round-robin) \
