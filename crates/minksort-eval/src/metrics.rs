@@ -142,4 +142,39 @@ mod tests {
         assert!((numpy_mean(&a) - naive).abs() < 1e-15);
         assert_eq!(numpy_mean(&[0.25; NUM_ALPHAS]), 0.25);
     }
+
+    /// The summation order to the last bit: values spanning 16 orders of magnitude, where
+    /// numpy's order (8 interleaved partial sums of the first 16, then the tail), a plain
+    /// left-to-right sum and "8 partial sums of the first 8, then the rest in order" all give
+    /// different bits. The expected value is `float(np.mean(np.array(a)))` (numpy 2, float64).
+    #[test]
+    fn numpy_mean_is_numpys_value_to_the_last_bit() {
+        let a: [f64; NUM_ALPHAS] = [
+            5.914093121448058e-09,
+            10442422.284151532,
+            39006053.87693097,
+            4.997999222368016e-09,
+            6.121283611030989e-09,
+            0.8996782696347811,
+            1.5696529448667917e-09,
+            81113906.19505176,
+            7.827003757293756e-09,
+            4.29240414597316e-09,
+            6.744550697237633e-09,
+            9.321874718936272e-09,
+            91444463.94025773,
+            53433004.38262426,
+            23464043.487103846,
+            0.040400453542770665,
+            16969414.17943876,
+            2.129681949914242e-09,
+            6.002088301322496e-09,
+        ];
+        assert_eq!(numpy_mean(&a), 16624911.015033562);
+        let naive = a.iter().sum::<f64>() / NUM_ALPHAS as f64;
+        assert_ne!(
+            naive, 16624911.015033562,
+            "the case must separate the orders"
+        );
+    }
 }

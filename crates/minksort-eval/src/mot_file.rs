@@ -825,6 +825,32 @@ mod tests {
         }
     }
 
+    /// The integer fast path itself (its fallback gives the same values, so only this sees
+    /// whether it is taken): up to 15 digits with or without `-`, then any non-number byte.
+    #[test]
+    fn small_integers_take_the_fast_path_up_to_15_digits() {
+        type Case = (&'static [u8], Option<(f64, usize)>);
+        let cases: [Case; 10] = [
+            (b"7", Some((7.0, 1))),
+            (b"-1,", Some((-1.0, 2))),
+            (b"123456789012345 ", Some((123456789012345.0, 15))),
+            (b"-123456789012345\n", Some((-123456789012345.0, 16))),
+            (b"-0", Some((-0.0, 2))),
+            (b"1234567890123456", None),
+            (b"-1234567890123456", None),
+            (b"1.5", None),
+            (b"2e3", None),
+            (b"-", None),
+        ];
+        for (text, want) in cases {
+            let got = small_integer(text);
+            assert_eq!(got, want, "{:?}", std::str::from_utf8(text));
+            if let Some((v, _)) = got {
+                assert_eq!(v.is_sign_negative(), text[0] == b'-');
+            }
+        }
+    }
+
     #[test]
     fn fast_lines_take_the_plain_forms_and_leave_the_rest() {
         let fast = |line: &str| {

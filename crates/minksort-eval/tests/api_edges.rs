@@ -1,0 +1,153 @@
+//! Edges of the crate's Rust API that the TrackEval fixtures do not reach: validators at their
+//! boundaries, error positions, the world-centre accessor on short tables, and HOTA's global
+//! alignment (each test was added for a mutant that a sample of cargo-mutants left alive; see
+//! docs/reliability.md, "Mutation testing (sample)").
+
+use minksort_eval::{evaluate, EvalError, FileKind, MotTable, Sequence, Similarity};
+
+/// One object in frames 1-2 with a world centre (12 GT columns, 13 tracker columns).
+fn centre_sequence() -> Sequence {
+    let gt = MotTable::parse(
+        "1,1,0,0,10,10,1,1,1,0.5,0.5,1.0\n2,1,0,0,10,10,1,1,1,0.5,0.5,1.0\n",
+        "gt",
+        FileKind::GroundTruth,
+    )
+    .unwrap();
+    let tr = MotTable::parse(
+        "1,3,0,0,10,10,1,-1,-1,-1,0.5,0.5,1.01\n2,3,0,0,10,10,1,-1,-1,-1,0.5,0.5,1.0\n",
+        "tr",
+        FileKind::Tracker,
+    )
+    .unwrap();
+    Sequence::new(gt, tr)
+}
+
+#[test]
+fn centre_distance_d0_must_be_finite_and_positive() {
+    let seq = centre_sequence();
+    for d0 in [
+        0.0,
+        -0.0,
+        -1e-300,
+        -1.0,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+    ] {
+        let err = evaluate(&seq, Similarity::Centre { d0 }).unwrap_err();
+        assert!(
+            err.to_string().contains("d0 must be > 0"),
+            "d0 = {d0}: {err}"
+        );
+    }
+    // just inside the bound, and the largest finite value
+    for d0 in [f64::MIN_POSITIVE, 5e-324, 0.2, f64::MAX] {
+        evaluate(&seq, Similarity::Centre { d0 }).unwrap();
+    }
+    let m = evaluate(&seq, Similarity::Centre { d0: 0.2 }).unwrap();
+    assert_eq!((m.clear.tp, m.clear.fn_, m.clear.fp), (2, 0, 0));
+}
+
+#[test]
+fn array_errors_name_the_one_based_row() {
+    // row 2 has frame 0
+    let data = [
+        1.0, 5.0, 0.0, 0.0, 10.0, 10.0, 1.0, 0.0, 6.0, 0.0, 0.0, 10.0, 10.0, 1.0,
+    ];
+    match MotTable::from_array(&data, 7, "tracks", FileKind::Tracker) {
+        Err(EvalError::Parse {
+            unit, line, column, ..
+        }) => assert_eq!((unit, line, column), ("row", 2, 1)),
+        other => panic!("expected a parse error, got {other:?}"),
+    }
+    // the same id twice in frame 1, on rows 1 and 3: both rows named, one-based
+    let data = [
+        1.0, 5.0, 0.0, 0.0, 10.0, 10.0, 1.0, //
+        1.0, 6.0, 20.0, 0.0, 10.0, 10.0, 1.0, //
+        1.0, 5.0, 40.0, 0.0, 10.0, 10.0, 1.0,
+    ];
+    let tr = MotTable::from_array(&data, 7, "tracks", FileKind::Tracker).unwrap();
+    let gt = MotTable::parse("1,1,0,0,10,10,1,1,1\n", "gt", FileKind::GroundTruth).unwrap();
+    let err = evaluate(&Sequence::new(gt, tr), Similarity::BoxIou).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.contains("row 3") && text.contains("first on row 1"),
+        "{text}"
+    );
+}
+
+#[test]
+fn world_centre_only_with_its_columns() {
+    let gt9 = MotTable::parse(
+        "1,1,0,0,10,10,1,1,1\n2,1,0,0,10,10,1,1,1\n",
+        "gt",
+        FileKind::GroundTruth,
+    )
+    .unwrap();
+    let gt12 = MotTable::parse(
+        "1,1,0,0,10,10,1,1,1,0.5,0.25,1.5\n",
+        "gt",
+        FileKind::GroundTruth,
+    )
+    .unwrap();
+    let tr10 = MotTable::parse(
+        "1,3,0,0,10,10,1,-1,-1,-1\n2,3,0,0,10,10,1,-1,-1,-1\n",
+        "tr",
+        FileKind::Tracker,
+    )
+    .unwrap();
+    let tr13 = MotTable::parse(
+        "1,3,0,0,10,10,1,-1,-1,-1,0.5,0.25,1.5\n",
+        "tr",
+        FileKind::Tracker,
+    )
+    .unwrap();
+    for i in 0..2 {
+        assert_eq!(gt9.rows().world(i), None);
+        assert_eq!(tr10.rows().world(i), None);
+    }
+    assert_eq!(gt12.rows().world(0), Some([0.5, 0.25, 1.5]));
+    assert_eq!(tr13.rows().world(0), Some([0.5, 0.25, 1.5]));
+}
+
+/// HOTA matches each frame by alignment x similarity, the alignment being the Jaccard index
+/// of the two ids' tracks over the sequence (TrackEval's `global_alignment_score`). One object
+/// over 10 frames; tracker id 7 covers it in frames 1-3 and, with IoU 0.6, in frame 10; id 8
+/// covers it in frames 4-9, lives 1000 more frames elsewhere and, in frame 10, covers it
+/// better (IoU 0.9). 8 has the larger overlap with the object (6.6 against 3.4) but the far
+/// smaller Jaccard index (0.0065 against 0.32), so 7 keeps frame 10 and every HOTA value equals
+/// that of the same sequence with 8's frame-10 box moved away. A per-frame IoU matching, or
+/// the raw overlap, or anything growing with the union (`overlap x union`, `overlap + union`)
+/// in place of the Jaccard index hands frame 10 to 8 and changes LocA and AssA.
+#[test]
+fn hota_matching_follows_the_global_alignment_not_the_frame_iou() {
+    let mut gt = String::new();
+    for f in 1..=10 {
+        gt += &format!("{f},1,0,0,10,10,1,1,1\n");
+    }
+    let tracks = |b_left: f64| {
+        let mut t = String::new();
+        for f in 1..=3 {
+            t += &format!("{f},7,0,0,10,10,1\n");
+        }
+        for f in 4..=9 {
+            t += &format!("{f},8,0,0,10,10,1\n");
+        }
+        t += "10,7,0,0,6,10,1\n";
+        t += &format!("10,8,{b_left},0,9,10,1\n");
+        for f in 11..=1010 {
+            t += &format!("{f},8,500,500,10,10,1\n");
+        }
+        t
+    };
+    let run = |b_left: f64| {
+        let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
+        let t = MotTable::parse(&tracks(b_left), "tr", FileKind::Tracker).unwrap();
+        evaluate(&Sequence::new(g, t), Similarity::BoxIou).unwrap()
+    };
+    let (overlapping, away) = (run(0.0), run(300.0));
+    assert_eq!(overlapping.hota, away.hota);
+    // LocA at alpha 0.05: IoU 1 in frames 1-9, then id 7's 0.6 (not 8's 0.9) in frame 10
+    let loc = overlapping.hota.loc_a[0];
+    assert!((loc - 9.6 / 10.0).abs() < 1e-12, "LocA {loc}");
+}
