@@ -122,7 +122,7 @@ mod tests {
         g.push(&[1.0, 0.0]);
         g.push(&[0.0, 1.0]);
         g.push(&[-1.0, 0.0]); // replaces [1, 0]
-        assert_eq!(g.len(), 2);
+        assert_eq!((g.len(), g.dim()), (2, 2));
         let mut kept: Vec<Vec<f32>> = g.features().map(|f| f.to_vec()).collect();
         kept.sort_by(|a, b| a.partial_cmp(b).unwrap());
         assert_eq!(kept, vec![vec![-1.0, 0.0], vec![0.0, 1.0]]);

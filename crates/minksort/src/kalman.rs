@@ -164,6 +164,44 @@ mod tests {
         // indefinite although every diagonal entry is positive
         let indefinite = Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0);
         assert!(!is_positive_definite(&indefinite) && spd_inverse(&indefinite).is_none());
+        // indefinite with a positive determinant and a positive a * d (eigenvalues 3, -1, -1):
+        // only the second leading minor, a d - b^2 = -3, tells
+        let two_negative = Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, -1.0);
+        assert!(two_negative.determinant() > 0.0);
+        assert!(!is_positive_definite(&two_negative) && spd_inverse(&two_negative).is_none());
+    }
+
+    /// Sylvester's test against a Cholesky factorisation on a grid of symmetric matrices whose
+    /// off-diagonal terms are all non-zero (every term of the determinant counts), away from
+    /// the boundary (|det| > 1e-6), positive definite or not.
+    #[test]
+    fn positive_definite_test_agrees_with_cholesky() {
+        let vals = [-0.9, -0.55, -0.2, 0.3, 0.65, 0.95];
+        let (mut yes, mut no) = (0, 0);
+        for &b in &vals {
+            for &c in &vals {
+                for &e in &vals {
+                    for &(a, d, f) in &[(1.0, 1.0, 1.0), (0.5, 2.0, 1.5), (2.0, 0.3, 0.8)] {
+                        let m = Matrix3::new(a, b, c, b, d, e, c, e, f);
+                        if f64::abs(m.determinant()) < 1e-6 {
+                            continue;
+                        }
+                        let want = m.cholesky().is_some();
+                        assert_eq!(is_positive_definite(&m), want, "{m}");
+                        assert_eq!(spd_inverse(&m).is_some(), want, "{m}");
+                        if let Some(inv) = spd_inverse(&m) {
+                            assert!((inv * m - Matrix3::identity()).norm() < 1e-9, "{m}");
+                        }
+                        if want {
+                            yes += 1
+                        } else {
+                            no += 1
+                        }
+                    }
+                }
+            }
+        }
+        assert!(yes > 50 && no > 50, "{yes} positive definite, {no} not");
     }
 
     #[test]

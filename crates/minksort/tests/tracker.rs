@@ -149,6 +149,74 @@ fn appearance_resolves_what_position_gets_wrong() {
     assert_eq!(run(1.0), vec![1, 2]);
 }
 
+/// The combined cost `(1 - lambda) C_pos + lambda C_feat`, hand-computed. One object at 0
+/// (red); then `a` at 0.1 with its colour (`C_pos = 0.1^2 / 0.011 = 0.909`, `C_feat = 0`) and
+/// `b` at 0 in an orthogonal colour (`C_pos = 0`, `C_feat = 1`): `a` costs `0.909 (1 - lambda)`,
+/// `b` costs `lambda`, so the object takes `b` below `lambda = 0.476` and `a` above it.
+#[test]
+fn combined_cost_weighs_position_by_one_minus_lambda_and_features_by_lambda() {
+    let red = [1.0f32, 0.0, 0.0];
+    let green = [0.0f32, 1.0, 0.0];
+    let run = |lambda: f64| {
+        let mut t = tracker(TrackerConfig {
+            appearance_weight: lambda,
+            ..Default::default()
+        });
+        t.step(&[det(0.0).with_feature(&red)]).unwrap();
+        t.step(&[det(0.1).with_feature(&red), det(0.0).with_feature(&green)])
+            .unwrap()
+    };
+    let crossover = 0.1f64.powi(2) / P2 / (1.0 + 0.1f64.powi(2) / P2);
+    assert!((crossover - 0.476f64).abs() < 1e-3);
+    for lambda in [0.2, 0.4, 0.47] {
+        assert_eq!(run(lambda), vec![2, 1], "lambda {lambda}");
+    }
+    for lambda in [0.48, 0.6, 0.9] {
+        assert_eq!(run(lambda), vec![1, 2], "lambda {lambda}");
+    }
+}
+
+/// The axis-box pre-check of the position gate, `|d_k| <= sqrt(g M_kk)` per axis, with
+/// covariances large enough that the gate reaches metres. Track mode (`M = P`): an object of
+/// variance 100 m^2 matches a detection 19 m away along each axis in turn (`19^2 / 100.001 =
+/// 3.61 <= 7.81`, a box half-width of 27.95 m) and not one 28 m away (`7.84`). Innovation mode
+/// (`M = P + R`, the detection's variance 100 m^2 counted too): 30 m matches (`900 / 200.001 =
+/// 4.50`, half-width 39.5 m), 40 m does not (`8.00`).
+#[test]
+fn a_wide_covariance_gates_metres_away_on_every_axis() {
+    let cases = [
+        (
+            CovarianceMode::Track,
+            [(19.0, true), (-19.0, true), (28.0, false)],
+        ),
+        (
+            CovarianceMode::Innovation,
+            [(30.0, true), (-30.0, true), (40.0, false)],
+        ),
+    ];
+    for (covariance, offsets) in cases {
+        for axis in 0..3 {
+            for (offset, matched) in offsets {
+                let mut t = tracker(TrackerConfig {
+                    covariance,
+                    ..Default::default()
+                });
+                t.step(&[Detection::isotropic([0.0, 0.0, 1.0], 100.0)])
+                    .unwrap();
+                let mut at = [0.0, 0.0, 1.0];
+                at[axis] += offset;
+                let ids = t.step(&[Detection::isotropic(at, 100.0)]).unwrap();
+                let want = if matched { 1 } else { 2 };
+                assert_eq!(
+                    ids,
+                    vec![want],
+                    "{covariance:?}, axis {axis}, offset {offset}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn features_are_normalised_on_entry() {
     let cfg = TrackerConfig {
@@ -164,6 +232,25 @@ fn features_are_normalised_on_entry() {
     );
     let stored: Vec<f32> = t.objects()[0].gallery().features().next().unwrap().to_vec();
     assert!((stored[0] - 0.6).abs() < 1e-6 && (stored[1] - 0.8).abs() < 1e-6);
+    // every lane of the 8-lane sum of squares (dims 1-19: whole blocks of 8 and tails): the
+    // feature v = (1, 2, ..., n) is stored as v / |v|, |v|^2 = n (n + 1) (2n + 1) / 6
+    for n in 1..=19usize {
+        let v: Vec<f32> = (1..=n).map(|k| k as f32).collect();
+        let mut t = tracker(TrackerConfig {
+            appearance_weight: 0.5,
+            ..Default::default()
+        });
+        t.step(&[det(0.0).with_feature(&v)]).unwrap();
+        let norm = ((n * (n + 1) * (2 * n + 1)) as f64 / 6.0).sqrt();
+        let stored = t.objects()[0].gallery().features().next().unwrap().to_vec();
+        for (k, &x) in stored.iter().enumerate() {
+            let want = (k + 1) as f64 / norm;
+            assert!(
+                (x as f64 - want).abs() < 1e-6,
+                "dim {n}, lane {k}: {x} vs {want}"
+            );
+        }
+    }
 }
 
 #[test]

@@ -135,6 +135,32 @@ fn outside_the_frustum_or_the_range_is_not_expected() {
     }
 }
 
+/// Each edge of the image minus its margin (8 px left and right, 6 px top and bottom; pixel
+/// centres at integers, so u in [7.5, 151.5], v in [5.5, 113.5]), half a pixel inside (expected
+/// visible) and half a pixel outside (not).
+#[test]
+fn every_image_edge_is_where_the_margin_says() {
+    let at = |u: f64, v: f64| [(u - 79.5) / 100.0, (v - 59.5) / 100.0, 1.0];
+    let points = [
+        at(8.0, 60.0),
+        at(7.0, 60.0),
+        at(151.0, 60.0),
+        at(152.0, 60.0),
+        at(80.0, 6.0),
+        at(80.0, 5.0),
+        at(80.0, 113.0),
+        at(80.0, 114.0),
+    ];
+    for mode in [VisibilityMode::Frustum, VisibilityMode::Occlusion] {
+        let t = world(mode, &points);
+        assert_eq!(
+            t.expected_visible(&camera()).unwrap(),
+            vec![true, false, true, false, true, false, true, false],
+            "{mode:?}"
+        );
+    }
+}
+
 #[test]
 fn behind_the_measured_depth_is_hidden_and_in_front_is_expected() {
     let points = [[0.0, 0.0, 1.0], [0.2, 0.0, 2.0], [-0.2, 0.0, 2.0]];
