@@ -161,6 +161,39 @@ fn every_image_edge_is_where_the_margin_says() {
     }
 }
 
+/// An occluder dropped by `max_age` hides nothing afterwards: the step's occluder index (kept
+/// from step to step) loses its leaf when the last object of the world model goes.
+#[test]
+fn a_dropped_occluder_no_longer_hides() {
+    let cam = camera();
+    let mut t = Tracker::new(TrackerConfig {
+        max_age: Some(1),
+        ..config(VisibilityMode::Occlusion)
+    })
+    .unwrap();
+    let (b, a) = ([0.0, 0.0, 1.0], [0.0, 0.0, 0.5]);
+    t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+    t.step_with_camera(&[det(b), det(a)], None, Some(&cam))
+        .unwrap();
+    assert_eq!(t.objects().len(), 2);
+    // b matched while a hides it: no evidence
+    let before = t.objects()[0].existence();
+    t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+    assert_eq!(t.objects()[0].existence(), before);
+    // until a, the last object, is dropped ...
+    let mut steps = 0;
+    while t.objects().len() > 1 {
+        t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+        steps += 1;
+        assert!(steps < 5, "a is never dropped");
+    }
+    // ... then b's matches count again
+    let e = t.objects()[0].existence();
+    assert!(e + EXISTENCE_HIT < EXISTENCE_MAX);
+    t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+    assert_eq!(t.objects()[0].existence(), e + EXISTENCE_HIT);
+}
+
 #[test]
 fn behind_the_measured_depth_is_hidden_and_in_front_is_expected() {
     let points = [[0.0, 0.0, 1.0], [0.2, 0.0, 2.0], [-0.2, 0.0, 2.0]];
