@@ -135,6 +135,65 @@ fn outside_the_frustum_or_the_range_is_not_expected() {
     }
 }
 
+/// Each edge of the image minus its margin (8 px left and right, 6 px top and bottom; pixel
+/// centres at integers, so u in [7.5, 151.5], v in [5.5, 113.5]), half a pixel inside (expected
+/// visible) and half a pixel outside (not).
+#[test]
+fn every_image_edge_is_where_the_margin_says() {
+    let at = |u: f64, v: f64| [(u - 79.5) / 100.0, (v - 59.5) / 100.0, 1.0];
+    let points = [
+        at(8.0, 60.0),
+        at(7.0, 60.0),
+        at(151.0, 60.0),
+        at(152.0, 60.0),
+        at(80.0, 6.0),
+        at(80.0, 5.0),
+        at(80.0, 113.0),
+        at(80.0, 114.0),
+    ];
+    for mode in [VisibilityMode::Frustum, VisibilityMode::Occlusion] {
+        let t = world(mode, &points);
+        assert_eq!(
+            t.expected_visible(&camera()).unwrap(),
+            vec![true, false, true, false, true, false, true, false],
+            "{mode:?}"
+        );
+    }
+}
+
+/// An occluder dropped by `max_age` hides nothing afterwards: the step's occluder index (kept
+/// from step to step) loses its leaf when the last object of the world model goes.
+#[test]
+fn a_dropped_occluder_no_longer_hides() {
+    let cam = camera();
+    let mut t = Tracker::new(TrackerConfig {
+        max_age: Some(1),
+        ..config(VisibilityMode::Occlusion)
+    })
+    .unwrap();
+    let (b, a) = ([0.0, 0.0, 1.0], [0.0, 0.0, 0.5]);
+    t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+    t.step_with_camera(&[det(b), det(a)], None, Some(&cam))
+        .unwrap();
+    assert_eq!(t.objects().len(), 2);
+    // b matched while a hides it: no evidence
+    let before = t.objects()[0].existence();
+    t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+    assert_eq!(t.objects()[0].existence(), before);
+    // until a, the last object, is dropped ...
+    let mut steps = 0;
+    while t.objects().len() > 1 {
+        t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+        steps += 1;
+        assert!(steps < 5, "a is never dropped");
+    }
+    // ... then b's matches count again
+    let e = t.objects()[0].existence();
+    assert!(e + EXISTENCE_HIT < EXISTENCE_MAX);
+    t.step_with_camera(&[det(b)], None, Some(&cam)).unwrap();
+    assert_eq!(t.objects()[0].existence(), e + EXISTENCE_HIT);
+}
+
 #[test]
 fn behind_the_measured_depth_is_hidden_and_in_front_is_expected() {
     let points = [[0.0, 0.0, 1.0], [0.2, 0.0, 2.0], [-0.2, 0.0, 2.0]];
