@@ -52,7 +52,8 @@ impl Isa {
     }
 }
 
-/// The widest supported set of `wanted` (or of all when `wanted` is `None`).
+/// The set for a `MINKSORT_SIMD` value: `off` none, `avx2` AVX2 + FMA when supported, anything
+/// else (or nothing) the widest supported set.
 fn choose(request: Option<&str>) -> Option<Isa> {
     let best = [Isa::Avx512, Isa::Avx2Fma]
         .into_iter()
