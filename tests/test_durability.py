@@ -19,6 +19,7 @@ import zlib
 
 import numpy as np
 import pytest
+from writer_interrupt import writer_dies_at_frame
 
 import minksort.io.atomic as atomic_mod
 from minksort.io.atomic import atomic_write_json, fsync_dir
@@ -202,21 +203,8 @@ def test_generate_resumes_past_a_frame_whose_journal_a_crash_lost(tmp_path, dama
     ref = tmp_path / "ref"
     generate_dataset(ref, preset="tiny", plants=1, seed=0, progress=False)
     out = tmp_path / "out"
-    real = SequenceWriter.write_frame
-    calls = {"n": 0}
-
-    def dying(self, n, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt("killed")
-        return real(self, n, *a, **k)
-
-    SequenceWriter.write_frame = dying
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            generate_dataset(out, preset="tiny", plants=1, seed=0, progress=False)
-    finally:
-        SequenceWriter.write_frame = real
+    with writer_dies_at_frame(4), pytest.raises(KeyboardInterrupt):
+        generate_dataset(out, preset="tiny", plants=1, seed=0, progress=False)
     journal = out / "plant-0000" / "frames" / "000002" / ".journal.json"
     if damage == "no journal":
         journal.unlink()

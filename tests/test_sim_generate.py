@@ -6,9 +6,10 @@ import os
 
 import numpy as np
 import pytest
+from writer_interrupt import writer_dies_at_frame
 
 from minksort.cli import main as cli_main
-from minksort.io.dataset import SequenceReader, SequenceWriter
+from minksort.io.dataset import SequenceReader
 from minksort.seeds import plant_seed
 from minksort.sim.config import DEFAULTS, PRESET_DIR, resolve_config
 from minksort.sim.generate import GENERATOR, generate_dataset
@@ -124,19 +125,8 @@ def test_clean_depth_switch(tmp_path):
 def test_resume_after_interruption_gives_identical_files(tiny, tmp_path, monkeypatch):
     out, _ = tiny
 
-    real = SequenceWriter.write_frame
-    calls = {"n": 0}
-
-    def dying(self, n, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt("killed")
-        return real(self, n, *a, **k)
-
-    monkeypatch.setattr(SequenceWriter, "write_frame", dying)
-    with pytest.raises(KeyboardInterrupt):
+    with writer_dies_at_frame(4), pytest.raises(KeyboardInterrupt):
         generate_dataset(tmp_path, preset="tiny", plants=1, seed=0, progress=False)
-    monkeypatch.setattr(SequenceWriter, "write_frame", real)
     r = SequenceReader(tmp_path / "plant-0000")
     assert not r.is_complete() and r.num_frames == 3
     with pytest.raises(ValueError, match="resume"):

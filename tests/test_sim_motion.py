@@ -15,8 +15,9 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 generate = pytest.importorskip("minksort.sim.generate")
 from scipy.spatial.transform import Rotation  # noqa: E402
+from writer_interrupt import writer_dies_at_frame  # noqa: E402
 
-from minksort.io.dataset import SequenceReader, SequenceWriter  # noqa: E402
+from minksort.io.dataset import SequenceReader  # noqa: E402
 from minksort.seeds import stream  # noqa: E402
 from minksort.sim import motion  # noqa: E402
 from minksort.sim.config import DEFAULTS, resolve_config  # noqa: E402
@@ -268,19 +269,8 @@ def test_state_at_a_view_depends_on_the_views_before_it():
 
 
 def test_resume_resimulates_the_path_and_gives_identical_files(runs, tmp_path, monkeypatch):
-    real = SequenceWriter.write_frame
-    calls = {"n": 0}
-
-    def dying(self, n, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == 4:
-            raise KeyboardInterrupt("killed")
-        return real(self, n, *a, **k)
-
-    monkeypatch.setattr(SequenceWriter, "write_frame", dying)
-    with pytest.raises(KeyboardInterrupt):
+    with writer_dies_at_frame(4), pytest.raises(KeyboardInterrupt):
         generate_dataset(tmp_path, preset="tiny", seed=0, progress=False, overrides=ON)
-    monkeypatch.setattr(SequenceWriter, "write_frame", real)
     generate_dataset(tmp_path, preset="tiny", seed=0, resume=True, progress=False, overrides=ON)
     a = {k: v for k, v in _files(runs["on"][0]).items() if k != "summary.json"}
     b = {k: v for k, v in _files(tmp_path / "plant-0000").items() if k != "summary.json"}
