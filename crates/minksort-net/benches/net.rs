@@ -15,6 +15,9 @@ use rayon::prelude::*;
 use std::hint::black_box;
 use std::time::Duration;
 
+#[path = "support/cpu_clock.rs"]
+mod cpu_clock;
+
 /// Points per synthetic cloud: a 2-4 cm tomato at 0.4-0.6 m fills a few thousand pixels.
 const POINTS: usize = 2000;
 
@@ -23,18 +26,7 @@ const POINTS: usize = 2000;
 /// the single-core cost of the pass, undisturbed by waiting for the CPU).
 fn cpu_time() -> Option<Duration> {
     std::env::var_os("MINKSORT_BENCH_CPU_TIME")?;
-    #[repr(C)]
-    struct Timespec {
-        sec: i64,
-        nsec: i64,
-    }
-    extern "C" {
-        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-    }
-    let mut ts = Timespec { sec: 0, nsec: 0 };
-    // SAFETY: CLOCK_PROCESS_CPUTIME_ID (2) into a valid timespec
-    unsafe { clock_gettime(2, &mut ts) };
-    Some(Duration::new(ts.sec as u64, ts.nsec as u32))
+    Some(cpu_clock::process_cpu_time())
 }
 
 /// Times `f` with wall time, or CPU time (see [`cpu_time`]).

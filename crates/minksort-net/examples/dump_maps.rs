@@ -31,6 +31,9 @@ use std::io::{BufRead, Write};
 use std::path::Path;
 use std::time::Instant;
 
+#[path = "../benches/support/cpu_clock.rs"]
+mod cpu_clock;
+
 const POINTS: usize = 2000;
 
 fn clouds(n: usize) -> Vec<Vec<f32>> {
@@ -41,18 +44,7 @@ fn clouds(n: usize) -> Vec<Vec<f32>> {
 
 /// Process CPU time, seconds (all threads).
 fn cpu_seconds() -> f64 {
-    #[repr(C)]
-    struct Timespec {
-        sec: i64,
-        nsec: i64,
-    }
-    extern "C" {
-        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-    }
-    let mut ts = Timespec { sec: 0, nsec: 0 };
-    // SAFETY: CLOCK_PROCESS_CPUTIME_ID (2) into a valid timespec
-    unsafe { clock_gettime(2, &mut ts) };
-    ts.sec as f64 + ts.nsec as f64 * 1e-9
+    cpu_clock::process_cpu_time().as_secs_f64()
 }
 
 /// A little-endian `.npy` file (format 1.0).
