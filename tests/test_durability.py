@@ -219,3 +219,121 @@ def test_generate_resumes_past_a_frame_whose_journal_a_crash_lost(tmp_path, dama
     a, b = files(ref), files(out)
     assert sorted(a) == sorted(b) and "plant-0000/frames/000002/depth.png" in a
     assert all(a[k] == b[k] for k in a)
+
+
+# ------------------------------------------------------------------ review findings (branch issue17c)
+
+def test_folders_makedirs_created_are_made_durable_up_to_the_first_that_existed(tmp_path, rec):
+    """A file's name is only as durable as every folder name on its path: a sequence (and an
+    atomic write with make_parents) in folders created on the way fsyncs the parent of each
+    of them (was: the immediate parent only)."""
+    top = tmp_path / "top"
+    top.mkdir()
+    d = top / "a" / "b" / "seq"
+    _write(d)
+    m = rec.index("rename", lambda e: e[2] == os.path.abspath(d / "sequence.json"), last=True)
+    for folder in (top, top / "a", top / "a" / "b"):
+        assert _fsynced_before(rec, os.stat(folder).st_ino, m), f"{folder} not fsynced before the marker"
+    assert not _fsynced_before(rec, os.stat(tmp_path).st_ino, len(rec.events))  # existed already
+    rec.events.clear()
+    atomic_write_json(top / "x" / "y" / "f.json", {"v": 1}, make_parents=True)
+    synced = {e[1] for e in rec.events if e[0] == "fsync" and e[2] == "dir"}
+    assert synced == {os.stat(p).st_ino for p in (top, top / "x", top / "x" / "y")}
+
+
+def test_fsync_dir_refuses_a_folder_it_cannot_open_and_ignores_only_what_cannot_sync(tmp_path, monkeypatch):
+    """Only fsync errors that mean "this folder cannot be synced" (EINVAL, ENOTSUP/EOPNOTSUPP,
+    EBADF) are a no-op; a folder that cannot be opened (EACCES: writable but not readable) is
+    an OSError naming it, as is EACCES from fsync (was: both silently ignored)."""
+    real_open = os.open
+
+    def no_read(path, flags, *a, **k):
+        if flags & getattr(os, "O_DIRECTORY", 0):
+            raise PermissionError(errno.EACCES, "Permission denied")
+        return real_open(path, flags, *a, **k)
+
+    monkeypatch.setattr(atomic_mod.os, "open", no_read)
+    with pytest.raises(OSError) as e:
+        fsync_dir(tmp_path)
+    assert e.value.errno == errno.EACCES and e.value.filename == str(tmp_path)
+    monkeypatch.setattr(atomic_mod.os, "open", real_open)
+    for code in (errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EBADF):
+        monkeypatch.setattr(atomic_mod.os, "fsync", lambda fd, c=code: (_ for _ in ()).throw(OSError(c, "x")))
+        fsync_dir(tmp_path)
+    monkeypatch.setattr(atomic_mod.os, "fsync", lambda fd: (_ for _ in ()).throw(OSError(errno.EACCES, "x")))
+    with pytest.raises(OSError) as e:
+        fsync_dir(tmp_path)
+    assert e.value.errno == errno.EACCES and e.value.filename == str(tmp_path)
+
+
+def test_fsync_paths_falls_back_to_a_writable_descriptor_where_read_only_cannot_be_synced(tmp_path, monkeypatch):
+    """A system whose fsync needs a descriptor open for writing (Windows' _commit: EBADF on a
+    read-only one) still gets every file synced (was: the EBADF was raised)."""
+    import fcntl
+
+    files = []
+    for k in range(3):
+        p = tmp_path / f"f{k}"
+        p.write_bytes(b"x" * k)
+        files.append(str(p))
+    real_fsync = os.fsync
+    synced = []
+
+    def fsync(fd):
+        if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY and not stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise OSError(errno.EBADF, "Bad file descriptor")
+        real_fsync(fd)
+        synced.append(os.fstat(fd).st_ino)
+
+    monkeypatch.setattr(atomic_mod.os, "fsync", fsync)
+    atomic_mod.fsync_paths(files + [str(tmp_path)])
+    assert sorted(synced) == sorted([os.stat(p).st_ino for p in files] + [os.stat(tmp_path).st_ino])
+    # any other error is raised, naming the file
+    monkeypatch.setattr(atomic_mod.os, "fsync", lambda fd: (_ for _ in ()).throw(OSError(errno.EIO, "I/O")))
+    with pytest.raises(OSError) as e:
+        atomic_mod.fsync_file(files[1])
+    assert e.value.errno == errno.EIO and e.value.filename == files[1]
+
+
+def test_atomic_open_after_the_rename_a_failed_folder_fsync_leaves_the_new_file_and_names_the_folder(
+        tmp_path, monkeypatch):
+    """What atomic_open's docstring now says: the destination is untouched only by failures
+    before the rename; a failing folder fsync after it raises naming the folder, with the new
+    file complete in place and no temporary left."""
+    dest = tmp_path / "a.json"
+    atomic_write_json(dest, {"v": 1})
+
+    def failing(folder):
+        raise OSError(errno.EIO, "Input/output error", str(folder))
+
+    monkeypatch.setattr(atomic_mod, "fsync_dir", failing)
+    with pytest.raises(OSError) as e:
+        atomic_write_json(dest, {"v": 2})
+    assert e.value.errno == errno.EIO and e.value.filename == str(tmp_path)
+    assert json.loads(dest.read_bytes()) == {"v": 2}
+    assert sorted(os.listdir(tmp_path)) == ["a.json"]
+
+
+def test_a_frame_of_an_older_journal_format_is_not_called_damaged(tmp_path):
+    """A sequence interrupted by a minksort from before the journals' sizes and checksums: its
+    frames are written again on resume (has_frame), and a finish without that says they
+    cannot be checked, not that a crash damaged them."""
+    d = tmp_path / "s"
+    w = SequenceWriter(d, K)
+    for n in (1, 2):
+        _frame(w, n)
+    jp = d / "frames" / "000002" / ".journal.json"
+    j = json.loads(jp.read_bytes())
+    del j["files"]
+    jp.write_text(json.dumps(j))
+    w2 = SequenceWriter(d, K, resume=True)
+    with pytest.raises(ValueError) as e:
+        w2.finish(None, None)
+    msg = str(e.value)
+    assert str(jp) in msg and "older than the frames' sizes and checksums, not damaged" in msg, msg
+    assert "crash" not in msg and "frame 2 cannot be checked" in msg
+    w3 = SequenceWriter(d, K, resume=True)
+    assert [w3.has_frame(n) for n in (1, 2)] == [True, False]
+    _frame(w3, 2)
+    w3.finish(None, None)
+    assert SequenceReader(d).is_complete()

@@ -567,3 +567,347 @@ def test_coco_results(valid, data):
                 assert decode_segmentation(seg, 12, 16, where).shape == (12, 16)
 
     holds(read, p)
+
+
+# --------------------------------------------------------------------------- ROS bags (the importer)
+
+BAG_T0 = 1_700_000_000 * 10**9
+_BAG_TOPICS = {False: {"rgb": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
+                       "info": "/camera/color/camera_info"},
+               True: {"rgb": "/wrist/rgb/compressed", "depth": "/wrist/depth", "info": "/wrist/info"}}
+# the byte-level targets: (bag kind, the file of the bag that is mutated)
+BAG_FILES = [("ros1", ".bag"), ("ros1-bz2", ".bag"), ("ros1-lz4", ".bag"), ("ros2-sqlite3", ".db3"),
+             ("ros2-mcap", ".mcap"), ("ros2-sqlite3", "metadata.yaml")]
+
+
+def _bag_recording(seq, ros2):
+    """The messages of a valid bag of the valid sequence, in order, as ``[topic, msgtype, msg,
+    stamp]``: ROS 1 as realsense-ros records (rgb8, 16UC1 depth in mm, /tf + /tf_static); ROS 2
+    a custom layout (PNG-compressed colour, 32FC1 depth in both byte orders)."""
+    from bag_writer import BagWriter
+
+    r = SequenceReader(seq)
+    b = BagWriter(None, ros2=ros2)
+    topics = _BAG_TOPICS[ros2]
+    mount = np.eye(4)
+    mount[:3, 3] = [0.03, -0.01, 0.05]
+    b.tf([("tool0", "cam", mount)], BAG_T0 - 10**9, static=True)
+    for n in range(1, r.num_frames + 1):
+        f, s = r.frame(n), BAG_T0 + (n - 1) * 10**9
+        tool = f["T_world_camera"] @ np.linalg.inv(mount)
+        for dt in (-200_000_000, 0, 200_000_000):  # the arm stands still around each picture
+            b.tf([("base_link", "tool0", tool)], s + dt)
+        b.info(topics["info"], s, "cam", r.intrinsics)
+        if ros2:
+            b.compressed(topics["rgb"], s, "cam", f["rgb"], "png")
+            b.image(topics["depth"], s + 1_000_000, "cam", f["depth"].astype(np.float32), "32FC1",
+                    bigendian=n % 2 == 0)
+        else:
+            b.image(topics["rgb"], s, "cam", f["rgb"], "rgb8")
+            raw = np.rint(f["depth"] / r.depth_scale).astype(np.uint16)
+            b.image(topics["depth"], s + 1_000_000, "cam", raw, "16UC1")
+    return b.recorded
+
+
+def _write_bag(path, kind, recorded):
+    from bag_writer import BagWriter
+    from rosbags.rosbag2 import StoragePlugin
+
+    ros2 = kind.startswith("ros2")
+    storage = StoragePlugin.MCAP if kind == "ros2-mcap" else StoragePlugin.SQLITE3
+    compression = kind.split("-")[1] if kind.startswith("ros1-") else None
+    b = BagWriter(Path(path), ros2=ros2, storage=storage, compression=compression)
+    try:
+        b.replay(recorded)
+    finally:
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def bags(valid):
+    pytest.importorskip("rosbags")
+    root = valid["root"] / "bags"
+    root.mkdir()
+    rec = {ros2: _bag_recording(valid["seq"], ros2) for ros2 in (False, True)}
+    out = _Valid({"root": root, "recorded": rec, "paths": {}})
+    for kind in ("ros1", "ros1-bz2", "ros1-lz4", "ros2-sqlite3", "ros2-mcap"):
+        path = root / (kind + (".bag" if kind.startswith("ros1") else ""))
+        _write_bag(path, kind, rec[kind.startswith("ros2")])
+        out["paths"][kind] = path
+        _import_holds(path, root / f"{kind}-imported", kind.startswith("ros2"), must_load=True)
+    return out
+
+
+def _no_constant(name):
+    raise AssertionError(f"the imported sequence.json holds {name}")
+
+
+def _import_holds(bag, out, ros2, must_load=False):
+    """The property for one bag: the import gives a complete, readable sequence, or a
+    ValueError / OSError naming the bag; either way nothing is left beside ``out`` but ``out``
+    (only when it succeeded)."""
+    from minksort.io.rosbag import import_rosbag
+
+    topics = _BAG_TOPICS[ros2]
+    opts = (dict(rgb_topic=topics["rgb"], depth_topic=topics["depth"], info_topic=topics["info"],
+                 sync_tolerance=0.003) if ros2 else dict(stationary=True))
+    before = set(os.listdir(out.parent))
+    loaded = []
+
+    def run():
+        s = import_rosbag(bag, out, world_frame="base_link", **opts)
+        r = SequenceReader(out)
+        assert r.is_complete() and r.num_frames == s["frames"] >= 1
+        # what the import records is strict JSON: no NaN / Infinity from the bag's numbers
+        json.loads((out / "sequence.json").read_text(), parse_constant=_no_constant)
+        W, H = r.intrinsics["width"], r.intrinsics["height"]
+        for n in range(1, r.num_frames + 1):
+            f = r.frame(n)
+            assert f["rgb"].shape == (H, W, 3) and f["depth"].shape == (H, W)
+            assert np.all(np.isfinite(f["depth"])) and np.all(f["depth"] >= 0)
+            assert np.all(np.isfinite(f["T_world_camera"]))
+        loaded.append(s)
+
+    holds(run, bag)
+    assert loaded or not must_load
+    left = set(os.listdir(out.parent)) - before - ({out.name} if loaded else set())
+    assert not left, f"left behind: {sorted(left)}"
+
+
+@pytest.mark.parametrize("kind,member", BAG_FILES, ids=[f"{k}-{m.lstrip('.')}" for k, m in BAG_FILES])
+@FUZZ
+@given(data=st.data())
+def test_rosbag_bytes(bags, kind, member, data):
+    import shutil
+
+    _case[0] += 1
+    case = bags["root"] / "cases" / f"{kind}-{_case[0]}"
+    case.mkdir(parents=True)
+    src = bags["paths"][kind]
+    bag = case / src.name
+    if src.is_dir():
+        shutil.copytree(src, bag)
+        target = next(p for p in bag.iterdir() if p.name.endswith(member))
+    else:
+        shutil.copy(src, bag)
+        target = bag
+    good = target.read_bytes()
+    if member == "metadata.yaml" and data.draw(st.booleans()):
+        import yaml
+
+        blob = yaml.safe_dump(data.draw(mutated_tree(yaml.safe_load(good)))).encode()
+    else:
+        blob = data.draw(mutated_bytes(good, text=member == "metadata.yaml"))
+    target.write_bytes(blob)
+    _import_holds(bag, case / "out", kind.startswith("ros2"))
+
+
+_ODD_INTS = [0, 1, 2, 3, 4, 7, 255, 256, 2**15, 2**16 - 1, 16384, 16385, 10**6, 2**31 - 1, 2**31, 2**32 - 1,
+             -1, -2**31]
+_ODD_FLOATS = [float("nan"), float("inf"), float("-inf"), 0.0, -0.0, 1e308, -1e308, 1e-320, 1.5, -1.0, 1e9]
+_ODD_STRINGS = ["", "/", "x" * 300, "rgb8", "bgr8", "rgba8", "bgra8", "mono8", "16UC1", "32FC1", "mono16", "yuv422",
+                "base_link", "/base_link", "tool0", "cam", "plumb_bob", "rational_polynomial", "equidistant",
+                "png", "jpeg", "\u00e9", "a\x00b"]
+
+
+def _leaves(msg, path=()):
+    """Every editable place of a message: dataclass fields, arrays, lists and their items."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(msg):
+        for f in dataclasses.fields(msg):
+            yield from _leaves(getattr(msg, f.name), path + (f.name,))
+        return
+    yield path
+    if isinstance(msg, list):
+        for i, v in enumerate(msg):
+            yield from _leaves(v, path + (i,))
+
+
+def _get(msg, path):
+    for k in path:
+        msg = msg[k] if isinstance(k, int) else getattr(msg, k)
+    return msg
+
+
+def _set(msg, path, value):
+    parent = _get(msg, path[:-1])
+    if isinstance(path[-1], int):
+        parent[path[-1]] = value
+    else:
+        setattr(parent, path[-1], value)
+
+
+def _odd_value(draw, old):
+    if isinstance(old, bool):
+        return draw(st.booleans())
+    if isinstance(old, (int, np.integer)):
+        return draw(st.one_of(st.sampled_from(_ODD_INTS), st.integers(-2**31, 2**32 - 1)))
+    if isinstance(old, (float, np.floating)):
+        return draw(st.one_of(st.sampled_from(_ODD_FLOATS), st.floats()))
+    if isinstance(old, str):
+        return draw(st.one_of(st.sampled_from(_ODD_STRINGS), st.text(max_size=8)))
+    if isinstance(old, list):
+        op = draw(st.sampled_from(["empty", "drop", "double"]))
+        return [] if op == "empty" else old[1:] if op == "drop" else old + copy.deepcopy(old)
+    if isinstance(old, np.ndarray):
+        a = old.copy()
+        op = draw(st.sampled_from(["truncate", "empty", "double", "value", "random"]))
+        if op == "truncate":
+            return a[:draw(st.integers(0, max(0, a.size - 1)))]
+        if op == "empty":
+            return a[:0]
+        if op == "double":
+            return np.concatenate([a, a])
+        if op == "random":
+            return np.frombuffer(draw(st.binary(max_size=64)), np.uint8).astype(a.dtype)
+        if a.size:
+            i = draw(st.integers(0, a.size - 1))
+            if a.dtype.kind == "f":
+                a.flat[i] = draw(st.sampled_from(_ODD_FLOATS))
+            else:
+                a.flat[i] ^= 1 << draw(st.integers(0, 7))
+        return a
+    return old
+
+
+@st.composite
+def edited_recording(draw, recorded, ser):
+    """1-3 edits of a bag's messages: a field of one message given an odd value (sizes,
+    encodings, stamps, frame ids, quaternions, K, D, image data...); a message deleted,
+    repeated, moved to another topic (its bytes then read as that topic's type, or the topic
+    takes its type), given another bag time; or its serialised bytes damaged."""
+    rec = [list(e) for e in recorded]
+    for _ in range(draw(st.integers(1, 3))):
+        i = draw(st.integers(0, len(rec) - 1)) if rec else 0
+        op = draw(st.sampled_from(["field", "field", "field", "delete", "repeat", "topic", "time", "bytes"]))
+        if not rec:
+            break
+        topic, msgtype, msg, stamp = rec[i]
+        if op == "field" and not isinstance(msg, bytes):
+            new = copy.deepcopy(msg)
+            path = draw(st.sampled_from([p for p in _leaves(new) if p]))
+            _set(new, path, _odd_value(draw, _get(new, path)))
+            try:
+                ser(new, msgtype)
+            except Exception:  # a value its type cannot hold: this edit is skipped
+                continue
+            rec[i][2] = new
+        elif op == "delete":
+            del rec[i]
+        elif op == "repeat":
+            rec.insert(draw(st.integers(i, len(rec))), copy.deepcopy(rec[i]))
+        elif op == "topic":
+            rec[i][0] = draw(st.sampled_from(sorted({e[0] for e in rec})))
+        elif op == "time":
+            rec[i][3] = draw(st.sampled_from([0, 1, BAG_T0, stamp - 10**9, stamp + 10**9, rec[-1][3], rec[0][3]]))
+        elif op == "bytes":
+            raw = msg if isinstance(msg, bytes) else ser(msg, msgtype)
+            rec[i][2] = draw(mutated_bytes(bytes(raw)))
+    return rec
+
+
+@pytest.mark.parametrize("kind", ["ros1", "ros2-sqlite3"])
+@FUZZ
+@given(data=st.data())
+def test_rosbag_messages(bags, kind, data):
+    from bag_writer import BagWriter
+
+    ros2 = kind.startswith("ros2")
+    ser = BagWriter(None, ros2=ros2).serialize
+    rec = data.draw(edited_recording(bags["recorded"][ros2], ser))
+    _case[0] += 1
+    case = bags["root"] / "cases" / f"msg-{kind}-{_case[0]}"
+    case.mkdir(parents=True)
+    bag = case / ("bag" + ("" if ros2 else ".bag"))
+    try:
+        _write_bag(bag, kind, rec)
+    except Exception:  # rosbags' writer refuses it (e.g. a bag time before 1970 in ROS 1): no bag
+        hypothesis.reject()
+    _import_holds(bag, case / "out", ros2)
+
+
+def _edited_bag(bags, ros2, edit, name):
+    rec = copy.deepcopy(bags["recorded"][ros2])
+    edit(rec)
+    case = bags["root"] / "cases" / name
+    case.mkdir(parents=True)
+    bag = case / ("bag" + ("" if ros2 else ".bag"))
+    _write_bag(bag, "ros2-sqlite3" if ros2 else "ros1", rec)
+    return bag
+
+
+def _on(rec, topic):
+    return [e[2] for e in rec if e[0] == topic]
+
+
+def _png_bomb(rec):  # 186 kB of PNG that decodes to 8000 x 8000 x 3 bytes (192 MB)
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.new("RGB", (8000, 8000)).save(buf, format="PNG")
+    for m in _on(rec, _BAG_TOPICS[True]["rgb"]):
+        m.data = np.frombuffer(buf.getvalue(), np.uint8)
+
+
+def _distortion(value):
+    def edit(rec):
+        for m in _on(rec, _BAG_TOPICS[False]["info"]):
+            m.D = np.array([value, 0, 0, 0, 0], np.float64)
+    return edit
+
+
+def _k_entry(i, value):
+    def edit(rec):
+        for m in _on(rec, _BAG_TOPICS[False]["info"]):
+            m.K = m.K.copy()
+            m.K[i] = value
+    return edit
+
+
+def _wide(rec):  # 16385 x 1 px, images and camera_info agreeing: past the format's limit
+    t = _BAG_TOPICS[False]
+    for m in _on(rec, t["info"]):
+        m.width, m.height = 16385, 1
+    for m in _on(rec, t["rgb"]) + _on(rec, t["depth"]):
+        bpp = m.step // m.width
+        m.width, m.height, m.step, m.data = 16385, 1, 16385 * bpp, np.zeros(16385 * bpp, np.uint8)
+
+
+def _overflow(rec):  # two finite links whose translations add up to inf
+    for m in _on(rec, "/tf") + _on(rec, "/tf_static"):
+        m.transforms[0].transform.translation.x = 1e308
+
+
+FOUND = {  # name: (ROS 2?, edit, the error)
+    "png-bomb": (True, _png_bomb, r"/wrist/rgb/compressed images are 8000x8000, camera_info \(/wrist/info\) "
+                                  r"says 16x12"),
+    "distortion-nan": (False, _distortion(float("nan")), r"camera_info message 0: camera_info distortion "
+                                                         r"coefficients D are not all finite: \[nan"),
+    "distortion-inf": (False, _distortion(float("inf")), r"camera_info message 0: camera_info distortion "
+                                                         r"coefficients D"),
+    "K-row-3": (False, _k_entry(6, 5.0), r"camera_info message 0: camera_info K is not a camera matrix"),
+    "K-22-zero": (False, _k_entry(8, 0.0), r"camera_info message 0: camera_info K is not a camera matrix"),
+    "too-wide": (False, _wide, r"camera_info message 0: camera_info image size 16385x1 is beyond the dataset "
+                               r"format's limit of 16384 px"),
+    "pose-overflow": (False, _overflow, r"/camera/color/image_raw message 0: the camera pose at its stamp is "
+                                        r"not finite"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FOUND))
+def test_rosbag_garbage_found_by_the_fuzzer(bags, name):
+    """Bags the fuzzing and its follow-up found wrong before their fixes, pinned: refused,
+    naming the bag, its topic and message, within the time and memory bounds."""
+    from minksort.io.rosbag import import_rosbag
+
+    is_ros2, edit, message = FOUND[name]
+    bag = _edited_bag(bags, is_ros2, edit, f"found-{name}")
+    _import_holds(bag, bag.parent / "out", is_ros2)
+    t = _BAG_TOPICS[True]
+    opts = dict(rgb_topic=t["rgb"], depth_topic=t["depth"], info_topic=t["info"]) if is_ros2 else {}
+    with pytest.raises(ValueError, match=message) as e:
+        import_rosbag(bag, bag.parent / "out", world_frame="base_link", **opts)
+    assert str(bag) in str(e.value)

@@ -133,6 +133,18 @@ mod tests {
         assert!((k.backproject(u, v, 0.7) - p).norm() < 1e-12);
     }
 
+    /// A crop moves the principal point by its top-left corner and keeps the focal lengths:
+    /// a point projects to the same place less the corner.
+    #[test]
+    fn a_crop_shifts_the_principal_point() {
+        let k = Intrinsics::new(600.0, 610.0, 320.0, 240.0).unwrap();
+        let c = k.cropped(100, 40);
+        assert_eq!((c.fx, c.fy, c.cx, c.cy), (600.0, 610.0, 220.0, 200.0));
+        let p = Vector3::new(0.1, -0.05, 0.7);
+        let ((u, v), (uc, vc)) = (k.project(&p), c.project(&p));
+        assert!((u - 100.0 - uc).abs() < 1e-12 && (v - 40.0 - vc).abs() < 1e-12);
+    }
+
     #[test]
     fn bad_intrinsics_are_refused() {
         assert!(Intrinsics::new(0.0, 1.0, 0.0, 0.0).is_err());
@@ -155,5 +167,38 @@ mod tests {
         assert!(Pose::from_row_major(&m).is_err());
         m[15] = f64::INFINITY;
         assert!(Pose::from_row_major(&m).is_err());
+    }
+
+    fn rigid(rotation_rows: [[f64; 3]; 3]) -> [f64; 16] {
+        let r = rotation_rows;
+        [
+            r[0][0], r[0][1], r[0][2], 1.0, r[1][0], r[1][1], r[1][2], 2.0, r[2][0], r[2][1],
+            r[2][2], 3.0, 0.0, 0.0, 0.0, 1.0,
+        ]
+    }
+
+    /// Each entry of the last row is checked on its own (a sum of their deviations, not a
+    /// product that one zero entry would cancel).
+    #[test]
+    fn every_entry_of_the_last_row_is_checked() {
+        let good = rigid([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+        for k in 12..16 {
+            let mut m = good;
+            m[k] += 1e-3;
+            let err = Pose::from_row_major(&m).unwrap_err().to_string();
+            assert!(err.contains("last row must be [0, 0, 0, 1]"), "{k}: {err}");
+            m[k] = good[k] + 1e-10; // within the 1e-9 tolerance
+            assert!(Pose::from_row_major(&m).is_ok(), "{k}");
+        }
+    }
+
+    /// The rotation tolerance is inclusive: |R^T R - I| = 1e-4 exactly (a shear whose R^T R
+    /// differs from I by exactly the float 1e-4 off the diagonal) passes, the next float fails.
+    #[test]
+    fn rotation_tolerance_is_inclusive_at_its_bound() {
+        for (a, ok) in [(1e-4, true), (f64::next_up(1e-4), false)] {
+            let m = rigid([[1.0, 0.0, 0.0], [a, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+            assert_eq!(Pose::from_row_major(&m).is_ok(), ok, "shear {a:e}");
+        }
     }
 }

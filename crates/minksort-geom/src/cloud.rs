@@ -481,4 +481,139 @@ mod tests {
         let c = cloud_from_depth(DepthImage::Metres(&dn), 4, 3, &m, &kk, &p, None, &o).unwrap();
         assert_eq!(c.len(), 10);
     }
+
+    fn cloud_of(depth: &[f32], width: usize, mask: &[u8], options: &CloudOptions) -> Cloud {
+        cloud_from_depth(
+            DepthImage::Metres(depth),
+            width,
+            depth.len() / width,
+            mask,
+            &k(),
+            &Pose::identity(),
+            None,
+            options,
+        )
+        .unwrap()
+    }
+
+    /// A masked pixel is on a jump edge when any of its 8 neighbours, wherever it is, is
+    /// nearer by more than `edge_jump`; neighbours outside the image are skipped.
+    #[test]
+    fn every_neighbour_decides_the_edge_and_the_border_is_skipped() {
+        let o = CloudOptions::default();
+        for nb in [0, 1, 2, 3, 5, 6, 7, 8] {
+            let mut depth = vec![2.0f32; 9];
+            depth[nb] = 1.0;
+            let mut mask = vec![0u8; 9];
+            mask[4] = 1; // the centre of a 3x3 image
+            assert!(
+                cloud_of(&depth, 3, &mask, &o).is_empty(),
+                "near neighbour {nb}"
+            );
+            depth[nb] = 1.99; // nearer, but by less than the jump
+            assert_eq!(cloud_of(&depth, 3, &mask, &o).len(), 1, "neighbour {nb}");
+        }
+        // a jump of exactly edge_jump is not an edge, the next float above is (1.0 and 1.25
+        // are exact in f32)
+        let jump = CloudOptions {
+            edge_jump: 0.25,
+            ..o
+        };
+        let mut depth = vec![1.25f32; 9];
+        depth[0] = 1.0;
+        let mut mask = vec![0u8; 9];
+        mask[4] = 1;
+        assert_eq!(cloud_of(&depth, 3, &mask, &jump).len(), 1);
+        depth[4] = f32::next_up(1.25);
+        assert!(cloud_of(&depth, 3, &mask, &jump).is_empty());
+        // a corner pixel: its three neighbours inside the image decide, nothing wraps around
+        // (the pixel left of (0, 1) would be (2, 0) if the row wrapped)
+        let mut depth = vec![2.0f32; 9];
+        depth[2] = 1.0;
+        let mut mask = vec![0u8; 9];
+        mask[3] = 1; // (u=0, v=1)
+        assert_eq!(cloud_of(&depth, 3, &mask, &o).len(), 1);
+        mask = vec![0u8; 9];
+        mask[5] = 1; // (u=2, v=1): (u=0, v=2) is not its right-hand neighbour
+        depth = vec![2.0f32; 9];
+        depth[6] = 1.0;
+        assert_eq!(cloud_of(&depth, 3, &mask, &o).len(), 1);
+    }
+
+    /// A point the pose puts beyond f32's range (the output type) is dropped; one just inside
+    /// is kept.
+    #[test]
+    fn points_beyond_f32_are_dropped() {
+        for (x, kept) in [(1e38, 1), (1e39, 0), (-1e39, 0)] {
+            let m = [
+                1.0, 0.0, 0.0, x, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+            ];
+            let pose = Pose::from_row_major(&m).unwrap();
+            let c = cloud_from_depth(
+                DepthImage::Metres(&[1.0]),
+                1,
+                1,
+                &[1],
+                &k(),
+                &pose,
+                None,
+                &CloudOptions::default(),
+            )
+            .unwrap();
+            assert_eq!(c.len(), kept, "x = {x:e}");
+        }
+    }
+
+    /// Each point carries the colour of its own pixel.
+    #[test]
+    fn colours_follow_their_pixels() {
+        let depth = [1.0f32; 6];
+        let rgb: Vec<u8> = (0..18).map(|v| (v * 13) as u8).collect();
+        let c = cloud_from_depth(
+            DepthImage::Metres(&depth),
+            3,
+            2,
+            &[1, 1, 1, 1, 1, 1],
+            &k(),
+            &Pose::identity(),
+            Some(&rgb),
+            &CloudOptions::default(),
+        )
+        .unwrap();
+        let colours = c.rgb.unwrap();
+        assert_eq!(colours.len(), 6);
+        for (i, col) in colours.iter().enumerate() {
+            let want = [0, 1, 2].map(|ch| rgb[3 * i + ch] as f32 / 255.0);
+            assert_eq!(*col, want, "pixel {i}");
+        }
+    }
+
+    /// Sorted depths split into clusters only at gaps *larger* than `cluster_gap`; the most
+    /// populous cluster is kept wherever it lies (ties: the nearer).
+    #[test]
+    fn clusters_split_beyond_the_gap_and_the_largest_wins() {
+        // no jump edges (edge_jump 10 m), a checkerboard-free row of pixels
+        let o = CloudOptions {
+            edge_jump: 10.0,
+            cluster_gap: 0.25,
+            ..Default::default()
+        };
+        // exactly the gap apart (1.0 and 1.25 are exact in f32): one cluster
+        assert_eq!(cloud_of(&[1.0, 1.25], 2, &[1, 1], &o).len(), 2);
+        // just beyond it: two clusters of one, the nearer kept
+        let c = cloud_of(&[1.0, f32::next_up(1.25)], 2, &[1, 1], &o);
+        assert_eq!(c.len(), 1);
+        assert!((c.xyz[0][2] - 1.0).abs() < 1e-12);
+        // the larger cluster, first or last
+        let near3 = cloud_of(&[1.0, 1.0, 1.0, 3.0, 3.0], 5, &[1; 5], &o);
+        assert_eq!(near3.len(), 3);
+        assert!(near3.xyz.iter().all(|p| (p[2] - 1.0).abs() < 1e-12));
+        let far3 = cloud_of(&[1.0, 1.0, 3.0, 3.0, 3.0], 5, &[1; 5], &o);
+        assert_eq!(far3.len(), 3);
+        assert!(far3.xyz.iter().all(|p| (p[2] - 3.0).abs() < 1e-12));
+        // three clusters, the middle one the largest
+        let mid = cloud_of(&[1.0, 2.0, 2.0, 2.0, 3.0, 3.0], 6, &[1; 6], &o);
+        assert_eq!(mid.len(), 3);
+        assert!(mid.xyz.iter().all(|p| (p[2] - 2.0).abs() < 1e-12));
+    }
 }

@@ -1057,6 +1057,277 @@ mod tests {
             ));
         }
     }
+
+    /// Validators at their bounds: each limit accepted exactly at it (where inclusive) and
+    /// refused just past it.
+    #[test]
+    fn options_are_validated_at_their_bounds() {
+        let pts = partial_sphere([0.0, 0.0, 0.5], 0.03, 0.3, 200, 0.0, 0.0, 1);
+        let check = |o: SphereFitOptions, ok: bool, what: &str| {
+            let got = fit_sphere(&pts, &o);
+            if ok {
+                assert!(got.is_ok(), "{what}: {got:?}");
+            } else {
+                assert!(
+                    matches!(got, Err(GeomError::InvalidInput { .. })),
+                    "{what}: {got:?}"
+                );
+            }
+        };
+        let d = SphereFitOptions::default();
+        for (confidence, ok) in [
+            (0.0, false),
+            (f64::MIN_POSITIVE, true),
+            (1.0 - f64::EPSILON, true),
+            (1.0, false),
+        ] {
+            check(
+                SphereFitOptions { confidence, ..d },
+                ok,
+                &format!("confidence {confidence}"),
+            );
+        }
+        for (min_inlier_ratio, ok) in [(0.0, false), (f64::MIN_POSITIVE, true), (1.0, false)] {
+            // (a ratio of 1 is valid but this cap's fit is refused at it only if a point
+            // misses; noise-free, every point is an inlier)
+            let ok = ok || min_inlier_ratio == 1.0;
+            check(
+                SphereFitOptions {
+                    min_inlier_ratio,
+                    ..d
+                },
+                ok,
+                &format!("min_inlier_ratio {min_inlier_ratio}"),
+            );
+        }
+        check(
+            SphereFitOptions {
+                min_inlier_ratio: f64::next_up(1.0),
+                ..d
+            },
+            false,
+            "min_inlier_ratio > 1",
+        );
+        for n in [POINTS_PER_SPHERE - 1, POINTS_PER_SPHERE] {
+            let ok = n == POINTS_PER_SPHERE;
+            check(
+                SphereFitOptions {
+                    max_refine_points: n,
+                    ..d
+                },
+                ok,
+                &format!("max_refine_points {n}"),
+            );
+            check(
+                SphereFitOptions {
+                    max_score_points: n,
+                    ..d
+                },
+                ok,
+                &format!("max_score_points {n}"),
+            );
+        }
+    }
+
+    /// Hypotheses are scored on `max_points` distinct indices when there are more points,
+    /// on all of them otherwise.
+    #[test]
+    fn scoring_subset_is_capped_at_max_points() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let sub = scoring_subset(10, 4, &mut rng);
+        assert_eq!(sub.len(), 4);
+        let mut sorted = sub.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        assert_eq!(sorted.len(), 4);
+        assert!(sub.iter().all(|&i| i < 10));
+        assert_eq!(scoring_subset(4, 4, &mut rng), vec![0, 1, 2, 3]);
+        assert_eq!(scoring_subset(3, 4, &mut rng), vec![0, 1, 2]);
+    }
+
+    /// RANSAC's stopping rule, hand-computed: ln(1 - 0.999) / ln(1 - w^4), rounded up.
+    #[test]
+    fn samples_needed_is_the_stopping_rule() {
+        let o = SphereFitOptions::default();
+        assert_eq!(samples_needed(0.5, &o), 108); // 107.03
+        assert_eq!(samples_needed(0.3, &o), 850); // 849.35
+        assert_eq!(samples_needed(0.9, &o), 7); // 6.47
+        assert_eq!(samples_needed(1.0, &o), 0);
+        assert_eq!(samples_needed(0.0, &o), o.max_iterations);
+    }
+
+    /// With 40 % inliers RANSAC needs ~270 samples (the stopping rule); with the floor at a
+    /// single iteration the fit still finds the sphere, because the rule, not the floor,
+    /// decides how long to search.
+    #[test]
+    fn ransac_searches_as_long_as_the_stopping_rule_says() {
+        let c = [0.0, 0.0, 0.5];
+        for seed in 0..8 {
+            let pts = partial_sphere(c, 0.03, 0.3, 400, 0.0005, 0.6, seed);
+            let fit = fit_sphere(
+                &pts,
+                &SphereFitOptions {
+                    min_iterations: 1,
+                    min_inlier_ratio: 0.2,
+                    seed,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            assert!(dist(fit.centre, c) < 0.003, "seed {seed}: {fit:?}");
+        }
+    }
+
+    /// A point exactly on the rim seen from the viewpoint (its direction from the centre at
+    /// right angles to the viewpoint's) does not face it; one a hair in front does.
+    #[test]
+    fn the_rim_does_not_face_the_viewpoint() {
+        let s = Sphere {
+            c: Vector3::zeros(),
+            r: 0.03,
+        };
+        let v = Vector3::new(0.0, 0.0, 1.0);
+        assert!(!faces(&[0.03, 0.0, 0.0], &s, Some(&v)));
+        assert!(faces(&[0.03, 0.0, 1e-9], &s, Some(&v)));
+        assert!(!faces(&[0.03, 0.0, -1e-9], &s, Some(&v)));
+        assert!(faces(&[0.03, 0.0, -1.0], &s, None));
+    }
+
+    /// The coplanarity test is relative to the sample's size: a flat but well-defined
+    /// tetrahedron of 1 cm edges (volume ratio ~7e-7) gives a sphere, one flatter than the
+    /// ratio 1e-9 does not.
+    #[test]
+    fn near_coplanar_samples_are_judged_relative_to_their_size() {
+        let a = 0.01;
+        let tet = |h: f64| {
+            [
+                [0.0, 0.0, 0.5],
+                [a, 0.0, 0.5],
+                [0.0, a, 0.5],
+                [a, a, 0.5 + h],
+            ]
+        };
+        // det(2 Q) / (8 |q0| |q1| |q2|) = a^2 h / (a a sqrt(2 a^2 + h^2)) ~ h / (a sqrt 2)
+        assert!(sphere_through(&tet(1e-8)).is_some(), "ratio ~7e-7");
+        assert!(sphere_through(&tet(1e-14)).is_none(), "ratio ~7e-13");
+        // either side of the ratio 1e-9 itself: h = ratio x a x sqrt(2)
+        let h = |ratio: f64| ratio * a * std::f64::consts::SQRT_2;
+        assert!(sphere_through(&tet(h(2e-9))).is_some(), "ratio 2e-9");
+        assert!(sphere_through(&tet(h(5e-10))).is_none(), "ratio 5e-10");
+        // the same shape 100 x larger: the same verdicts
+        let big = |h: f64| {
+            [
+                [0.0, 0.0, 0.5],
+                [1.0, 0.0, 0.5],
+                [0.0, 1.0, 0.5],
+                [1.0, 1.0, 0.5 + h],
+            ]
+        };
+        assert!(sphere_through(&big(1e-6)).is_some());
+        assert!(sphere_through(&big(1e-12)).is_none());
+    }
+
+    /// A cap of a sphere larger than the range is fitted with the radius pinned to the
+    /// violated bound (here the upper), not at its own radius.
+    #[test]
+    fn a_radius_above_the_range_is_pinned_to_its_bound() {
+        let pts = partial_sphere([0.0, 0.0, 0.5], 0.06, 0.05, 400, 0.001, 0.0, 3);
+        let fit = fit_sphere(
+            &pts,
+            &SphereFitOptions {
+                inlier_threshold: 0.01,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(fit.radius, 0.05, "{fit:?}");
+    }
+
+    /// Levenberg-Marquardt converges from a start 1 cm off (many steps, not one), and never
+    /// returns a sphere of radius 0.
+    #[test]
+    fn levenberg_marquardt_converges_and_refuses_radius_zero() {
+        let c = [0.0, 0.0, 0.5];
+        let pts = partial_sphere(c, 0.03, 0.3, 200, 0.0, 0.0, 5);
+        let idx: Vec<usize> = (0..pts.len()).collect();
+        let start = Sphere {
+            c: Vector3::new(0.01, -0.005, 0.505),
+            r: 0.025,
+        };
+        let s = levenberg_marquardt(&pts, &idx, start, None, 50).unwrap();
+        assert!((s.c - Vector3::from(c)).norm() < 1e-9, "{s:?}");
+        assert!((s.r - 0.03).abs() < 1e-9, "{s:?}");
+        let zero = Sphere {
+            c: Vector3::from(c),
+            r: 0.0,
+        };
+        assert!(levenberg_marquardt(&pts, &idx, zero, Some(0.0), 5).is_none());
+    }
+
+    /// The refinement's subset: every point, or `max_points` of them evenly strided
+    /// (`k n / max_points`).
+    #[test]
+    fn refinement_subset_is_evenly_strided() {
+        assert_eq!(refinement_subset(10, 4), vec![0, 2, 5, 7]);
+        assert_eq!(refinement_subset(9, 3), vec![0, 3, 6]);
+        assert_eq!(refinement_subset(4, 4), vec![0, 1, 2, 3]);
+        assert_eq!(refinement_subset(3, 4), vec![0, 1, 2]);
+    }
+
+    /// Hypotheses outside the radius range are never chosen, even when they explain more
+    /// points: a 3 cm cap beside a larger cap of a 10 cm sphere (outside 1.5-5 cm) is fitted
+    /// as the 3 cm sphere, not as the big one with its radius pinned to 5 cm.
+    #[test]
+    fn hypotheses_outside_the_radius_range_are_never_chosen() {
+        let small = [0.0, 0.0, 0.5];
+        let mut pts = partial_sphere(small, 0.03, 0.3, 300, 0.0003, 0.0, 1);
+        pts.extend(partial_sphere(
+            [0.2, 0.0, 0.6],
+            0.1,
+            0.3,
+            700,
+            0.0003,
+            0.0,
+            2,
+        ));
+        let fit = fit_sphere(
+            &pts,
+            &SphereFitOptions {
+                min_inlier_ratio: 0.2,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(dist(fit.centre, small) < 0.001, "{fit:?}");
+        assert!((fit.radius - 0.03).abs() < 0.001, "{fit:?}");
+    }
+
+    /// The collinear / coplanar refusals are relative to the largest spread: six points at
+    /// +-a, +-b, +-c on the axes (spreads proportional to a, b, c) pass at b / a = c / a =
+    /// 2e-6 and are refused at 5e-7 (MIN_SPREAD_RATIO = 1e-6), at 1 cm and at 1 m alike.
+    #[test]
+    fn spread_ratios_are_relative_to_the_largest_spread() {
+        let axes = |a: f64, b: f64, c: f64| {
+            vec![
+                [a, 0.0, 0.0],
+                [-a, 0.0, 0.0],
+                [0.0, b, 0.0],
+                [0.0, -b, 0.0],
+                [0.0, 0.0, c],
+                [0.0, 0.0, -c],
+            ]
+        };
+        for a in [0.01, 1.0] {
+            assert!(
+                check_spread(&axes(a, 2e-6 * a, 2e-6 * a)).is_ok(),
+                "a = {a}"
+            );
+            let thin = check_spread(&axes(a, 5e-7 * a, 2e-6 * a)).unwrap_err();
+            assert!(thin.to_string().contains("collinear"), "{thin}");
+            let flat = check_spread(&axes(a, 2e-6 * a, 5e-7 * a)).unwrap_err();
+            assert!(flat.to_string().contains("coplanar"), "{flat}");
+        }
+    }
 }
 
 #[cfg(test)]

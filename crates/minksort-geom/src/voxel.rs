@@ -126,6 +126,7 @@ mod tests {
         let v = voxel_downsample(&pts, 4, 0.1).unwrap();
         assert_eq!(v.voxels, vec![[-1, 0, 0], [1, 0, 0]]);
         assert_eq!(v.counts, vec![2, 2]);
+        assert_eq!((v.len(), v.is_empty()), (2, false));
         let want = [-0.03f32, 0.0, 0.0, 3.0, 0.13, 0.01, 0.045, 2.0];
         for (a, b) in v.values.iter().zip(want) {
             assert!((a - b).abs() < 1e-6, "{:?}", v.values);

@@ -495,4 +495,54 @@ mod tests {
         let r = build_rulebook(&far, &far, 1);
         assert_eq!(r.pairs, vec![(0, 0), (1, 1)]);
     }
+
+    /// The rulebook through the hash lookup (a cloud too spread out for a dense grid) pairs
+    /// each output with the input at each kernel offset, offset by offset, as the dense one
+    /// and a brute-force search do: two far-apart blocks of 3x3x2 points, strides 1 and 2.
+    #[test]
+    fn hash_rulebook_pairs_every_kernel_offset_like_brute_force() {
+        for s in [1, 2] {
+            let mut block: Vec<Coord> = Vec::new();
+            for x in 0..3 {
+                for y in 0..3 {
+                    for z in 0..2 {
+                        block.push([x * s, y * s, z * s - s]);
+                    }
+                }
+            }
+            let far = 1 << 20;
+            let coords: Vec<Coord> = block
+                .iter()
+                .copied()
+                .chain(block.iter().map(|c| [c[0] + far, c[1], c[2] - far]))
+                .collect();
+            assert!(matches!(Lookup::new(&coords, s), Lookup::Hash(_)));
+            assert!(matches!(Lookup::new(&block, s), Lookup::Dense { .. }));
+            let hashed = build_rulebook(&coords, &coords, s);
+            let dense = build_rulebook(&block, &block, s);
+            let n = block.len() as u32;
+            for k in 0..KERNEL_VOLUME {
+                let d = kernel_offset(k).map(|v| v * s);
+                let mut want: Vec<(u32, u32)> = Vec::new();
+                for (o, c) in coords.iter().enumerate() {
+                    let q = [c[0] + d[0], c[1] + d[1], c[2] + d[2]];
+                    if let Some(i) = coords.iter().position(|p| *p == q) {
+                        want.push((i as u32, o as u32));
+                    }
+                }
+                assert_eq!(
+                    hashed.offset_pairs(k),
+                    &want[..],
+                    "stride {s}, offset {d:?}"
+                );
+                // the second block repeats the first, rows shifted by its size
+                let first: Vec<(u32, u32)> = want.iter().copied().filter(|p| p.1 < n).collect();
+                assert_eq!(
+                    dense.offset_pairs(k),
+                    &first[..],
+                    "stride {s}, offset {d:?}"
+                );
+            }
+        }
+    }
 }

@@ -425,3 +425,99 @@ impl<'a> Trainer<'a> {
         ))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every training option at the bounds of its rule: accepted at the bound where it is
+    /// inclusive, refused just past it (and at NaN / inf).
+    #[test]
+    fn config_is_validated_at_its_bounds() {
+        let d = TrainConfig::default();
+        let ok = |c: TrainConfig, what: &str| assert!(check_config(&c).is_ok(), "{what}");
+        let bad = |c: TrainConfig, what: &str| assert!(check_config(&c).is_err(), "{what}");
+        ok(d.clone(), "default");
+        bad(
+            TrainConfig {
+                batch_size: 1,
+                ..d.clone()
+            },
+            "batch_size 1",
+        );
+        ok(
+            TrainConfig {
+                batch_size: 2,
+                ..d.clone()
+            },
+            "batch_size 2",
+        );
+        bad(
+            TrainConfig {
+                epochs: 0,
+                ..d.clone()
+            },
+            "epochs 0",
+        );
+        ok(
+            TrainConfig {
+                epochs: 1,
+                ..d.clone()
+            },
+            "epochs 1",
+        );
+        for lr in [0.0, -1.0, f64::INFINITY, f64::NAN] {
+            bad(TrainConfig { lr, ..d.clone() }, &format!("lr {lr}"));
+        }
+        ok(
+            TrainConfig {
+                lr: f64::MIN_POSITIVE,
+                ..d.clone()
+            },
+            "lr tiny",
+        );
+        for v in [-f64::MIN_POSITIVE, 1.0, f64::NAN] {
+            bad(
+                TrainConfig {
+                    val_fraction: v,
+                    ..d.clone()
+                },
+                &format!("val_fraction {v}"),
+            );
+        }
+        for v in [0.0, f64::next_down(1.0)] {
+            ok(
+                TrainConfig {
+                    val_fraction: v,
+                    ..d.clone()
+                },
+                &format!("val_fraction {v}"),
+            );
+        }
+        type Set = fn(&mut TrainConfig, f64);
+        let fields: [(&str, Set); 4] = [
+            ("weight_decay", |c, v| c.weight_decay = v),
+            ("centre_weight", |c, v| c.centre_weight = v),
+            ("triplet_weight", |c, v| c.triplet_weight = v),
+            ("triplet_margin", |c, v| c.triplet_margin = v),
+        ];
+        for (name, set) in fields {
+            for (v, accepted) in [
+                (0.0, true),
+                (1e300, true),
+                (-f64::MIN_POSITIVE, false),
+                (-1.0, false),
+                (f64::INFINITY, false),
+                (f64::NAN, false),
+            ] {
+                let mut c = d.clone();
+                set(&mut c, v);
+                let got = check_config(&c);
+                assert_eq!(got.is_ok(), accepted, "{name} = {v}: {got:?}");
+                if let Err(e) = got {
+                    assert!(e.to_string().contains(name), "{e}");
+                }
+            }
+        }
+    }
+}

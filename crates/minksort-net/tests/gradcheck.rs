@@ -119,6 +119,45 @@ fn batch_norm_gradients() {
     check("bn dbeta", &beta, &db, &mut |b| f(&x, &gamma, b), 1e-6);
 }
 
+/// The batch-norm backward on more rows than one parallel task
+/// holds (ROWS_PER_TASK = 1024): every task's chunk of dx must line up with its chunk of dy
+/// and xhat. Central differences at a sample of entries spread over all tasks.
+#[test]
+fn batch_norm_gradients_span_several_tasks() {
+    let (n, c) = (2600, 3);
+    let bn = BatchNorm::new(c);
+    let x = randn(n * c, 14);
+    let gamma = vec![0.5, 1.5, -1.0];
+    let beta = vec![0.1, -0.2, 0.3];
+    let r = randn(n * c, 15);
+    let sample: Vec<usize> = (0..n * c).step_by(397).chain([n * c - 1]).collect();
+    let numeric = |f: &dyn Fn(&[f64]) -> f64, i: usize| {
+        let mut xp = x.clone();
+        xp[i] = x[i] + H;
+        let fp = f(&xp);
+        xp[i] = x[i] - H;
+        let fm = f(&xp);
+        (fp - fm) / (2.0 * H)
+    };
+    let close = |name: &str, i: usize, num: f64, ana: f64| {
+        let err = (num - ana).abs() / (1.0 + num.abs().max(ana.abs()));
+        assert!(
+            err < 1e-5,
+            "{name}[{i}] (row {}): numeric {num} vs analytic {ana}",
+            i / c
+        );
+    };
+    let f = |xx: &[f64]| {
+        let (y, _) = bn.forward_train(xx, &gamma, &beta, &mut vec![0.0; c], &mut vec![1.0; c]);
+        dot(&y, &r)
+    };
+    let (_, cache) = bn.forward_train(&x, &gamma, &beta, &mut vec![0.0; c], &mut vec![1.0; c]);
+    let (dx, _, _) = bn.backward(&r, &gamma, &cache);
+    for &i in &sample {
+        close("bn dx", i, numeric(&f, i), dx[i]);
+    }
+}
+
 #[test]
 fn batch_norm_eval_uses_running_statistics() {
     let bn = BatchNorm::new(1);
@@ -170,6 +209,32 @@ fn pooling_gradients() {
             1e-6,
         );
     }
+}
+
+/// The pooled values themselves, hand-computed (the gradient check above only checks that
+/// backward agrees with forward, so a forward that kept the first row would pass it): per
+/// cloud and channel the mean, or the maximum and the row it came from (the first on ties).
+#[test]
+fn pooling_forward_values() {
+    let c = 2;
+    let offsets = vec![0, 3, 5];
+    #[rustfmt::skip]
+    let x: Vec<f64> = vec![
+        1.0, -2.0,
+        4.0, 0.5,
+        -3.0, 0.5,
+        2.0, 7.0,
+        2.0, -1.0,
+    ];
+    let (avg, arg) = Pooling::Average.forward(&x, c, &offsets);
+    assert!(arg.is_empty());
+    let want = [2.0 / 3.0, -1.0 / 3.0, 2.0, 3.0];
+    for (a, w) in avg.iter().zip(want) {
+        assert!((a - w).abs() < 1e-12, "{avg:?}");
+    }
+    let (max, arg) = Pooling::Max.forward(&x, c, &offsets);
+    assert_eq!(max, vec![4.0, 0.5, 2.0, 7.0]);
+    assert_eq!(arg, vec![1, 1, 3, 3]);
 }
 
 #[test]

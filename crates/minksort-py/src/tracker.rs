@@ -155,8 +155,10 @@ fn check_shape(
 ///     ``q``: each step adds ``q * I`` to every object's covariance (static Kalman filter),
 ///     or ``q * I`` per unit of recording time with ``process_noise_clock="recording_time"``.
 ///     In ``[0, 1e6]`` (m^2 per step): with the step clock a covariance then stays finite and
-///     usable for any number of steps (at most ``1e24 + 1e6 * 2**64``); with the recording
-///     clock a ``time`` that would predict a variance above ``1e24`` m^2 is refused.
+///     usable for any number of steps (at most ``1e20 + 1e6 * 2**64``); with the recording
+///     clock a ``time`` that would predict a variance above ``1e24`` m^2 is refused (an
+///     object has ``(1e24 - 1e20) / q`` units of time either side of its last update first:
+///     detections' variances are at most ``1e20``).
 /// process_noise_clock:
 ///     ``"step"`` (the default and the paper: every processed step adds ``q * I``, wherever in
 ///     the recording its frame comes from) or ``"recording_time"``: every ``step`` then takes
@@ -341,7 +343,7 @@ impl PyTracker {
     /// unmatched detections in input order. Zero detections is a valid frame.
     ///
     /// Raises ``ValueError`` (naming the field) for wrong shapes, NaN/inf, non-symmetric or
-    /// non-positive-definite covariances or ones with a variance above ``1e24`` m^2, zero
+    /// non-positive-definite covariances or ones with a variance above ``1e20`` m^2, zero
     /// features, a feature dimension that differs from earlier frames, a missing, refused or
     /// non-finite ``time`` (or one that would predict some object's variance above ``1e24``
     /// m^2, naming the object), a camera with visibility off, or radii that are not finite

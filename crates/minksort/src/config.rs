@@ -137,16 +137,17 @@ impl TrackerConfig {
 ///
 /// With the step clock a covariance grows by exactly `q I` per step, so by at most
 /// `1e6 x 2^64 ~ 1.8e25` m^2 over any number of steps a `u64` can count: starting from a
-/// detection's covariance (at most [`MAX_VARIANCE`] per variance) it stays below `2e25`
-/// m^2, where its determinant and inverse are far inside `f64` range, so gating and the
-/// Kalman update keep working however long an object goes unseen (see [`MAX_VARIANCE`]
+/// detection's covariance (at most [`MAX_DETECTION_VARIANCE`] per variance) it stays below
+/// `2e25` m^2, where its determinant and inverse are far inside `f64` range, so gating and
+/// the Kalman update keep working however long an object goes unseen (see [`MAX_VARIANCE`]
 /// for the recording-time clock).
 pub const MAX_PROCESS_NOISE: f64 = 1e6;
 
-/// Largest variance (m^2, a diagonal entry) of a covariance the tracker accepts or
-/// predicts: a detection's covariance above it is refused (`covs`), and with the
+/// Largest variance (m^2, a diagonal entry) of a covariance the tracker predicts: with the
 /// recording-time clock a step whose `time` would predict some object's variance above it
 /// is refused (`time`, naming the object). `1e24` m^2 is a standard deviation of `1e12` m.
+/// Detections have a lower limit of their own, [`MAX_DETECTION_VARIANCE`], so that every
+/// object keeps room to be predicted.
 ///
 /// Why there: a covariance is only useful while the gate and the update can use it. Up to
 /// here every 3x3 covariance has a finite determinant (at most ~`1e72`; `f64` overflows it
@@ -155,6 +156,19 @@ pub const MAX_PROCESS_NOISE: f64 = 1e6;
 /// excess of about `2^-106 P` (measured: `1.2e-32 P`), which is `1e-8` m^2 at `1e24` (and
 /// `2.4e-7` m^2 at the step clock's `2e25` after `2^64` steps), against `0.01` m^2 at `1e30`.
 pub const MAX_VARIANCE: f64 = 1e24;
+
+/// Largest variance (m^2, a diagonal entry) of a detection's covariance: above it a step is
+/// refused (`covs`, naming the detection). `1e20` m^2 is a standard deviation of `1e10` m.
+///
+/// Why below [`MAX_VARIANCE`]: an object's covariance right after its creation or an update
+/// is at most its detection's (the posterior of a Kalman update is below both the prior and
+/// `R`), so with the recording-time clock every object can be predicted `(MAX_VARIANCE -
+/// MAX_DETECTION_VARIANCE) / q` units of time away from its last update (`~1e18` at the
+/// largest `q`, [`MAX_PROCESS_NOISE`]) before a `time` is refused. With one limit for both,
+/// a detection accepted at the limit made an object whose every later prediction more than
+/// about 100 time units away (half the spacing of floats at `1e24`, over `q = 1e6`) was
+/// refused for as long as the object lived.
+pub const MAX_DETECTION_VARIANCE: f64 = 1e20;
 
 /// Largest accepted `gallery_budget` (features kept per object).
 pub const MAX_GALLERY_BUDGET: usize = 100_000;

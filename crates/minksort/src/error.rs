@@ -64,17 +64,18 @@ pub enum TrackerError {
         /// The detection whose covariance is wrong.
         index: usize,
     },
-    /// A covariance has a variance above [`MAX_VARIANCE`](crate::MAX_VARIANCE).
+    /// A covariance has a variance above
+    /// [`MAX_DETECTION_VARIANCE`](crate::MAX_DETECTION_VARIANCE).
     #[error(
         "covs: covariance of detection {index} has a variance of {variance:e} m^2, above the \
-         limit of {limit:e} m^2 (MAX_VARIANCE)"
+         limit of {limit:e} m^2 (MAX_DETECTION_VARIANCE)"
     )]
     VarianceTooLarge {
         /// The detection whose covariance is wrong.
         index: usize,
         /// Its largest diagonal entry.
         variance: f64,
-        /// [`MAX_VARIANCE`](crate::MAX_VARIANCE).
+        /// [`MAX_DETECTION_VARIANCE`](crate::MAX_DETECTION_VARIANCE).
         limit: f64,
     },
     /// A feature vector has length zero, so it cannot be normalised to unit length.

@@ -25,16 +25,19 @@
 //!
 //! - `process_noise` `q` is at most [`MAX_PROCESS_NOISE`] (`1e6` m^2 per step or per unit of
 //!   recording time; above it `Tracker::new` fails naming `process_noise`);
-//! - a detection's variances are at most [`MAX_VARIANCE`] (`1e24` m^2; above it the step
-//!   fails naming `covs` and the detection);
+//! - a detection's variances are at most [`MAX_DETECTION_VARIANCE`] (`1e20` m^2; above it
+//!   the step fails naming `covs` and the detection);
 //! - **step clock**: `P` grows by exactly `q I <= 1e6 I` per step, so after any number of
-//!   steps a `u64` can count it is below `1e24 + 1e6 x 2^64 < 2e25` m^2: finite, invertible,
+//!   steps a `u64` can count it is below `1e20 + 1e6 x 2^64 < 2e25` m^2: finite, invertible,
 //!   and an object unseen for that long is still gated (it accepts detections within
 //!   `sqrt(7.81 P)`) and updated to a finite, positive-definite posterior when matched
 //!   (exact up to about `1.2e-32 P`, the rounding of `1 - K`: `2.4e-7` m^2 at `2e25`);
 //! - **recording-time clock**: `P = P_post + q I |t - t_last|` depends on the caller's `t`,
-//!   so a step whose `time` would predict any object's variance above [`MAX_VARIANCE`] (or
-//!   non-finite) is refused naming `time` and the object, and changes nothing.
+//!   so a step whose `time` would predict any object's variance above [`MAX_VARIANCE`]
+//!   (`1e24` m^2, or non-finite) is refused naming `time` and the object, and changes
+//!   nothing. An object's covariance after its creation or update is at most its
+//!   detection's, so every object has `(1e24 - 1e20) / q` units of time (`~1e18` at the
+//!   largest `q`) to either side of its last update before that happens.
 //!
 //! ```
 //! use minksort::{Detection, Tracker, TrackerConfig};
@@ -72,7 +75,7 @@ pub mod world_model;
 
 pub use config::{
     CovarianceMode, ProcessNoiseClock, TrackerConfig, VisibilityConfig, VisibilityMode,
-    CHI2_95_3DOF, MAX_PROCESS_NOISE, MAX_VARIANCE,
+    CHI2_95_3DOF, MAX_DETECTION_VARIANCE, MAX_PROCESS_NOISE, MAX_VARIANCE,
 };
 pub use costs::AssociationStats;
 pub use detection::Detection;

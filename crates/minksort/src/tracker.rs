@@ -3,7 +3,9 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::assignment;
-use crate::config::{ProcessNoiseClock, TrackerConfig, VisibilityMode, MAX_VARIANCE};
+use crate::config::{
+    ProcessNoiseClock, TrackerConfig, VisibilityMode, MAX_DETECTION_VARIANCE, MAX_VARIANCE,
+};
 use crate::costs::{gated_costs, AssociationStats, PreparedDetection};
 use crate::detection::Detection;
 use crate::error::TrackerError;
@@ -546,11 +548,11 @@ fn validate_covariance(cov: &[[f64; 3]; 3], index: usize) -> Result<Matrix3<f64>
     }
     // (a positive-definite matrix's largest entry is on its diagonal)
     let variance = sym.diagonal().max();
-    if variance > MAX_VARIANCE {
+    if variance > MAX_DETECTION_VARIANCE {
         return Err(TrackerError::VarianceTooLarge {
             index,
             variance,
-            limit: MAX_VARIANCE,
+            limit: MAX_DETECTION_VARIANCE,
         });
     }
     Ok(sym)
@@ -573,9 +575,12 @@ mod tests {
             ..Default::default()
         };
         let mut t = Tracker::new(config).unwrap();
-        t.step(&[Detection::isotropic([0.0, 0.0, 1.0], MAX_VARIANCE)])
-            .unwrap();
-        let most = MAX_VARIANCE + MAX_PROCESS_NOISE * 2f64.powi(64);
+        t.step(&[Detection::isotropic(
+            [0.0, 0.0, 1.0],
+            MAX_DETECTION_VARIANCE,
+        )])
+        .unwrap();
+        let most = MAX_DETECTION_VARIANCE + MAX_PROCESS_NOISE * 2f64.powi(64);
         t.objects[0].cov = Matrix3::identity() * most;
         t.objects[0].time_since_update = u64::MAX - 1;
         for _ in 0..3 {

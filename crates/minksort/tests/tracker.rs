@@ -2,7 +2,7 @@
 
 use minksort::{
     CovarianceMode, Detection, ProcessNoiseClock, Tracker, TrackerConfig, TrackerError,
-    MAX_PROCESS_NOISE, MAX_VARIANCE,
+    MAX_DETECTION_VARIANCE, MAX_PROCESS_NOISE, MAX_VARIANCE,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -808,14 +808,14 @@ fn process_noise_is_accepted_up_to_its_bound_and_refused_just_above() {
 }
 
 #[test]
-fn detection_variance_is_accepted_up_to_max_variance_and_refused_just_above() {
-    assert_eq!(MAX_VARIANCE, 1e24);
+fn detection_variance_is_accepted_up_to_its_limit_and_refused_just_above() {
+    assert_eq!((MAX_DETECTION_VARIANCE, MAX_VARIANCE), (1e20, 1e24));
     let mut t = tracker(TrackerConfig::default());
     t.step(&[det(0.0)]).unwrap();
     let before = t.clone();
     for k in 0..3 {
         let mut cov = [[R, 0.0, 0.0], [0.0, R, 0.0], [0.0, 0.0, R]];
-        cov[k][k] = MAX_VARIANCE.next_up();
+        cov[k][k] = MAX_DETECTION_VARIANCE.next_up();
         let bad = Detection::new([5.0, 0.0, 1.0], cov);
         let err = t.step(&[det(0.0), bad]).unwrap_err();
         assert!(
@@ -825,43 +825,81 @@ fn detection_variance_is_accepted_up_to_max_variance_and_refused_just_above() {
         let msg = err.to_string();
         assert!(msg.starts_with("covs: covariance of detection 1"), "{msg}");
         assert!(
-            msg.contains("above the limit of 1e24 m^2 (MAX_VARIANCE)"),
+            msg.contains("above the limit of 1e20 m^2 (MAX_DETECTION_VARIANCE)"),
             "{msg}"
         );
         assert_eq!(t, before, "a refused step changed the tracker");
     }
     // at the limit: accepted, and such an object is still gated and updated
-    let widest = Detection::isotropic([5.0, 0.0, 1.0], MAX_VARIANCE);
+    let widest = Detection::isotropic([5.0, 0.0, 1.0], MAX_DETECTION_VARIANCE);
     assert_eq!(t.step(&[det(0.0), widest]).unwrap(), vec![1, 2]);
     for _ in 0..1000 {
         t.step(&[]).unwrap();
     }
-    // (1e6 per step is below half the spacing of floats at 1e24, 1.3e8: P stays 1e24)
     let p = t.objects()[1].cov();
     assert_usable_covariance(p, "after 1000 steps");
     assert!(
-        p[0][0] <= MAX_VARIANCE + 1000.0 * MAX_PROCESS_NOISE,
+        p[0][0] <= MAX_DETECTION_VARIANCE + 1000.0 * MAX_PROCESS_NOISE,
         "{p:?}"
     );
-    // a detection 1e11 m away is inside its gate (1e22 / 1e24 = 0.01), and the update
-    // lands on it: the posterior is R up to the rounding of 1 - K (~1.2e-32 P = 1.2e-8)
+    // a detection 1e10 m away is inside its gate (1e20 / 1e20 = 1), and the update lands on
+    // it: the posterior is R up to the rounding of 1 - K (~1.2e-32 P = 1.2e-12)
     let ids = t
-        .step(&[Detection::isotropic([5.0, 1e11, 1.0], R)])
+        .step(&[Detection::isotropic([5.0, 1e10, 1.0], R)])
         .unwrap();
     assert_eq!(ids, vec![2]);
     let o = &t.objects()[1];
     assert_usable_covariance(o.cov(), "posterior");
-    assert!((o.cov()[1][1] - R).abs() < 1e-7, "{:?}", o.cov());
-    assert!((o.mean()[1] - 1e11).abs() <= 1e-3, "{:?}", o.mean());
-    // beyond its gate: 1e13 m away gives (1e26 / 1e24) = 100 > 7.81, a new object
+    assert!((o.cov()[1][1] - R).abs() < 1e-9, "{:?}", o.cov());
+    assert!((o.mean()[1] - 1e10).abs() <= 1e-4, "{:?}", o.mean());
+    // beyond its gate: 1e11 m away gives (1e22 / 1e20) = 100 > 7.81, a new object
     let mut far = before.clone();
-    far.step(&[Detection::isotropic([5.0, 0.0, 1.0], MAX_VARIANCE)])
-        .unwrap();
+    far.step(&[Detection::isotropic(
+        [5.0, 0.0, 1.0],
+        MAX_DETECTION_VARIANCE,
+    )])
+    .unwrap();
     assert_eq!(
-        far.step(&[Detection::isotropic([5.0, 1e13, 1.0], R)])
+        far.step(&[Detection::isotropic([5.0, 1e11, 1.0], R)])
             .unwrap(),
         vec![3]
     );
+}
+
+/// The trap of one limit for detections and predictions (docs/reliability.md): with the
+/// recording-time clock an object made from the widest detection accepted must still be
+/// predicted, gated and updated far from its creation. With one limit (a detection at 1e24)
+/// every step more than ~100 time units away was refused for the object's whole life; with
+/// the detection limit 1e20 it has (1e24 - 1e20) / q = 9.999e17 units to either side.
+#[test]
+fn the_widest_detection_leaves_its_object_room_to_be_predicted() {
+    let q = MAX_PROCESS_NOISE;
+    let mut t = tracker(TrackerConfig {
+        process_noise: q,
+        ..recording_time()
+    });
+    let widest = Detection::isotropic([0.0, 0.0, 1.0], MAX_DETECTION_VARIANCE);
+    t.step_at(&[widest], Some(0.0)).unwrap();
+    let near = [Detection::isotropic([1e3, 0.0, 1.0], R)];
+    for gap in [1.0, 100.0, 1e3, 1e6, 1e12, 1e17, 9.998e17] {
+        for time in [gap, -gap] {
+            let mut probe = t.clone();
+            let ids = probe.step_at(&[], Some(time));
+            assert!(ids.unwrap().is_empty(), "{time}");
+            // and a detection 1 km away is matched to it and updates it to about R
+            assert_eq!(probe.step_at(&near, Some(time)).unwrap(), vec![1], "{time}");
+            let o = &probe.objects()[0];
+            assert_usable_covariance(o.cov(), "updated far from its creation");
+            assert!((o.cov()[0][0] - R).abs() < 1e-6, "{time}: {:?}", o.cov());
+            assert_eq!(o.last_update_time(), Some(time));
+        }
+    }
+    // refused just past the room the two limits leave
+    let room = (MAX_VARIANCE - MAX_DETECTION_VARIANCE) / q;
+    assert!((room - 9.999e17).abs() < 1e3, "{room}");
+    for time in [room * (1.0 + 1e-9), -room * (1.0 + 1e-9)] {
+        assert_time_rejected(&mut t, &near, Some(time), "object 1 ");
+    }
 }
 
 /// 10^5 steps without a detection at the largest process noise, then detections inside and
@@ -933,15 +971,16 @@ fn recording_time_refusal_at_max_variance() {
         ..recording_time()
     };
     let mut t = tracker(cfg);
-    // object 1 with R = 0.01, object 2 with 1e23: object 2 reaches the limit first, at
-    // |t| = (1e24 - 1e23) / 1e6 = 9e17
-    let wide = Detection::isotropic([0.0, 0.0, 100.0], 1e23);
+    // object 1 with R = 0.01, object 2 with the widest detection, 1e20: object 2 reaches
+    // the limit first, at |t| = (1e24 - 1e20) / 1e6 = 9.999e17; object 1 at 1e18
+    let first = (MAX_VARIANCE - MAX_DETECTION_VARIANCE) / MAX_PROCESS_NOISE;
+    let wide = Detection::isotropic([0.0, 0.0, 100.0], MAX_DETECTION_VARIANCE);
     assert_eq!(t.step_at(&[det(0.0), wide], Some(0.0)).unwrap(), vec![1, 2]);
     let good = [det(0.0)];
     for sign in [1.0, -1.0] {
-        for edge in [9e17, 1e18] {
+        for edge in [first, 1e18] {
             let over = sign * edge * (1.0 + 1e-12);
-            let who = if edge == 9e17 {
+            let who = if edge == first {
                 "object 2 "
             } else {
                 "object 1 "
@@ -950,7 +989,7 @@ fn recording_time_refusal_at_max_variance() {
             assert_time_rejected(&mut t, &good, Some(over), "MAX_VARIANCE");
         }
     }
-    let at = 9e17 * (1.0 - 1e-12);
+    let at = first * (1.0 - 1e-12);
     let mut probe = t.clone();
     probe.step_at(&[], Some(at)).unwrap();
     let p2 = probe.objects()[1].cov();

@@ -4,8 +4,11 @@ A file is written to a temporary file in the destination folder, flushed and fsy
 renamed over the destination (``os.replace`` is atomic on POSIX and Windows), and the folder
 is fsynced so that the rename itself survives a power loss. A reader therefore sees either
 the old file or the complete new one, never a partial write, also after a crash of the
-machine; on any failure (including KeyboardInterrupt) the temporary file is removed and the
-destination is untouched.
+machine; on any failure before the rename (including KeyboardInterrupt) the temporary file is
+removed and the destination is untouched. (A failure of the folder's fsync after the rename is
+an OSError naming the folder; the new file is then already in place, whole, but its name may
+not survive a power cut.) Folders created on the way (``make_parents``) have their own names
+made durable too, up to the first folder that already existed.
 
 Durability order (docs/reliability.md, "Power loss"): a completeness marker is written with
 :func:`atomic_open` only after everything it vouches for is durable (fsynced files, fsynced
@@ -34,7 +37,10 @@ __all__ = [
     "json_bytes",
     "file_digest",
     "fsync_dir",
+    "fsync_file",
+    "fsync_new_dirs",
     "fsync_paths",
+    "make_dirs",
     "named_os_error",
     "remove_temporaries",
     "remove_temporaries_of",
@@ -53,6 +59,13 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
                 suffix: str = ".tmp", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file that replaces ``path`` when the ``with`` block ends normally.
 
+    The data is flushed and fsynced, the temporary renamed over ``path``, then the folder is
+    fsynced (and, with ``make_parents``, the parents of the folders this call created). If the
+    block raises, or anything fails before the rename, the temporary is removed and ``path``
+    is untouched. If the folder's fsync fails after the rename (an I/O error), ``path``
+    already holds the complete new file and the OSError names the folder: the rename itself
+    may not survive a power cut.
+
     ``mode`` is ``"wb"`` or ``"w"`` (text; ``kwargs`` such as ``newline`` go to ``open``).
     ``suffix`` is the temporary name's ending (some writers, e.g. matplotlib, pick the format
     from it).
@@ -61,8 +74,7 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
         raise ValueError(f"atomic_open: mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
-    if make_parents:
-        folder.mkdir(parents=True, exist_ok=True)
+    created = make_dirs(folder) if make_parents else []
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{TEMP_MARK}", suffix=suffix, dir=folder)
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
@@ -72,6 +84,7 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
         os.replace(tmp, path)
         tmp = None
         fsync_dir(folder)
+        fsync_new_dirs(created)
     except BaseException as exc:
         if tmp is not None:
             with contextlib.suppress(FileNotFoundError):
@@ -81,26 +94,30 @@ def atomic_open(path: PathLike, mode: str = "wb", *, make_parents: bool = False,
         raise
 
 
-#: errors of an fsync on a folder from filesystems that cannot sync one (it is then a no-op:
-#: there is nothing more this process can do to make the names durable)
-_DIR_FSYNC_UNSUPPORTED = (errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EBADF, errno.EACCES)
+#: errors of ``fsync`` on a folder's descriptor from filesystems or systems that cannot sync a
+#: folder that way (EINVAL, ENOTSUP / EOPNOTSUPP; EBADF where only descriptors open for writing
+#: can be synced, and a folder cannot be opened for writing): the fsync is then a no-op, there
+#: is nothing more this process can do to make the names durable
+_DIR_FSYNC_UNSUPPORTED = (errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EBADF)
 
 
 def fsync_dir(folder: PathLike) -> None:
     """fsync the folder ``folder``: makes the creation, rename or removal of its entries
     durable (POSIX needs this on top of the files' own fsync; a rename that only sits in the
-    page cache can be lost in a power cut while the renamed file's data survived). A no-op
-    where folders cannot be opened (Windows) or synced; a real I/O error is an OSError naming
-    the folder."""
+    page cache can be lost in a power cut while the renamed file's data survived).
+
+    A no-op where folders cannot be opened as files (Windows: no ``O_DIRECTORY``) or where
+    ``fsync`` on one fails with EINVAL, ENOTSUP / EOPNOTSUPP or EBADF (filesystems and systems
+    that cannot sync a folder). Any other error is an OSError naming the folder, also one of
+    opening it (EACCES: a folder this process may write into but not read cannot be synced,
+    and a durable write there cannot be promised)."""
     flag = getattr(os, "O_DIRECTORY", None)
     if flag is None:
         return
     try:
         fd = os.open(folder, os.O_RDONLY | flag)
     except OSError as exc:
-        if exc.errno in _DIR_FSYNC_UNSUPPORTED:
-            return
-        raise
+        raise named_os_error(exc, folder) from None
     try:
         os.fsync(fd)
     except OSError as exc:
@@ -108,6 +125,29 @@ def fsync_dir(folder: PathLike) -> None:
             raise named_os_error(exc, folder) from None
     finally:
         os.close(fd)
+
+
+def make_dirs(folder: PathLike) -> list:
+    """``os.makedirs(folder, exist_ok=True)``; returns the folders it created, outermost first
+    (give them to :func:`fsync_new_dirs` once something durable is written inside)."""
+    folder = os.path.abspath(os.fspath(folder))
+    missing = []
+    p = folder
+    while not os.path.isdir(p):
+        missing.append(p)
+        parent = os.path.dirname(p)
+        if parent == p:
+            break
+        p = parent
+    os.makedirs(folder, exist_ok=True)
+    return missing[::-1]
+
+
+def fsync_new_dirs(created: list) -> None:
+    """Make the names of folders :func:`make_dirs` created durable: fsync the parent of each
+    (a file's name is only as durable as every folder name on its path)."""
+    for parent in sorted({os.path.dirname(d) for d in created}):
+        fsync_dir(parent)
 
 
 def named_os_error(exc: OSError, path: PathLike) -> OSError:
@@ -124,23 +164,38 @@ def named_os_error(exc: OSError, path: PathLike) -> OSError:
 FSYNC_THREADS = 16
 
 
+def fsync_file(path: PathLike) -> None:
+    """fsync a file that is already written and closed. It is opened read-only (enough for
+    Linux and macOS, and needs no write permission); where ``fsync`` refuses a read-only
+    descriptor with EBADF (Windows' ``_commit``), again through one opened for writing.
+    Errors are OSErrors naming the file."""
+    for flags in (os.O_RDONLY, os.O_WRONLY):
+        try:
+            fd = os.open(path, flags | getattr(os, "O_BINARY", 0))
+        except OSError as exc:
+            raise named_os_error(exc, path) from None
+        try:
+            os.fsync(fd)
+            return
+        except OSError as exc:
+            if exc.errno != errno.EBADF or flags != os.O_RDONLY:
+                raise named_os_error(exc, path) from None
+        finally:
+            os.close(fd)
+
+
 def fsync_paths(paths: list) -> None:
-    """fsync every file or folder of ``paths`` (already written and closed), concurrently: on a
-    journaling filesystem one commit then serves many of them. Errors are OSErrors naming the
-    path (the first one met is raised, after every fsync has ended)."""
+    """fsync every file (:func:`fsync_file`) or folder (:func:`fsync_dir`) of ``paths``
+    (already written and closed), concurrently: on a journaling filesystem one commit then
+    serves many of them. Errors are OSErrors naming the path (the first one met is raised,
+    after every fsync has ended)."""
     from concurrent.futures import ThreadPoolExecutor
 
     def one(path):
         if os.path.isdir(path):
             fsync_dir(path)
-            return
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        except OSError as exc:
-            raise named_os_error(exc, path) from None
-        finally:
-            os.close(fd)
+        else:
+            fsync_file(path)
 
     paths = list(paths)
     if len(paths) <= 1:

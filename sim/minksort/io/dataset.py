@@ -57,7 +57,16 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .atomic import atomic_write_bytes, atomic_write_json, fsync_dir, fsync_paths, json_bytes, named_os_error
+from .atomic import (
+    atomic_write_bytes,
+    atomic_write_json,
+    fsync_dir,
+    fsync_new_dirs,
+    fsync_paths,
+    json_bytes,
+    make_dirs,
+    named_os_error,
+)
 from .mot import format_mot_rows, parse_gt_text
 from .png import read_png, write_png
 
@@ -75,6 +84,8 @@ GT_FILE = "gt.txt"
 GT_OBJECTS_FILE = "gt_objects.json"
 FRAMES_DIR = "frames"
 JOURNAL_FILE = ".journal.json"  # per-frame pose etc. while the sequence is incomplete
+OLD_JOURNAL_END = "(written by a minksort older than the frames' sizes and checksums, not damaged)"
+OLD_JOURNAL = "{journal}: records no file sizes and checksums " + OLD_JOURNAL_END
 INTRINSIC_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 
 # Stated limits: far beyond any depth camera or recording, they keep a corrupt header from
@@ -492,11 +503,13 @@ class SequenceWriter:
             self.complete = bool(old.get("complete", True))
             self._clean_temporaries()
             return
-        os.makedirs(d, exist_ok=True)
+        created = make_dirs(d)
         self._clean_temporaries()
         atomic_write_json(self._seq_path, self._header(0, False))
-        # the sequence folder's own name (its parent's entry), once
+        # the sequence folder's own name (its parent's entry), once, and the names of the
+        # folders makedirs created above it
         fsync_dir(os.path.dirname(os.path.abspath(d)))
+        fsync_new_dirs(created)
 
     def _remove_owned(self) -> None:
         for name in _OWNED:
@@ -548,6 +561,11 @@ class SequenceWriter:
             files = _read_json(jp).get("files")
         except (OSError, ValueError, AttributeError):
             return f"{jp}: missing or unreadable"
+        if files is None:
+            # a readable journal without the field was written before journals recorded sizes
+            # and checksums: a journal is written once, whole, so a crash leaves an empty or
+            # unreadable one, never a readable one that lacks a field
+            return OLD_JOURNAL.format(journal=jp)
         if not isinstance(files, dict) or "rgb.png" not in files:
             return f"{jp}: records no file sizes and checksums"
         for name, rec in files.items():
@@ -671,6 +689,9 @@ class SequenceWriter:
         for n in numbers:
             if n not in self._written and n not in self._verified:
                 damage = self._frame_damage(n)
+                if damage is not None and damage.endswith(OLD_JOURNAL_END):
+                    raise ValueError(f"{damage}; frame {n} cannot be checked: write it again (resume) before "
+                                     "finishing")
                 if damage is not None:
                     raise ValueError(f"{damage}: frame {n} was damaged after it was written (a crash "
                                      f"of the machine?); write it again (resume) before finishing")

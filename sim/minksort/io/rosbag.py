@@ -50,8 +50,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .atomic import fsync_dir
-from .dataset import SequenceWriter, _check_pose, _read_json
+from .atomic import fsync_dir, fsync_new_dirs, make_dirs
+from .dataset import MAX_IMAGE_SIDE, SequenceWriter, _check_intrinsics, _check_pose, _read_json
 from .mot import parse_gt_text
 
 __all__ = [
@@ -93,12 +93,12 @@ _TF = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")  # the second: ROS 1 bags o
 
 def _need_rosbags():
     try:
-        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise ValueError("reading ROS bags needs the optional extra: pip install 'minksort[rosbag]' "
                          "(the `rosbags` package, Python >= 3.10)") from None
-    return AnyReader, AnyReaderError, Stores, get_typestore
+    return AnyReader, Stores, get_typestore
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -204,7 +204,9 @@ class TfTree:
         tr, rq = tf.transform.translation, tf.transform.rotation
         t = np.array([tr.x, tr.y, tr.z], dtype=np.float64)
         q = np.array([rq.x, rq.y, rq.z, rq.w], dtype=np.float64)
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+        with np.errstate(over="ignore"):  # a huge component: an infinite norm, refused below
+            norm = np.linalg.norm(q)
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))) or abs(norm - 1.0) > 1e-3:
             raise ValueError(f"{where}: link {parent!r} -> {child!r} has a non-finite value or a "
                              f"quaternion that is not unit length ({q.tolist()})")
         if static:
@@ -321,15 +323,31 @@ def _raw_image(msg: Any, where: str) -> tuple:
     return h, w, step, np.asarray(msg.data, dtype=np.uint8)
 
 
-def _decode_colour(msg: Any, msgtype: str, where: str) -> np.ndarray:
+def _compressed_size(msg: Any, where: str) -> tuple:
+    """(width, height) of a CompressedImage from its header, nothing decoded."""
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(np.asarray(msg.data, dtype=np.uint8).tobytes())) as im:
+            return tuple(int(x) for x in im.size)
+    except Exception as exc:  # Pillow raises many types for broken streams
+        raise ValueError(f"{where}: cannot decode compressed image (format {msg.format!r}): {_reason(exc)}") from None
+
+
+def _decode_colour(msg: Any, msgtype: str, where: str, size: tuple) -> np.ndarray:
+    """The image as uint8 (H, W, 3); ``size`` (W, H) is what camera_info says, compared with a
+    compressed image's header before anything is decoded (a small PNG can claim a huge image)."""
     if msgtype == _COMPRESSED:
         from PIL import Image
 
+        got = _compressed_size(msg, where)
+        if got != tuple(size):
+            raise ValueError(f"{where}: image is {got[0]}x{got[1]}, camera_info says {size[0]}x{size[1]}")
         try:
             with Image.open(io.BytesIO(np.asarray(msg.data, dtype=np.uint8).tobytes())) as im:
                 return np.asarray(im.convert("RGB"), dtype=np.uint8)
         except Exception as exc:  # Pillow raises many types for broken streams
-            raise ValueError(f"{where}: cannot decode compressed image (format {msg.format!r}): {exc}") from None
+            raise ValueError(f"{where}: cannot decode compressed image (format {msg.format!r}): {_reason(exc)}") from None
     enc = str(msg.encoding)
     if enc not in _COLOUR_ENCODINGS:
         raise ValueError(f"{where}: unknown colour encoding {enc!r}; supported: {sorted(_COLOUR_ENCODINGS)} "
@@ -395,15 +413,25 @@ def _distortion_shift(model: str, D: np.ndarray, K: np.ndarray, W: int, H: int) 
 
 
 def _intrinsics(msg: Any, where: str, tolerance: float) -> tuple:
-    K = _info_field(msg, "k").reshape(3, 3)
+    K = _info_field(msg, "k").ravel()
     D = _info_field(msg, "d").ravel()
     W, H = int(msg.width), int(msg.height)
     if W < 1 or H < 1:
         raise ValueError(f"{where}: camera_info has no image size ({W}x{H})")
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"{where}: camera_info K is not a camera matrix: {K.tolist()}")
+    if W > MAX_IMAGE_SIDE or H > MAX_IMAGE_SIDE:
+        raise ValueError(f"{where}: camera_info image size {W}x{H} is beyond the dataset format's limit of "
+                         f"{MAX_IMAGE_SIDE} px a side")
+    if K.size != 9:
+        raise ValueError(f"{where}: camera_info K has {K.size} values, expected 9")
+    K = K.reshape(3, 3)
+    if (not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0
+            or np.any(K[[1, 2, 2], [0, 0, 1]] != 0) or K[2, 2] != 1):
+        raise ValueError(f"{where}: camera_info K is not a camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] "
+                         f"with fx, fy > 0: {K.tolist()}")
     if abs(K[0, 1]) > 1e-9:
         raise ValueError(f"{where}: camera_info K has skew {K[0, 1]}; the dataset format is a pinhole without skew")
+    if not np.all(np.isfinite(D)):
+        raise ValueError(f"{where}: camera_info distortion coefficients D are not all finite: {D.tolist()}")
     model = str(msg.distortion_model)
     shift = _distortion_shift(model, D, K, W, H)
     if shift > tolerance:
@@ -412,12 +440,26 @@ def _intrinsics(msg: Any, where: str, tolerance: float) -> tuple:
             f"{shift:.3g} px; the dataset format is an undistorted pinhole and the importer does not "
             "undistort: record the rectified colour stream (e.g. image_proc's image_rect_color with "
             "depth registered to it), or accept this error with --distortion-tolerance PX")
-    intr = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
-            "width": W, "height": H}
+    intr = _check_intrinsics({"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+                              "cy": float(K[1, 2]), "width": W, "height": H}, where)
     return intr, {"model": model, "coefficients": D.tolist(), "max_shift_px": shift}
 
 
 # --------------------------------------------------------------------------- the import
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc)
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _unreadable(bag: str, exc: BaseException) -> ValueError:
+    """The error for a bag rosbags cannot parse. Its readers raise whatever their parsing met on
+    damaged bytes (its own ReaderError, but also UnicodeDecodeError, struct.error, KeyError,
+    sqlite3.DatabaseError, the decompressors' errors, MemoryError for a length field that
+    claims exabytes, ...), so every exception of a rosbags call is this error, naming the bag."""
+    return ValueError(f"{bag}: cannot read the bag ({_reason(exc)}); a truncated ROS 1 bag may be repaired "
+                      "with `rosbag reindex`")
 
 
 def _bag_path(bag: str) -> Path:
@@ -489,8 +531,7 @@ def import_rosbag(
     viewer's Depth Units). ``gt``: a MOTChallenge ground-truth file for the imported frame
     numbers, copied in as gt.txt. Returns a summary dict (frames, skipped counts, topics...).
     """
-    AnyReader, AnyReaderError, Stores, get_typestore = _need_rosbags()
-    from rosbags.serde import SerdeError
+    AnyReader, Stores, get_typestore = _need_rosbags()
 
     bag_s, out = os.fspath(bag), os.fspath(out)
     path = _bag_path(bag_s)
@@ -516,9 +557,8 @@ def import_rosbag(
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
-    except (AnyReaderError, OSError) as exc:
-        raise ValueError(f"{bag_s}: cannot read the bag ({exc}); a truncated ROS 1 bag may be repaired "
-                         "with `rosbag reindex`") from None
+    except Exception as exc:  # rosbags' parsers raise many types on damaged bytes (see _unreadable)
+        raise _unreadable(bag_s, exc) from None
     try:
         opt = dict(rgb_topic=rgb_topic, depth_topic=depth_topic, info_topic=info_topic, layout=layout,
                    world_frame=world_frame, camera_frame=camera_frame, poses=poses,
@@ -526,13 +566,20 @@ def import_rosbag(
                    distortion_tolerance=float(distortion_tolerance), stationary=bool(stationary),
                    stationary_speed=float(stationary_speed), stationary_rate=float(stationary_rate),
                    stationary_window=float(stationary_window), gt=gt, progress=progress)
-        return _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderError)
+        return _import(reader, bag_s, out, opt, trajectory, gt_rows)
     finally:
         reader.close()
 
 
-def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderError) -> dict:
-    topics = reader.topics
+def _import(reader, bag_s, out, opt, trajectory, gt_rows) -> dict:
+    try:  # computed from the bag's index / metadata: as damaged as the bag
+        topics, connections = dict(reader.topics), list(reader.connections)
+    except Exception as exc:
+        raise _unreadable(bag_s, exc) from None
+    odd = [t for t, i in topics.items() if not isinstance(t, str) or not isinstance(i.msgtype, str)]
+    if odd:
+        raise ValueError(f"{bag_s}: cannot read the bag (topic names and types must be text, got "
+                         f"{[(t, topics[t].msgtype) for t in odd][:3]!r})")
     layout = opt["layout"]
     depth_scale = opt["depth_scale"]
     if layout == REALSENSE_VIEWER:
@@ -569,23 +616,26 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         wanted.add(depth_info_topic)
     if units_topic:
         wanted.add(units_topic)
-    conns = [c for c in reader.connections if c.topic in wanted]
+    conns = [c for c in connections if c.topic in wanted]
 
     def messages(topic_set):
         counters: dict = {}
-        try:
-            for con, _, raw in reader.messages(connections=[c for c in conns if c.topic in topic_set]):
-                k = counters.get(con.topic, 0)
-                counters[con.topic] = k + 1
-                where = f"{bag_s}: {con.topic} message {k}"
-                try:
-                    msg = reader.deserialize(raw, con.msgtype)
-                except (AnyReaderError, SerdeError, ValueError, IndexError, AssertionError) as exc:
-                    raise ValueError(f"{where}: cannot decode {con.msgtype} ({exc}); the bag is corrupt") from None
-                yield con, k, where, msg
-        except (AnyReaderError, OSError, EOFError) as exc:
-            raise ValueError(f"{bag_s}: cannot read the bag ({exc}); a truncated ROS 1 bag may be repaired "
-                             "with `rosbag reindex`") from None
+        stream = reader.messages(connections=[c for c in conns if c.topic in topic_set])
+        while True:
+            try:
+                con, _, raw = next(stream)
+            except StopIteration:
+                return
+            except Exception as exc:  # as reader.open()
+                raise _unreadable(bag_s, exc) from None
+            k = counters.get(con.topic, 0)
+            counters[con.topic] = k + 1
+            where = f"{bag_s}: {con.topic} message {k}"
+            try:
+                msg = reader.deserialize(raw, con.msgtype)
+            except Exception as exc:  # struct.error, IndexError, UnicodeDecodeError, SerdeError, ...
+                raise ValueError(f"{where}: cannot decode {con.msgtype} ({_reason(exc)}); the bag is corrupt") from None
+            yield con, k, where, msg
 
     # ---- pass 1: stamps, camera_info, tf; every image's encoding and size checked
     stamps = {rgb_topic: [], depth_topic: []}
@@ -610,10 +660,8 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
                 size = (int(msg.width), int(msg.height))
             elif t == depth_topic:
                 _decode_depth(msg, con.msgtype, where, 1.0)  # raises the clear error
-            elif t not in sizes:  # compressed colour: its size is known once decoded
-                size = _decode_colour(msg, con.msgtype, where).shape[1::-1]
-            else:
-                size = sizes[t]  # checked again when decoded in pass 2
+            else:  # compressed colour: the size its header claims, decoded in pass 2 if it fits
+                size = _compressed_size(msg, where)
             first = sizes.setdefault(t, size)
             if size != first:
                 raise ValueError(f"{where}: image is {size[0]}x{size[1]}, earlier ones {first[0]}x{first[1]}")
@@ -671,7 +719,14 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         def pose_at(s):
             return trajectory.at(s)
     query = colour_st[[i for i, _ in pairs]]
-    T, ok = pose_at(query)
+    with np.errstate(over="ignore", invalid="ignore"):
+        T, ok = pose_at(query)
+    bad = ok & ~np.all(np.isfinite(T), axis=(1, 2))
+    if bad.any():
+        m = int(np.argmax(bad))
+        raise ValueError(f"{bag_s}: {rgb_topic} message {pairs[m][0]}: the camera pose at its stamp is not finite "
+                         f"(the {'tf links' if tf is not None else 'poses file'} {world!r} <- {cam!r} overflow when "
+                         "composed)")
     skipped["no_pose"] = int((~ok).sum())
     keep = ok.copy()
     if opt["stationary"]:
@@ -680,10 +735,11 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         lo, hi = query - half, query + half
         if rng is not None:
             lo, hi = np.maximum(lo, rng[0]), np.minimum(hi, rng[1])
-        T0, ok0 = pose_at(lo)
-        T1, ok1 = pose_at(hi)
-        dt = np.maximum(hi - lo, 1) / 1e9
-        speed = np.linalg.norm(T1[:, :3, 3] - T0[:, :3, 3], axis=1) / dt
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflowing pose: NaN speed, not still
+            T0, ok0 = pose_at(lo)
+            T1, ok1 = pose_at(hi)
+            dt = np.maximum(hi - lo, 1) / 1e9
+            speed = np.linalg.norm(T1[:, :3, 3] - T0[:, :3, 3], axis=1) / dt
         cosang = (np.einsum("nij,nij->n", T0[:, :3, :3], T1[:, :3, :3]) - 1.0) / 2.0
         rate = np.arccos(np.clip(cosang, -1.0, 1.0)) / dt
         still = ok0 & ok1 & (speed <= opt["stationary_speed"]) & (rate <= opt["stationary_rate"])
@@ -715,7 +771,7 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
     by_colour = {i: n for n, (i, _, _) in enumerate(frames, start=1)}
     by_depth = {j: n for n, (_, j, _) in enumerate(frames, start=1)}
     parent = os.path.dirname(os.path.abspath(out))
-    os.makedirs(parent, exist_ok=True)
+    created = make_dirs(parent)
     tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.normpath(out))}.importing-", dir=parent)
     try:
         writer = SequenceWriter(tmp, intr, depth_scale=depth_scale, source=source)
@@ -728,9 +784,7 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         for con, k, where, msg in messages({rgb_topic, depth_topic}):
             if con.topic == rgb_topic and k in by_colour:
                 n, key = by_colour[k], "rgb"
-                img = _decode_colour(msg, con.msgtype, where)
-                if img.shape[:2] != (H, W):
-                    raise ValueError(f"{where}: image is {img.shape[1]}x{img.shape[0]}, camera_info says {W}x{H}")
+                img = _decode_colour(msg, con.msgtype, where, (W, H))
             elif con.topic == depth_topic and k in by_depth:
                 n, key = by_depth[k], "depth"
                 img = _decode_depth(msg, con.msgtype, where, depth_scale)
@@ -754,6 +808,7 @@ def _import(reader, bag_s, out, opt, trajectory, gt_rows, SerdeError, AnyReaderE
         else:
             os.rename(tmp, out)
         fsync_dir(parent)  # the imported sequence's name, durable (its files already are)
+        fsync_new_dirs(created)  # and the names of the folders created above it
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
