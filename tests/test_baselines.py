@@ -35,8 +35,14 @@ def test_table_has_every_configuration(finished):
     out, res = finished
     best = res["selection"]["best_features"]["features"]
     expected = ["3D-SORT", "3D-SORT tuned", "colour histogram", "colour histogram (detector gate)",
-                "MinkSORT (CE)", "MinkSORT (CE+centre)", "3D-SORT + frustum", "3D-SORT + occlusion",
-                f"{best} + frustum", f"{best} + occlusion"]
+                "colour + shape histogram", "MinkSORT (CE)", "MinkSORT (CE+centre)", "3D-SORT + frustum",
+                "3D-SORT + occlusion", f"{best} + frustum", f"{best} + occlusion"]
+    # the best-features choice on the training plants considers every feature configuration
+    assert set(res["selection"]["best_features"]["train_HOTA"]) == {
+        "colour histogram", "colour histogram (detector gate)", "colour + shape histogram",
+        "MinkSORT (CE)", "MinkSORT (CE+centre)"}
+    shape = next(r for r in res["rows"] if r["configuration"] == "colour + shape histogram")
+    assert shape["setup"]["features"] == bl.COLOUR_SHAPE
     if "fitted_evidence" in res["selection"]:  # refitted on the training plants
         expected += ["3D-SORT + occlusion (fitted evidence)", f"{best} + occlusion (fitted evidence)"]
         fitted = res["selection"]["fitted_evidence"]

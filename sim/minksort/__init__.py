@@ -31,7 +31,7 @@ _EXPORTS = {
     ".evaluation": ("evaluate", "evaluate_sequences", "evaluate_arrays", "read_mot", "SUMMARY_KEYS"),
     ".geometry": ("cloud_from_depth", "fit_sphere", "fit_spheres", "voxel_downsample",
                   "view_aligned_covariance", "camera_centre", "DEFAULT_RADIUS_RANGE"),
-    ".features": ("FeatureNet", "colour_histogram", "feature_gate"),
+    ".features": ("FeatureNet", "colour_histogram", "shape_histogram", "colour_shape_histogram", "feature_gate"),
 }
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 # submodules that were attributes of the package after `import minksort` before it was lazy

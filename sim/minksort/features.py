@@ -19,10 +19,22 @@ Example::
 Clouds are world XYZRGB (metres; colours 0-1 or 0-255); pass ``centres`` (the detections'
 sphere-fit centres, ``(M, 3)``) to centre them, else each cloud is centred on its centroid.
 
-The hand-made baseline the network must beat: :func:`colour_histogram`, a 4 x 4 x 4 RGB
-histogram of each cloud, square-rooted and L2-normalised, usable as the tracker's features
-wherever the network's are (``track_sequence(dets, order, appearance_weight=lam,
-features=colour_histogram(dets["clouds"]), feature_gate=tau)``).
+The hand-made baselines the network must beat, usable as the tracker's features wherever the
+network's are (``track_sequence(dets, order, appearance_weight=lam,
+features=colour_histogram(dets["clouds"]), feature_gate=tau)``):
+
+* :func:`colour_histogram`: a 4 x 4 x 4 RGB histogram of each cloud, square-rooted and
+  L2-normalised (64-d).
+* :func:`shape_histogram`: a D2 shape distribution (Osada et al., "Shape distributions",
+  ACM Transactions on Graphics 21(4), 2002): the histogram of distances between point pairs
+  of the cloud (all pairs, or a fixed seeded sample of 2048), 16 bins over 0-8 cm, square-
+  rooted and L2-normalised (16-d). Pair distances do not change when the cloud is rotated or
+  translated, so the feature does not depend on where the camera stood except through which
+  part of the surface it saw; metric distances (not divided by the cloud's size) keep the
+  tomato's size, which is what tells tomatoes of one truss apart by shape (the fitted radius
+  carries the same information and is not added).
+* :func:`colour_shape_histogram`: both, concatenated and divided by sqrt(2) (80-d): its cosine
+  similarity is the mean of the two features' similarities.
 """
 
 from __future__ import annotations
@@ -35,12 +47,19 @@ import numpy as np
 
 from . import _native
 
-__all__ = ["FeatureNet", "colour_histogram", "feature_gate"]
+__all__ = ["FeatureNet", "colour_histogram", "shape_histogram", "colour_shape_histogram", "feature_gate"]
 
 LOSSES = ("ce", "ce+center", "ce+triplet")
 
 #: Bins per colour channel of :func:`colour_histogram` (4 x 4 x 4 = 64-d features).
 HISTOGRAM_BINS = 4
+#: Bins of :func:`shape_histogram` (16-d features), over pair distances 0 .. SHAPE_MAX_DISTANCE.
+SHAPE_BINS = 16
+#: Metres: the simulated tomatoes' largest diameter (2 x 0.036 m) plus slack; longer pair
+#: distances (a stray point of a leaf in the mask) fall into the last bin.
+SHAPE_MAX_DISTANCE = 0.08
+#: Point pairs per cloud of :func:`shape_histogram` (all pairs when a cloud has fewer).
+SHAPE_PAIRS = 2048
 
 
 def _as_clouds(clouds: Sequence[Any], what: str = "cloud") -> list:
@@ -102,6 +121,72 @@ def colour_histogram(clouds: Sequence[Any], bins: int = HISTOGRAM_BINS) -> np.nd
         h = np.sqrt(counts / len(q))
         out[i] = h / np.linalg.norm(h)
     return out
+
+
+def _positive_int(name: str, value: Any, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= hi:
+        raise ValueError(f"{name} must be an integer in 1..{hi}, got {value!r}")
+    return int(value)
+
+
+def shape_histogram(clouds: Sequence[Any], bins: int = SHAPE_BINS, max_distance: float = SHAPE_MAX_DISTANCE,
+                    pairs: int = SHAPE_PAIRS, seed: int = 0) -> np.ndarray:
+    """A hand-made shape feature per cloud: the D2 shape distribution (Osada et al. 2002), the
+    histogram of the distances between point pairs, square-rooted and L2-normalised ->
+    ``(M, bins)`` float32 unit rows.
+
+    The pairs are every pair of distinct points when a cloud has at most ``pairs`` of them,
+    else ``pairs`` pairs of distinct points drawn with ``numpy.random.default_rng([seed, N])``
+    (N: the cloud's point count): deterministic, and independent of the other clouds of the
+    call. Distances (metres, from the positions in float64) are cut into ``bins`` equal
+    intervals over ``[0, max_distance]``, longer ones into the last. Rotating or translating a
+    cloud changes no distance (up to rounding), so neither changes the feature; the square
+    root makes the cosine similarity of two features the Bhattacharyya coefficient of the
+    histograms, as :func:`colour_histogram`'s.
+
+    A cloud of one point (a detector's sliver) puts everything into the first bin. Raises
+    ValueError naming the cloud: not (N, 6), empty, or a non-finite position; and for bins,
+    max_distance, pairs or seed out of range.
+    """
+    bins = _positive_int("bins", bins, 1024)
+    pairs = _positive_int("pairs", pairs, 1 << 24)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if isinstance(max_distance, bool) or not np.isfinite(max_distance) or not max_distance > 0:
+        raise ValueError(f"max_distance must be finite and > 0 (metres), got {max_distance!r}")
+    clouds = _as_clouds(clouds)
+    out = np.zeros((len(clouds), bins), np.float32)
+    for i, c in enumerate(clouds):
+        xyz = c[:, :3].astype(np.float64)
+        if not np.isfinite(xyz).all():
+            raise ValueError(f"cloud {i} has a non-finite position (NaN or inf)")
+        n = len(xyz)
+        if n == 1:
+            out[i, 0] = 1.0  # a single point: its only distance is to itself, 0
+            continue
+        if n * (n - 1) // 2 <= pairs:
+            a, b = np.triu_indices(n, 1)
+        else:
+            rng = np.random.default_rng([int(seed), n])
+            a = rng.integers(0, n, pairs)
+            b = rng.integers(0, n - 1, pairs)
+            b = b + (b >= a)  # uniform over the other n - 1 points
+        d = np.linalg.norm(xyz[a] - xyz[b], axis=1)
+        q = np.minimum((d * (bins / float(max_distance))).astype(np.int64), bins - 1)
+        h = np.sqrt(np.bincount(q, minlength=bins) / len(d))
+        out[i] = h / np.linalg.norm(h)
+    return out
+
+
+def colour_shape_histogram(clouds: Sequence[Any]) -> np.ndarray:
+    """:func:`colour_histogram` and :func:`shape_histogram` (their defaults) side by side,
+    divided by sqrt(2) -> ``(M, 64 + 16)`` float32 unit rows whose cosine similarity is the
+    mean of the two features' similarities. Raises ValueError as the two do."""
+    clouds = _as_clouds(clouds)
+    if not clouds:
+        return np.zeros((0, HISTOGRAM_BINS**3 + SHAPE_BINS), np.float32)
+    both = np.hstack([colour_histogram(clouds), shape_histogram(clouds)]).astype(np.float64)
+    return (both / np.sqrt(2.0)).astype(np.float32)
 
 
 def feature_gate(features: Any, labels: Any) -> Optional[float]:

@@ -16,6 +16,9 @@ subset fraction and plant index; :func:`~minksort.pipeline.tracking.renumber_gt`
 * ``colour histogram``: :func:`minksort.colour_histogram` of each detection's cloud in the
   MinkSORT gallery; its gate by :func:`minksort.features.feature_gate` on the training plants'
   ground-truth-mask clouds by tomato, its lambda from the run's grid on the training plants.
+* ``colour + shape histogram``: :func:`minksort.colour_shape_histogram` (the colour histogram
+  and a D2 shape distribution of the cloud side by side), gate and lambda as the colour
+  histogram's (ground-truth-mask clouds, the run's lambda grid, training plants).
 * ``MinkSORT (CE)``, ``MinkSORT (CE+centre)``: as the run (its chosen lambda and gate).
 * ``3D-SORT + frustum`` / ``+ occlusion`` and ``<best features> + frustum`` / ``+ occlusion``:
   the visibility-aware world model with its default evidence constants; the best features
@@ -62,7 +65,7 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from .. import Camera, Tracker, colour_histogram
+from .. import Camera, Tracker, colour_histogram, colour_shape_histogram
 from ..evaluation import evaluate_sequences
 from ..features import FeatureNet, feature_gate
 from ..io.atomic import atomic_save_npy, atomic_write_json, atomic_write_text, file_digest
@@ -78,7 +81,7 @@ from .paper import BASELINE, model_name
 from .stages import jsonable
 from .stats import paired_ttest, significance_stars
 
-__all__ = ["Q_GRID", "GATE_GRID", "MODEL_LOSSES", "HISTOGRAM", "REFERENCE", "PER_ORDER", "TrackerSetup",
+__all__ = ["Q_GRID", "GATE_GRID", "MODEL_LOSSES", "HISTOGRAM", "COLOUR_SHAPE", "REFERENCE", "PER_ORDER", "TrackerSetup",
            "Baselines", "choose_cell", "assumed_match_rates", "write_outputs", "main"]
 
 #: process noise per step (the paper: 1e-3; docs/results.md found 1e-4 better for 3D-SORT)
@@ -94,6 +97,11 @@ HISTOGRAM = "histogram"
 #: networks' recipe) or from the paper detector's clouds
 HISTOGRAM_NAME = "colour histogram"
 HISTOGRAM_DETECTOR_GATE_NAME = "colour histogram (detector gate)"
+#: the features name of the colour and shape histograms side by side, and its configuration
+COLOUR_SHAPE = "histogram+shape"
+COLOUR_SHAPE_NAME = "colour + shape histogram"
+#: the hand-made features (computed from the detections' clouds, not embedded by a network)
+HAND_MADE = {HISTOGRAM: colour_histogram, COLOUR_SHAPE: colour_shape_histogram}
 #: the second reference of the stars
 REFERENCE = model_name("ce+center")
 VISIBILITY_MODES = ("off", "frustum", "occlusion")
@@ -113,7 +121,8 @@ RATE_TOLERANCE = 0.1
 
 @dataclass(frozen=True)
 class TrackerSetup:
-    """One tracker configuration: features (None, a loss of the run or :data:`HISTOGRAM`),
+    """One tracker configuration: features (None, a loss of the run, :data:`HISTOGRAM` or
+    :data:`COLOUR_SHAPE`),
     their weight and gate, the visibility mode and other Tracker keyword arguments (sorted
     (key, value) pairs, so that the setup is hashable and pickles small)."""
 
@@ -285,9 +294,9 @@ def ensure_embedded(run: "str | os.PathLike", split: str, p: int, detector: str,
 
 @functools.lru_cache(maxsize=32)
 def _features_cached(source_key: tuple, det_key: tuple, kind: str) -> np.ndarray:
-    if kind == HISTOGRAM:
+    if kind in HAND_MADE:
         dets = load_detections(det_key[0])
-        return colour_histogram(dets["clouds"]) if len(dets["clouds"]) else np.zeros((0, 64), np.float32)
+        return HAND_MADE[kind](dets["clouds"])
     feats = np.load(source_key[0])
     return feats
 
@@ -295,7 +304,7 @@ def _features_cached(source_key: tuple, det_key: tuple, kind: str) -> np.ndarray
 def plant_features(run: "str | os.PathLike", split: str, p: int, detector: str, kind: str) -> np.ndarray:
     """(M, D) features of the tracked detections (:func:`plant_inputs`) of one plant."""
     plant = plant_inputs(run, split, p, detector)
-    if kind == HISTOGRAM:
+    if kind in HAND_MADE:
         source = plant.det_path
     else:
         source = _embedded_path(Path(run), split, p, detector, kind)
@@ -460,7 +469,7 @@ class Baselines:
             for p in range(len(self.info.layout.plant_dirs(split))):
                 ensure_depth_cache(self.run, split, p)
         for s in setups:
-            if s.features not in (None, HISTOGRAM) and s.appearance_weight > 0:
+            if s.features is not None and s.features not in HAND_MADE and s.appearance_weight > 0:
                 for p in range(len(self.info.layout.plant_dirs(split))):
                     ensure_embedded(self.run, split, p, detector, s.features)
         keys = [(o, s) for o in self.orders for s in self.subsets]
@@ -518,11 +527,12 @@ class Baselines:
     def _hota_by_order(self, per_key: list[dict]) -> dict:
         return {o: float(np.mean([m["HOTA"] for m in ms])) for o, ms in self._by_order(per_key).items()}
 
-    def histogram_gate(self, detector: str = "gt") -> Optional[float]:
-        """tau of the colour histogram: :func:`feature_gate` over the training plants' clouds
-        labelled by tomato: ground-truth masks (``"gt"``, the recipe of the networks' gate) or
-        the paper detector's detections of true tomatoes as tracked (``"paper"``: the clouds the
-        gate will meet, mask errors and all)."""
+    def histogram_gate(self, detector: str = "gt", kind: str = HISTOGRAM) -> Optional[float]:
+        """tau of a hand-made feature (``kind``, the colour histogram by default):
+        :func:`feature_gate` over the training plants' clouds labelled by tomato: ground-truth
+        masks (``"gt"``, the recipe of the networks' gate) or the paper detector's detections of
+        true tomatoes as tracked (``"paper"``: the clouds the gate will meet, mask errors and
+        all)."""
         n = len(self.info.layout.plant_dirs("train"))
         if detector == "gt":
             dets = [load_detections(self.info.layout.detections_path(d, "gt"))
@@ -532,7 +542,7 @@ class Baselines:
         clouds, labels, _ = training_set(enumerate(dets))
         if not clouds:
             raise ValueError(f"{self.run}: no {detector} detections of tomatoes on the training plants")
-        return feature_gate(colour_histogram(clouds), labels)
+        return feature_gate(HAND_MADE[kind](clouds), labels)
 
     def lambda_choice(self, features: str, gate: Optional[float], detector: str = "paper") -> dict:
         """lambda from the run's grid for ``features`` on the training plants."""
@@ -553,12 +563,14 @@ class Baselines:
         self.log(f"3D-SORT tuned on training plants: Q = {tuned['process_noise']:g}, "
                  f"gate = {tuned['position_gate']:g} ({time.perf_counter() - t0:.0f} s)")
         feats: dict[str, TrackerSetup] = {}
-        for name, detector in ((HISTOGRAM_NAME, "gt"), (HISTOGRAM_DETECTOR_GATE_NAME, "paper")):
-            tau = self.histogram_gate(detector)
-            hist = self.lambda_choice(HISTOGRAM, tau)
+        for name, detector, kind in ((HISTOGRAM_NAME, "gt", HISTOGRAM),
+                                     (HISTOGRAM_DETECTOR_GATE_NAME, "paper", HISTOGRAM),
+                                     (COLOUR_SHAPE_NAME, "gt", COLOUR_SHAPE)):
+            tau = self.histogram_gate(detector, kind)
+            hist = self.lambda_choice(kind, tau)
             hist["feature_gate"] = tau
             out[name] = hist
-            feats[name] = TrackerSetup(HISTOGRAM, hist["lambda"], tau)
+            feats[name] = TrackerSetup(kind, hist["lambda"], tau)
             self.log(f"{name}: gate {tau:.4f}, lambda {hist['lambda']:g}")
         # the feature configurations and their training HOTA (the networks at the run's choice)
         for loss in self.losses:
@@ -748,7 +760,7 @@ class Baselines:
 
 
 def _features_name(features: str) -> str:
-    return "colour histogram" if features == HISTOGRAM else model_name(features)
+    return {HISTOGRAM: HISTOGRAM_NAME, COLOUR_SHAPE: COLOUR_SHAPE_NAME}.get(features) or model_name(features)
 
 
 def _evidence_run(dets: dict, order: Sequence[int], cameras: Callable[[int], Camera], **tracker_kw: Any) -> dict:
