@@ -36,8 +36,18 @@ $(STAMP): | $(VENV)/bin/activate
 # the optional extras are installed too, so that their tests run (the core works without them)
 EXTRAS ?= dev,rosbag,coco,viewer,ray
 
-setup: apt-deps $(STAMP)
+# maturin (re)builds the extension and (re)installs the package with its extras only when the
+# extension is missing or older than a Rust source, a manifest or pyproject.toml (Python sources
+# are installed editable: their changes need nothing); otherwise `make setup` is a no-op in well
+# under a second instead of maturin's ~4 s of checking.
+NATIVE := sim/minksort/_native.abi3.so
+BUILD_INPUTS := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
+
+$(NATIVE): $(STAMP) $(BUILD_INPUTS)
 	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -E $(EXTRAS) -q
+	touch $(NATIVE)
+
+setup: apt-deps $(NATIVE)
 
 # Formatting and lints, any finding fails: rustfmt, clippy (all targets, warnings are errors), ruff.
 lint: setup

@@ -13,8 +13,9 @@ the timing files (stages.json, summary.json; results.md with its run time taken 
    dashboard, no usage reporting, a token of its own). Killed once the network is trained
    (train's marker, the model file), while the embedding tasks run.
 2. no address: the driver starts its own local Ray (``RAY_TMPDIR`` points it at a temp dir of
-   this test). Killed once the training plant is complete (generate:train's marker), while a
-   task generates the test plant. What is left behind: nothing (Ray's daemons die with the
+   this test). Killed once the training plant's detection files are written (detect's marker),
+   while the network trains and a task generates the test plant (the test plants' chain runs
+   beside the training). What is left behind: nothing (Ray's daemons die with the
    driver at once, a worker that ran a task with its raylet: ``engines._die_with_raylet``, an
    idle one within ~2 s; before that fix, the task's worker ran on and wrote into the run
    folder for up to ~1.6 s after the driver's death, which this test catches).
@@ -52,7 +53,6 @@ psutil = pytest.importorskip("psutil")
 
 from minksort.experiments.config import get_preset  # noqa: E402
 from minksort.experiments.layout import RunLayout  # noqa: E402
-from minksort.io.dataset import SequenceReader  # noqa: E402
 from minksort.io.lock import LOCK_NAME, read_lock, stale_reason  # noqa: E402
 
 #: the environment variable that marks every process this module's Ray starts
@@ -185,13 +185,6 @@ def ray_head():
 
 
 # ------------------------------------------------------------------------------- run folders
-
-def _complete(d: Path) -> bool:
-    try:
-        return SequenceReader(d).is_complete()
-    except (OSError, ValueError):
-        return False
-
 
 def _results(out: Path) -> dict:
     r = json.loads((out / "results.json").read_text())
@@ -334,8 +327,9 @@ def test_driver_with_its_own_ray_killed_leaves_nothing(reference, tmp_path):
     def ready(proc):
         if not sid:
             sid.append(proc.pid)  # start_new_session: the driver's pid is the session of its Ray
-        # generate:train's marker: the training plant is complete, a task generates the test plant
-        if all(_complete(d) for d in layout.plant_dirs("train")):
+        # the training plant's detections are written: the network trains and a task generates
+        # the test plant (the test plants' chain starts beside the training)
+        if all(layout.detections_path(d, det).exists() for d in layout.plant_dirs("train") for det in ("paper", "gt")):
             before.extend(_names(_ours(sid[0], tmp)))
             return True
         return False

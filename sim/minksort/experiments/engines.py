@@ -70,6 +70,10 @@ class Engine(abc.ABC):
             chunksize: int = 1, num_cpus: float = 1) -> list:
         """``[fn(a) for a in args]``, in order, run by the engine; ``num_cpus`` per job."""
 
+    def start(self) -> None:
+        """Start the workers (or join Ray) now rather than on first use: before threads share
+        the engine (the lazy start is not thread-safe)."""
+
     def close(self) -> None:
         """Release what the engine started (worker processes, a local Ray)."""
 
@@ -102,6 +106,9 @@ class LocalEngine(Engine):
             self._pool = ProcessPoolExecutor(max_workers=self.workers,
                                              mp_context=multiprocessing.get_context("spawn"))
         return self._pool
+
+    def start(self) -> None:
+        self.pool()
 
     def map(self, fn, args, *, desc="", progress=True, chunksize=1, num_cpus=1) -> list:
         results = self.pool().map(fn, list(args), chunksize=max(1, int(chunksize)))
@@ -226,6 +233,9 @@ class RayEngine(Engine):
             # on its inputs
             self._task = ray.remote(max_retries=3)(_call_chunk)
         return ray
+
+    def start(self) -> None:
+        self._connect()
 
     def _nodes_cpus(self) -> list[int]:
         self._connect()

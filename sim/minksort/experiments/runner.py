@@ -30,6 +30,7 @@ import functools
 import hashlib
 import json
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +64,10 @@ from .stats import choose_lambdas, summarise
 __all__ = ["Experiment", "mean_visible_fraction"]
 
 
+class _Cancelled(Exception):
+    """A stage of a concurrent chain stopped because the run was interrupted or another failed."""
+
+
 class Experiment:
     """One run of the protocol in ``out``; ``run()`` does every stage, resuming finished ones."""
 
@@ -85,6 +90,8 @@ class Experiment:
         self.stages = Stages(self.out, log)
         self.train_seed = self.seed + TRAIN_SEED_OFFSET  # training and test plants never share a seed
         self.test_seed = self.seed
+        # set when the run is interrupted or a concurrent stage failed (see _concurrently)
+        self._cancel = threading.Event()
 
     # -- paths (see .layout) -------------------------------------------------------------------
     def plant_dirs(self, split: str, density: float | None = None) -> list[Path]:
@@ -140,8 +147,11 @@ class Experiment:
                 views=self.cfg.views, width=self.cfg.width, height=self.cfg.height,
                 min_pixels=self.cfg.min_pixels, resume=True, overrides=overrides or None,
                 progress=self.progress, workers=self.workers,
+                # on the run's workers (kept for the run: no interpreter started per split),
+                # beside the other splits' plants and detections (see prepare_inputs)
                 run_plants=(functools.partial(self.engine.map, generate_plant_job, desc="generate",
-                                              progress=self.progress) if self.engine.remote else None),
+                                              progress=self.progress)
+                            if self.engine.remote or self.engine.parallel(len(dirs), 1) else None),
             ),
             detail=f"{len(dirs)} plants, {self.cfg.views[0]}x{self.cfg.views[1]} views",
         )
@@ -179,6 +189,91 @@ class Experiment:
                                seed=seed, **self.cfg.detect_options)
         save_detections(self.layout.detections_path(d, det), dets)
 
+    def prepare_inputs(self, splits: Sequence[str], densities: Sequence[float],
+                       test_detectors: Sequence[str]) -> None:
+        """Stages 1-3: every split's plants, then their detections (training plants: ``paper``
+        and ``gt``; test plants: ``test_detectors``; each occlusion level: ``paper``), and
+        once the training plants' are there, the networks.
+
+        With more than one worker these chains run at once, each waiting on its own jobs in
+        the run's one pool of workers, so the test plants are generated and detected while the
+        networks train (which alone keeps ~1.8 of 2 cores busy) and no core idles through the
+        last plant or detection file of a split. The workers take jobs first come, first
+        served, so the training plants' chain runs alone until it reaches the training, the
+        longest stage, which would otherwise wait for every test plant. Every job's files
+        depend only on its own arguments and a network's weights only on its training set, so
+        the outputs are those of one stage after the other."""
+        chains = [(split, None, ["paper", "gt"] if split == "train" else list(test_detectors))
+                  for split in splits] + [("test", dens, ["paper"]) for dens in densities]
+        training_started = threading.Event()
+        concurrent = len(chains) > 1 and (self.engine.remote or self.engine.parallel(2, 2))
+        if "train" not in splits or not concurrent:
+            training_started.set()
+
+        def chain(split: str, dens: float | None, detectors: list[str]) -> None:
+            # (set only when the training chain got there: if it failed, the run is cancelled)
+            while split != "train" and not training_started.wait(0.2):
+                self._check_cancelled()
+            self._check_cancelled()
+            self.generate(split, dens)
+            self._check_cancelled()
+            self.detect(self.plant_dirs(split, dens), detectors)
+            if split == "train":
+                training_started.set()
+                self._check_cancelled()
+                self.train()
+
+        if concurrent:
+            self.engine.start()  # once, before the threads share it
+            train_first = sorted(chains, key=lambda c: c[0] != "train")
+            self._concurrently([functools.partial(chain, *c) for c in train_first])
+        else:
+            for c in chains:
+                chain(*c)
+        if "train" not in splits:
+            self.train()  # no training plants (3D-SORT only): records the stage
+
+    def _concurrently(self, fns: Sequence[Callable[[], Any]]) -> None:
+        """Run ``fns`` in threads of their own and wait for all; the first failure is raised.
+
+        An interrupt of the waiting thread (Ctrl-C: Python delivers it to the main thread only)
+        asks the others to stop at their next check (a training epoch, a stage) and waits for
+        them, so no thread goes on writing into the run folder after the run ended."""
+        errors: list[BaseException | None] = [None] * len(fns)
+        # waited on rather than Thread.join: a join that an interrupt breaks off can report
+        # the thread as ended while it still runs
+        ended = [threading.Event() for _ in fns]
+
+        def target(k: int) -> None:
+            try:
+                fns[k]()
+            except BaseException as e:  # noqa: BLE001 - handed to the waiting thread below
+                errors[k] = e
+                self._cancel.set()  # the others stop too: the run fails anyway
+            finally:
+                ended[k].set()
+
+        for k in range(len(fns)):
+            threading.Thread(target=target, args=(k,), daemon=True).start()
+        try:
+            for e in ended:
+                while not e.wait(0.2):
+                    pass
+        except BaseException:
+            self._cancel.set()
+            for e in ended:
+                e.wait()
+            raise
+        first = next((e for e in errors if e is not None and not isinstance(e, _Cancelled)), None)
+        if first is None:
+            first = next((e for e in errors if e is not None), None)
+        if first is not None:
+            raise first
+
+    def _check_cancelled(self) -> None:
+        if self._cancel.is_set():
+            raise _Cancelled("the run was interrupted")
+
     # -- 3. train --------------------------------------------------------------------------------
     def training_set(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
         """Clouds, labels (one per tomato of each training plant) and centres, GT masks."""
@@ -208,11 +303,7 @@ class Experiment:
             if len(todo) == 1:
                 fit(0, todo[0])
             else:
-                from concurrent.futures import ThreadPoolExecutor
-
-                with ThreadPoolExecutor(max_workers=len(todo)) as pool:
-                    for f in [pool.submit(fit, k, loss) for k, loss in enumerate(todo)]:
-                        f.result()
+                self._concurrently([functools.partial(fit, k, loss) for k, loss in enumerate(todo)])
 
         self.stages.run("train", not todo, run, detail=", ".join(todo) or "all models present")
 
@@ -231,6 +322,7 @@ class Experiment:
                            enabled=self.progress, position=position)
 
         def on_epoch(e: dict) -> None:
+            self._check_cancelled()  # raised out of fit: an interrupted network is not saved
             post = {"loss": f"{e['train_loss']:.3f}", "acc": f"{100 * e['train_acc']:.1f}"}
             if e.get("val_acc") is not None:
                 post["val_acc"] = f"{100 * e['val_acc']:.1f}"
@@ -430,6 +522,7 @@ class Experiment:
         with output_lock(self.out, is_file=False):
             # the lock is ours: temporaries in the folder are a killed run's, never a live one's
             remove_temporaries(self.out)
+            self._cancel.clear()
             try:
                 results = self._run()
                 if self.cfg.baselines:
@@ -463,21 +556,12 @@ class Experiment:
         self.check_config()
         # the training plants feed the feature networks only: 3D-SORT alone needs none
         need_train = bool(cfg.losses)
-        if need_train:
-            self.generate("train")
-        self.generate("test")
         densities = list(cfg.leaf_densities)
-        for dens in densities:
-            self.generate("test", dens)
         train_dirs = self.plant_dirs("train") if need_train else []
         test_dirs = self.plant_dirs("test")
         occl_dirs = {dens: self.plant_dirs("test", dens) for dens in densities}
         test_detectors = ["paper"] + (["gt"] if cfg.gt_experiment else [])
-        self.detect(train_dirs, ["paper", "gt"])
-        self.detect(test_dirs, test_detectors)
-        for ds in occl_dirs.values():
-            self.detect(ds, ["paper"])
-        self.train()
+        self.prepare_inputs((["train"] if need_train else []) + ["test"], densities, test_detectors)
         self.embed(train_dirs, ["paper"])
         self.embed(test_dirs, test_detectors)
         for ds in occl_dirs.values():

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -46,11 +47,14 @@ class Stages:
         self.path = self.out / "stages.json"
         self.log = log
         self.entries: list[dict] = []
+        # stages of different splits may end at once (Experiment.prepare_inputs' threads)
+        self._lock = threading.Lock()
 
     def record(self, stage: str, status: str, seconds: float, detail: str = "") -> None:
-        self.entries.append({"stage": stage, "status": status, "seconds": round(seconds, 3),
-                             "detail": detail})
-        atomic_write_text(self.path, json.dumps({"stages": self.entries}, indent=1))
+        with self._lock:
+            self.entries.append({"stage": stage, "status": status, "seconds": round(seconds, 3),
+                                 "detail": detail})
+            atomic_write_text(self.path, json.dumps({"stages": self.entries}, indent=1))
 
     def run(self, name: str, done: bool, fn: Callable[[], Any], detail: str = "") -> Any:
         """Run ``fn`` unless ``done`` (its outputs exist); either way, record it."""

@@ -70,11 +70,28 @@ def camera_pose_opencv(model: mujoco.MjModel, data: mujoco.MjData, cam_id: int) 
     return T
 
 
+#: Slack of the inside-the-hull test (qhull's facet equations: a . x + b <= SLACK inside).
+_HULL_SLACK = 1e-9
+
+
+def _inside_hull(u: np.ndarray, v: np.ndarray, equations: np.ndarray) -> np.ndarray:
+    """Whether each pixel centre (u, v) is on the inner side of every hull facet."""
+    q = np.column_stack([u.astype(np.float64), v.astype(np.float64)])
+    return np.all(q @ equations[:, :2].T + equations[:, 2] <= _HULL_SLACK, axis=1)
+
+
 def silhouette_pixels(vertices_body: np.ndarray, R_body: np.ndarray, p_body: np.ndarray, T_world_camera: np.ndarray,
                       intrinsics: dict, near: float = 0.02) -> int | None:
     """Pixels (centres, clipped to the image) inside the convex hull of a mesh's projection.
 
     None when part of the mesh is behind or too near the camera (no meaningful projection).
+
+    Counted row by row: on one image row the pixels inside a convex polygon are one run, and
+    so are those passing :func:`_inside_hull`, because each facet's rounded a . x + b grows
+    monotonically along the row. The run's ends come from the facets' lines and are then
+    settled by :func:`_inside_hull` itself at the ends and just beyond, so the count is that
+    of testing every pixel of the bounding box (the former way, 3-4x slower; the tests
+    compare both).
     """
     Pw = vertices_body @ R_body.T + p_body
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
@@ -90,16 +107,45 @@ def silhouette_pixels(vertices_body: np.ndarray, R_body: np.ndarray, p_body: np.
         return 0
     from scipy.spatial import ConvexHull, QhullError
 
-    pts = np.column_stack([u, v])
     try:
-        hull = ConvexHull(pts)
+        eq = ConvexHull(np.column_stack([u, v])).equations  # rows (a_u, a_v, b), outward normals
     except QhullError:
         return 0
-    gu, gv = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
-    q = np.column_stack([gu.ravel(), gv.ravel()])
-    # inside = on the inner side of every hull facet (a.x + b <= 0 for qhull's outward normals)
-    inside = np.all(q @ hull.equations[:, :2].T + hull.equations[:, 2] <= 1e-9, axis=1)
-    return int(inside.sum())
+    rows = np.arange(v0, v1 + 1)
+    a_u = eq[:, 0]
+    c = rows[:, None] * eq[None, :, 1] + eq[None, :, 2]  # per row and facet: a_v v + b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        on_line = (_HULL_SLACK - c) / a_u  # the u where a facet's inequality turns
+    first = np.ceil(np.where(a_u < 0, on_line, -np.inf).max(axis=1))
+    last = np.floor(np.where(a_u > 0, on_line, np.inf).min(axis=1))
+    shut = ((a_u == 0) & (c > _HULL_SLACK)).any(axis=1)  # a horizontal facet excludes the row
+    first = np.where(shut, u1 + 1, np.clip(first, u0, u1 + 1))
+    last = np.where(shut, u0 - 1, np.clip(last, u0 - 1, u1))
+    return _count_runs(first, last, rows, eq, u0, u1)
+
+
+def _count_runs(first: np.ndarray, last: np.ndarray, rows: np.ndarray, eq: np.ndarray, u0: int, u1: int) -> int:
+    """Pixels passing :func:`_inside_hull` in ``rows`` (columns u0..u1), from estimates of each
+    row's run [first, last] that may be off by a pixel or two (the rounding of the facets'
+    lines): the ends and their outer neighbours are tested until they agree with
+    :func:`_inside_hull` (one or two rounds). Exact because each row's run is an interval."""
+    first, last = first.astype(np.int64), last.astype(np.int64)
+    for _ in range(8):
+        cand = np.stack([first - 1, first, last, last + 1])
+        ok = (cand >= u0) & (cand <= u1)
+        ins = np.zeros(cand.shape, bool)
+        ins[ok] = _inside_hull(cand[ok], np.broadcast_to(rows, cand.shape)[ok], eq)
+        run = first <= last
+        grow_first, grow_last = ins[0], ins[3]
+        cut_first, cut_last = run & ~ins[1], run & ~ins[2]
+        if not (grow_first.any() or grow_last.any() or cut_first.any() or cut_last.any()):
+            break
+        first += cut_first.astype(np.int64) - grow_first
+        last += grow_last.astype(np.int64) - cut_last
+    else:  # only from estimates far off; count the box pixel by pixel rather than guess
+        gu, gv = np.meshgrid(np.arange(u0, u1 + 1), rows)
+        return int(_inside_hull(gu.ravel(), gv.ravel(), eq).sum())
+    return int(np.maximum(last - first + 1, 0).sum())
 
 
 class WristRenderer:
