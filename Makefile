@@ -34,7 +34,13 @@ $(STAMP): | $(VENV)/bin/activate
 	touch $(STAMP)
 
 # the optional extras are installed too, so that their tests run (the core works without them)
+COMMA := ,
 EXTRAS ?= dev,rosbag,coco,viewer,ray
+# Extras tried on top, left out (with a message; their tests then skip) where they cannot be
+# installed: Helios (pyhelios3d) ships binary wheels only, for CPython 3.10-3.13 on x86-64, so
+# on Python 3.9 or another platform it would otherwise fail the whole set-up.
+BEST_EFFORT_EXTRAS ?= helios
+MATURIN_DEVELOP = VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -q
 
 # maturin (re)builds the extension and (re)installs the package with its extras only when the
 # extension is missing or older than a Rust source, a manifest or pyproject.toml (Python sources
@@ -44,7 +50,10 @@ NATIVE := sim/minksort/_native.abi3.so
 BUILD_INPUTS := $(shell find crates -name '*.rs' -o -name Cargo.toml) Cargo.toml Cargo.lock pyproject.toml
 
 $(NATIVE): $(STAMP) $(BUILD_INPUTS)
-	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH $(VENV)/bin/maturin develop --release -E $(EXTRAS) -q
+	$(MATURIN_DEVELOP) -E $(EXTRAS)$(if $(BEST_EFFORT_EXTRAS),$(COMMA)$(BEST_EFFORT_EXTRAS)) \
+	  || { [ -n "$(BEST_EFFORT_EXTRAS)" ] \
+	       && echo "make setup: the optional extras '$(BEST_EFFORT_EXTRAS)' cannot be installed here (no wheel for this Python or platform?); installing without them, their tests are skipped" >&2 \
+	       && $(MATURIN_DEVELOP) -E $(EXTRAS); }
 	touch $(NATIVE)
 
 setup: apt-deps $(NATIVE)
