@@ -863,6 +863,9 @@ mod tests {
         );
         assert_eq!(fast(" 1 ,\t2 , 3,\r\nx"), Some((13, vec![1.0, 2.0, 3.0])));
         assert_eq!(fast("1 2\t3"), Some((5, vec![1.0, 2.0, 3.0])));
+        // files written on Windows: a CRLF right after the last number, or after blanks
+        assert_eq!(fast("1,2\r\nx"), Some((5, vec![1.0, 2.0])));
+        assert_eq!(fast("1 2 \r\n"), Some((6, vec![1.0, 2.0])));
         assert_eq!(
             fast("1.5E+2,1e300,-0"),
             Some((15, vec![150.0, 1e300, -0.0]))

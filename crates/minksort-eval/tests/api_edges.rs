@@ -151,3 +151,54 @@ fn hota_matching_follows_the_global_alignment_not_the_frame_iou() {
     let loc = overlapping.hota.loc_a[0];
     assert!((loc - 9.6 / 10.0).abs() < 1e-12, "LocA {loc}");
 }
+
+/// The global alignment is the Jaccard index of two id tracks, `p / (g + t - p)`, and the frame's
+/// matching maximises the *sum* of alignment x similarity. In frame 10 below both ground-truth
+/// objects and both tracker ids share one box (every IoU is 1), so the choice is the alignments'
+/// alone: {1-a, 2-b} sums to 0.658 (5.33 / 10.33 + 0.33 / 2.33), {1-b, 2-a} to 0.638 (twice
+/// 2.33 / 8.67). Another score of the same counts (`p / (g + t + p)`, `p / (g + t / p)`,
+/// `p / (g t - p)`) ranks the two the other way round.
+#[test]
+fn hota_matching_maximises_the_sum_of_jaccard_alignments() {
+    // (frame, gt id, gt box left, tracker id, tracker box left): frames 1-9 each hold one
+    // ground-truth object and one tracker box over it
+    let one_pair = [
+        (1, 1, 7),
+        (2, 1, 7),
+        (3, 1, 7),
+        (4, 1, 7),
+        (5, 1, 7),
+        (6, 1, 8),
+        (7, 1, 8),
+        (8, 2, 7),
+        (9, 2, 7),
+    ];
+    let run = |last_frame: &str, last_tracks: &str| {
+        let mut gt = String::new();
+        let mut tr = String::new();
+        for (f, g, t) in one_pair {
+            gt += &format!("{f},{g},0,0,10,10,1,1,1\n");
+            tr += &format!("{f},{t},0,0,10,10,1\n");
+        }
+        gt += last_frame;
+        tr += last_tracks;
+        let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
+        let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
+        evaluate(&Sequence::new(g, t), Similarity::BoxIou)
+            .unwrap()
+            .hota
+    };
+    let shared = run(
+        "10,1,0,0,10,10,1,1,1\n10,2,0,0,10,10,1,1,1\n",
+        "10,7,0,0,10,10,1\n10,8,0,0,10,10,1\n",
+    );
+    // the same frame with the boxes apart, so that only one matching is possible
+    let gt_apart = "10,1,0,0,10,10,1,1,1\n10,2,100,0,10,10,1,1,1\n";
+    let x = run(gt_apart, "10,7,0,0,10,10,1\n10,8,100,0,10,10,1\n");
+    let y = run(gt_apart, "10,8,0,0,10,10,1\n10,7,100,0,10,10,1\n");
+    assert_ne!(
+        x, y,
+        "the two matchings must differ in HOTA for the test to decide anything"
+    );
+    assert_eq!(shared, x);
+}
