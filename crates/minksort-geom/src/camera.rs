@@ -192,6 +192,20 @@ mod tests {
         }
     }
 
+    /// The last row's tolerance is inclusive too: an entry off by exactly the float 1e-9
+    /// passes, the next float fails.
+    #[test]
+    fn last_row_tolerance_is_inclusive_at_its_bound() {
+        let good = rigid([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+        for k in 12..15 {
+            for (d, ok) in [(1e-9, true), (-1e-9, true), (f64::next_up(1e-9), false)] {
+                let mut m = good;
+                m[k] = d;
+                assert_eq!(Pose::from_row_major(&m).is_ok(), ok, "entry {k} = {d:e}");
+            }
+        }
+    }
+
     /// The rotation tolerance is inclusive: |R^T R - I| = 1e-4 exactly (a shear whose R^T R
     /// differs from I by exactly the float 1e-4 off the diagonal) passes, the next float fails.
     #[test]
