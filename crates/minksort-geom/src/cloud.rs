@@ -237,7 +237,7 @@ pub fn cloud_from_depth(
         let (u, v) = ((i % width) as f64, (i / width) as f64);
         let p = pose.apply(&intrinsics.backproject(u, v, z));
         // absurd intrinsics or poses give points beyond f32 (the output type): no measurement
-        let representable = |c: f64| c.is_finite() && c.abs() < f32::MAX as f64;
+        let representable = |c: f64| (c as f32).is_finite();
         if !(representable(p.x) && representable(p.y) && representable(p.z)) {
             continue;
         }
@@ -544,7 +544,15 @@ mod tests {
     /// is kept.
     #[test]
     fn points_beyond_f32_are_dropped() {
-        for (x, kept) in [(1e38, 1), (1e39, 0), (-1e39, 0)] {
+        let max = f32::MAX as f64;
+        for (x, kept) in [
+            (1e38, 1),
+            (max, 1),
+            (-max, 1),
+            (3.5e38, 0),
+            (1e39, 0),
+            (-1e39, 0),
+        ] {
             let m = [
                 1.0, 0.0, 0.0, x, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
             ];
@@ -562,6 +570,50 @@ mod tests {
             .unwrap();
             assert_eq!(c.len(), kept, "x = {x:e}");
         }
+    }
+
+    /// Every condition of the depth range refuses on its own, and a valid range is accepted.
+    #[test]
+    fn depth_range_options_are_validated_one_by_one() {
+        let o = CloudOptions::default();
+        let with = |min_depth: f64, max_depth: f64| CloudOptions {
+            min_depth,
+            max_depth,
+            ..o
+        };
+        for (options, ok) in [
+            (with(f64::NAN, f64::INFINITY), false),
+            (with(0.0, f64::NAN), false),
+            (with(-0.1, 1.0), false),
+            (with(1.0, 1.0), false),
+            (with(2.0, 1.0), false),
+            (with(0.3, 0.5), true),
+            (with(0.0, f64::INFINITY), true),
+        ] {
+            let got = options.validate();
+            assert_eq!(got.is_ok(), ok, "{options:?}: {got:?}");
+        }
+    }
+
+    /// Depths outside `[min_depth, max_depth]` are no return; both bounds are inclusive.
+    #[test]
+    fn depths_outside_the_range_are_no_return() {
+        let o = CloudOptions {
+            min_depth: 0.25,
+            max_depth: 0.75,
+            ..CloudOptions::default()
+        };
+        for (z, kept) in [(0.125f32, 0), (0.25, 1), (0.5, 1), (0.75, 1), (0.875, 0)] {
+            assert_eq!(cloud_of(&[z], 1, &[1], &o).len(), kept, "z = {z}");
+        }
+    }
+
+    #[test]
+    fn is_empty_says_whether_there_are_points() {
+        assert!(Cloud::default().is_empty());
+        let one = cloud_of(&[1.0], 1, &[1], &CloudOptions::default());
+        assert!(!one.is_empty());
+        assert_eq!(one.len(), 1);
     }
 
     /// Each point carries the colour of its own pixel.
