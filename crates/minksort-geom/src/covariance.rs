@@ -75,6 +75,20 @@ mod tests {
         assert!((m * across - across * 0.000025).norm() < 1e-15);
     }
 
+    /// A detection 1 nm from the camera centre is still a direction; nearer, it is refused.
+    #[test]
+    fn the_camera_centre_is_refused_within_one_nanometre() {
+        let cam = [0.5, 0.0, 0.0];
+        for (dx, ok) in [(1e-9, true), (0.5e-9, false), (0.0, false)] {
+            let got = view_aligned_covariance([dx, 0.0, 0.0], [0.0; 3], 0.03, 0.005);
+            assert_eq!(got.is_ok(), ok, "{dx:e}: {got:?}");
+        }
+        // the same away from the origin, where the difference is not exact: only the far
+        // side of the bound is checked there
+        assert!(view_aligned_covariance([0.5 + 1e-6, 0.0, 0.0], cam, 0.03, 0.005).is_ok());
+        assert!(view_aligned_covariance(cam, cam, 0.03, 0.005).is_err());
+    }
+
     #[test]
     fn bad_inputs() {
         assert!(view_aligned_covariance([0.0; 3], [0.0; 3], 0.1, 0.1).is_err());

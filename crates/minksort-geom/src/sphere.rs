@@ -1129,6 +1129,55 @@ mod tests {
         }
     }
 
+    /// The radius range, inlier threshold, iteration counts and viewpoint at their bounds, each
+    /// condition on its own (the validator itself, so that no fit outcome can hide a bound).
+    #[test]
+    fn radius_threshold_iterations_and_viewpoint_are_validated_at_their_bounds() {
+        let d = SphereFitOptions::default();
+        let radii = |min_radius: f64, max_radius: f64| SphereFitOptions {
+            min_radius,
+            max_radius,
+            ..d
+        };
+        let iterations = |min_iterations: usize, max_iterations: usize| SphereFitOptions {
+            min_iterations,
+            max_iterations,
+            ..d
+        };
+        let threshold = |inlier_threshold: f64| SphereFitOptions {
+            inlier_threshold,
+            ..d
+        };
+        let viewpoint = |v: [f64; 3]| SphereFitOptions {
+            viewpoint: Some(v),
+            ..d
+        };
+        for (o, ok) in [
+            (radii(0.0, 0.05), false),
+            (radii(-0.01, 0.05), false),
+            (radii(f64::MIN_POSITIVE, 0.05), true),
+            (radii(0.03, 0.03), true),
+            (radii(f64::next_up(0.03), 0.03), false),
+            (radii(f64::NAN, 0.05), false),
+            (radii(0.015, f64::NAN), false),
+            (radii(0.015, f64::INFINITY), false),
+            (threshold(0.0), false),
+            (threshold(f64::MIN_POSITIVE), true),
+            (threshold(f64::INFINITY), false),
+            (threshold(f64::NAN), false),
+            (iterations(0, 0), false),
+            (iterations(0, 1), true),
+            (iterations(5, 5), true),
+            (iterations(6, 5), false),
+            (viewpoint([0.0, 0.0, 0.0]), true),
+            (viewpoint([0.0, f64::NAN, 0.0]), false),
+            (viewpoint([0.0, 0.0, f64::INFINITY]), false),
+        ] {
+            let got = o.validate();
+            assert_eq!(got.is_ok(), ok, "{o:?}: {got:?}");
+        }
+    }
+
     /// Hypotheses are scored on `max_points` distinct indices when there are more points,
     /// on all of them otherwise.
     #[test]
