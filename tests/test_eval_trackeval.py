@@ -114,6 +114,30 @@ def make_sequence(seed: int, n_objects: int = 12, n_frames: int = 30, *, miss=0.
     return gt, tr
 
 
+def lattice_ties(seed: int, n_frames: int = 12):
+    """Boxes on a 10-px lattice (two widths, one height), so that many pairs share one IoU and
+    a frame has several optimal matchings: which one SciPy takes decides CLEAR's switches,
+    HOTA's association and which tracker boxes MOT17 preprocessing removes (some ground truth
+    is a distractor class). Rows shuffled in half of the seeds: within a frame, TrackEval's
+    matrices follow the file's row order, and so do SciPy's tie-breaks."""
+    rng = np.random.default_rng(seed)
+    n_gt, n_tr = rng.integers(2, 8), rng.integers(2, 9)
+    gt, tr = [], []
+    for f in range(1, n_frames + 1):
+        for g in range(n_gt):
+            if rng.random() < 0.75:
+                cls = 1 if rng.random() < 0.85 else int(rng.choice([2, 7, 8, 12]))
+                gt.append([f, g + 1, 10 * rng.integers(0, 4), 0, 10 * rng.integers(1, 3), 10, 1, cls, 1, 0, 0, 0])
+        for t in range(n_tr):
+            if rng.random() < 0.75:
+                tr.append([f, 50 + t, 10 * rng.integers(0, 4), 0, 10 * rng.integers(1, 3), 10, 1,
+                           -1, -1, -1, 0, 0, 0])
+    gt, tr = np.array(gt, float).reshape(-1, 12), np.array(tr, float).reshape(-1, 13)
+    if seed % 2:
+        gt, tr = gt[rng.permutation(len(gt))], tr[rng.permutation(len(tr))]
+    return gt, tr
+
+
 # ---- TrackEval reference -------------------------------------------------------------------------
 
 def _dataset_class(centre_d0):
@@ -260,6 +284,13 @@ def test_matches_trackeval(tmp_path, name):
     seed = sorted(CASES).index(name) + 11
     gt, tr = CASES[name](seed)
     run_both(tmp_path, {"seq": (gt, tr, int(max(gt[:, 0].max(), tr[:, 0].max())))})
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_exact_ties_are_broken_as_scipy_breaks_them(tmp_path, seed):
+    # before the matcher followed SciPy on ties, 17 of 30 such sequences differed in IDSW/MOTA
+    gt, tr = lattice_ties(seed)
+    run_both(tmp_path, {"seq": (gt, tr, 12)})
 
 
 def test_shuffled_line_order(tmp_path):

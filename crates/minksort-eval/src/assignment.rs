@@ -5,6 +5,14 @@
 //! the dense problem is the union of the optima of the connected components of the graph of
 //! overlapping pairs. Components are small (a box overlaps a handful of others), so each is
 //! solved exactly by a dense Hungarian method on its own few rows and columns.
+//!
+//! Where the optimum is not unique (exact ties: integer boxes on a pixel lattice, duplicate
+//! tracker boxes), *which* optimal matching is taken changes CLEAR's switches and HOTA's
+//! association, and SciPy's choice depends on the whole dense matrix, not on each component
+//! alone (measured: per-component choices differ from SciPy's on 0.7 % of small tie-heavy
+//! matrices). [`SparseMatcher::solve_like_scipy`] therefore checks each component's optimum for
+//! a rival of (nearly) the same weight and, when one exists, solves the frame's dense matrix by
+//! [`scipy_linear_sum_assignment`], which takes SciPy's steps and so breaks ties as it does.
 
 /// Dense Hungarian method (shortest augmenting paths with potentials) minimising the total
 /// cost of assigning every row to a distinct column; requires `rows <= cols`.
@@ -73,6 +81,112 @@ pub fn hungarian_min(rows: usize, cols: usize, cost: &[f64]) -> Vec<usize> {
     col_of_row
 }
 
+/// SciPy's `linear_sum_assignment(cost)` (minimising; SciPy 1.17, the one TrackEval runs on
+/// here), step by step: the shortest augmenting path method of Crouse (2016) as SciPy's
+/// `rectangular_lsap` takes it, rows in order, the free columns scanned from the last one,
+/// a scanned column removed by moving the last one into its place, and on equal path costs an
+/// unassigned column preferred (the later one scanned). A tall matrix is solved transposed.
+/// Written here because the point is SciPy's tie-breaking, which no Rust solver promises;
+/// `tests/scipy_ties.rs` checks it against assignments recorded from SciPy. Returns `(row,
+/// col)` for every row (every column when `cols < rows`), rows increasing. `cost` is row-major
+/// `rows x cols` with finite entries.
+pub fn scipy_linear_sum_assignment(rows: usize, cols: usize, cost: &[f64]) -> Vec<(usize, usize)> {
+    assert!(cost.len() == rows * cols && cost.iter().all(|c| c.is_finite()));
+    if rows == 0 || cols == 0 {
+        return Vec::new();
+    }
+    let transpose = cols < rows;
+    let (nr, nc) = if transpose {
+        (cols, rows)
+    } else {
+        (rows, cols)
+    };
+    let transposed: Vec<f64>;
+    let c: &[f64] = if transpose {
+        transposed = (0..nr * nc)
+            .map(|k| cost[(k % nc) * cols + k / nc])
+            .collect();
+        &transposed
+    } else {
+        cost
+    };
+    const NONE: usize = usize::MAX;
+    let mut u = vec![0.0f64; nr];
+    let mut v = vec![0.0f64; nc];
+    let mut path = vec![NONE; nc];
+    let mut col4row = vec![NONE; nr];
+    let mut row4col = vec![NONE; nc];
+    let mut path_cost = vec![f64::INFINITY; nc];
+    let mut row_seen = vec![false; nr];
+    let mut col_seen = vec![false; nc];
+    let mut remaining: Vec<usize> = Vec::with_capacity(nc);
+    for cur in 0..nr {
+        remaining.clear();
+        remaining.extend((0..nc).rev());
+        row_seen.fill(false);
+        col_seen.fill(false);
+        path_cost.fill(f64::INFINITY);
+        let mut min_val = 0.0f64;
+        let mut i = cur;
+        let sink = loop {
+            let mut index = 0usize;
+            let mut lowest = f64::INFINITY;
+            row_seen[i] = true;
+            for (it, &j) in remaining.iter().enumerate() {
+                let r = min_val + c[i * nc + j] - u[i] - v[j];
+                if r < path_cost[j] {
+                    path[j] = i;
+                    path_cost[j] = r;
+                }
+                if path_cost[j] < lowest || (path_cost[j] == lowest && row4col[j] == NONE) {
+                    lowest = path_cost[j];
+                    index = it;
+                }
+            }
+            min_val = lowest;
+            let j = remaining.swap_remove(index);
+            col_seen[j] = true;
+            if row4col[j] == NONE {
+                break j;
+            }
+            i = row4col[j];
+        };
+        u[cur] += min_val;
+        for i in 0..nr {
+            if row_seen[i] && i != cur {
+                u[i] += min_val - path_cost[col4row[i]];
+            }
+        }
+        for j in 0..nc {
+            if col_seen[j] {
+                v[j] -= min_val - path_cost[j];
+            }
+        }
+        let mut j = sink;
+        loop {
+            let i = path[j];
+            row4col[j] = i;
+            std::mem::swap(&mut col4row[i], &mut j);
+            if i == cur {
+                break;
+            }
+        }
+    }
+    if transpose {
+        // (original row, original column) by original row: col4row holds original rows
+        let mut pairs: Vec<(usize, usize)> =
+            col4row.iter().enumerate().map(|(j, &i)| (i, j)).collect();
+        pairs.sort_unstable();
+        pairs
+    } else {
+        col4row.into_iter().enumerate().collect()
+    }
+}
+
+/// Frames larger than this many dense cells (128 MiB of f64) keep the per-component optimum
+/// even where it ties: TrackEval itself would allocate the same dense matrix.
+pub const MAX_DENSE_CELLS: usize = 1 << 24;
+
 /// One weighted edge of a bipartite graph: `(row, col, weight)`, weight >= 0.
 pub type Edge = (u32, u32, f64);
 
@@ -102,11 +216,36 @@ impl SparseMatcher {
 
     /// Maximum-weight matching of a sparse bipartite graph (absent pairs weigh 0). Returns the
     /// indices into `edges` of the matched edges, in increasing order. Each row and column
-    /// appears at most once in `edges` per pair.
+    /// appears at most once in `edges` per pair. Where several matchings are optimal, which one
+    /// is returned is not specified (see [`Self::solve_like_scipy`]).
     pub fn solve(&mut self, n_rows: usize, n_cols: usize, edges: &[Edge]) -> Vec<usize> {
+        self.solve_components(n_rows, n_cols, edges, false)
+            .unwrap_or_default()
+    }
+
+    /// As [`Self::solve`], and where several matchings are optimal (within a relative 1e-9),
+    /// the one SciPy's `linear_sum_assignment` takes on the dense matrix of `-weight` (0 where
+    /// there is no edge), rows and columns in their index order: what TrackEval matches.
+    pub fn solve_like_scipy(&mut self, n_rows: usize, n_cols: usize, edges: &[Edge]) -> Vec<usize> {
+        match self.solve_components(n_rows, n_cols, edges, true) {
+            Some(matched) => matched,
+            None => dense_like_scipy(n_rows, n_cols, edges),
+        }
+    }
+
+    /// The per-component optimum; `None` when `check_ties` is set and some component has a
+    /// rival optimum (and the frame is small enough for the dense solve).
+    fn solve_components(
+        &mut self,
+        n_rows: usize,
+        n_cols: usize,
+        edges: &[Edge],
+        check_ties: bool,
+    ) -> Option<Vec<usize>> {
+        let check_ties = check_ties && n_rows.saturating_mul(n_cols) <= MAX_DENSE_CELLS;
         let mut matched = Vec::new();
         if edges.is_empty() {
-            return matched;
+            return Some(matched);
         }
         let nodes = n_rows + n_cols;
         self.parent.clear();
@@ -197,6 +336,16 @@ impl SparseMatcher {
                 edge_at[at] = e;
             }
             let assignment = hungarian_min(nr, nc, &dense);
+            if check_ties && has_rival_optimum(nr, nc, &mut dense, &edge_at, &assignment) {
+                // leave the scratch space clean for the next call
+                for &r in &rows {
+                    self.local_index[r as usize] = u32::MAX;
+                }
+                for &c in &cols {
+                    self.local_index[n_rows + c as usize] = u32::MAX;
+                }
+                return None;
+            }
             let first = matched.len();
             for (i, &j) in assignment.iter().enumerate() {
                 let e = edge_at[i * nc + j];
@@ -213,8 +362,65 @@ impl SparseMatcher {
             }
         }
         matched.sort_unstable();
-        matched
+        Some(matched)
     }
+}
+
+/// Total weight (negated cost) of the assigned cells that hold an edge.
+fn assigned_weight(nc: usize, dense: &[f64], edge_at: &[usize], assignment: &[usize]) -> f64 {
+    assignment
+        .iter()
+        .enumerate()
+        .filter(|&(i, &j)| edge_at[i * nc + j] != usize::MAX)
+        .map(|(i, &j)| -dense[i * nc + j])
+        .sum()
+}
+
+/// Whether another matching of the component weighs as much as the optimum `assignment`
+/// (within a relative 1e-9, far above rounding). Every other matching leaves out one of the
+/// optimum's edges (one that kept them all and added an edge would weigh more), so the best
+/// matching without each of them in turn is the best rival.
+fn has_rival_optimum(
+    nr: usize,
+    nc: usize,
+    dense: &mut [f64],
+    edge_at: &[usize],
+    assignment: &[usize],
+) -> bool {
+    let best = assigned_weight(nc, dense, edge_at, assignment);
+    let tolerance = 1e-9 * best.abs();
+    for (i, &j) in assignment.iter().enumerate() {
+        let at = i * nc + j;
+        if edge_at[at] == usize::MAX {
+            continue;
+        }
+        let kept = std::mem::replace(&mut dense[at], 0.0);
+        let rival = hungarian_min(nr, nc, dense);
+        let rival_weight = assigned_weight(nc, dense, edge_at, &rival);
+        dense[at] = kept;
+        if rival_weight >= best - tolerance {
+            return true;
+        }
+    }
+    false
+}
+
+/// The matched edges of SciPy's assignment of the whole dense `-weight` matrix.
+fn dense_like_scipy(n_rows: usize, n_cols: usize, edges: &[Edge]) -> Vec<usize> {
+    let mut cost = vec![0.0f64; n_rows * n_cols];
+    let mut edge_at = vec![usize::MAX; n_rows * n_cols];
+    for (e, &(r, c, w)) in edges.iter().enumerate() {
+        let at = r as usize * n_cols + c as usize;
+        cost[at] = -w;
+        edge_at[at] = e;
+    }
+    let mut matched: Vec<usize> = scipy_linear_sum_assignment(n_rows, n_cols, &cost)
+        .into_iter()
+        .map(|(r, c)| edge_at[r * n_cols + c])
+        .filter(|&e| e != usize::MAX)
+        .collect();
+    matched.sort_unstable();
+    matched
 }
 
 #[cfg(test)]
@@ -272,6 +478,40 @@ mod tests {
             }
             assert!((total - brute_force(n_rows, n_cols, &w)).abs() < 1e-12);
         }
+    }
+
+    /// A frame too large for a dense matrix keeps a per-component optimum on ties (without
+    /// the bound this would allocate 320 MB and take SciPy's O(n^3) steps).
+    #[test]
+    fn huge_frames_are_not_solved_densely() {
+        let (rows, cols) = (5000, 4000);
+        assert!(rows * cols > MAX_DENSE_CELLS);
+        let edges: Vec<Edge> = vec![(0, 0, 1.0), (0, 1, 1.0), (4999, 3999, 0.5)];
+        let m = SparseMatcher::new().solve_like_scipy(rows, cols, &edges);
+        assert_eq!(m.len(), 2);
+        assert_eq!(m[1], 2);
+    }
+
+    /// A rival optimum sends the frame to SciPy's dense steps; a unique optimum does not need
+    /// them (checked through the scratch space left clean for the next frame).
+    #[test]
+    fn ties_are_found_and_the_scratch_space_stays_clean() {
+        let mut matcher = SparseMatcher::new();
+        // one row, two columns of equal weight: SciPy scans the columns from the last one and
+        // keeps the later-scanned free column on a tie, i.e. column 0
+        assert_eq!(
+            matcher.solve_like_scipy(1, 2, &[(0, 0, 1.0), (0, 1, 1.0)]),
+            vec![0]
+        );
+        assert_eq!(
+            matcher.solve_like_scipy(1, 2, &[(0, 1, 1.0), (0, 0, 1.0)]),
+            vec![1]
+        );
+        // after an early return, a unique optimum on the same matcher
+        assert_eq!(
+            matcher.solve_like_scipy(2, 2, &[(0, 0, 1.0), (0, 1, 0.5), (1, 1, 1.0)]),
+            vec![0, 2]
+        );
     }
 
     #[test]

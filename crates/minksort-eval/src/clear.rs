@@ -137,7 +137,7 @@ pub fn clear(seq: &PreparedSequence) -> ClearResult {
             }
         }
         matched_pairs.clear();
-        for e in matcher.solve(f.gt_ids.len(), f.tracker_ids.len(), &edges) {
+        for e in matcher.solve_like_scipy(f.gt_ids.len(), f.tracker_ids.len(), &edges) {
             if edges[e].2 > EPS {
                 let p = &f.pairs[edge_pair[e]];
                 matched_pairs.push((

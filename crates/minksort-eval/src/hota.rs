@@ -164,7 +164,7 @@ pub fn hota(seq: &PreparedSequence) -> HotaResult {
                         .map(|p| (p.gt, p.tracker, alignment[p.key as usize] * p.sim)),
                 );
                 matcher
-                    .solve(f.gt_ids.len(), f.tracker_ids.len(), edges)
+                    .solve_like_scipy(f.gt_ids.len(), f.tracker_ids.len(), edges)
                     .into_iter()
                     .map(|e| e as u32)
                     .collect()

@@ -70,6 +70,8 @@ pub fn identity(seq: &PreparedSequence) -> IdentityResult {
         .filter(|(_, &c)| c > 0)
         .map(|(k, &c)| (seq.key_gt[k], seq.key_tracker[k], c as f64))
         .collect();
+    // Only the optimum's weight (IDTP) is reported, the same for every optimal matching, so
+    // ties need not be broken as SciPy breaks them (and the id x id matrix may be large).
     let matched = SparseMatcher::new().solve(seq.num_gt_ids, seq.num_tracker_ids, &edges);
     let w: u64 = matched.iter().map(|&e| edges[e].2 as u64).sum();
     res.idtp = w as i64;

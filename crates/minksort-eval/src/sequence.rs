@@ -366,7 +366,7 @@ fn prepare_frame(
             .filter(|p| p.2 >= 0.5 - EPS)
             .map(|&(g, t, s)| (g, t, s))
             .collect();
-        for e in matcher.solve(gt_rows.len(), tr_rows.len(), &edges) {
+        for e in matcher.solve_like_scipy(gt_rows.len(), tr_rows.len(), &edges) {
             let (g, t, s) = edges[e];
             if s > EPS && is_distractor(gt_rows[g as usize]) {
                 removed[t as usize] = true;

@@ -173,6 +173,7 @@ cases!(
     id_reused,
     mixed,
     crowded,
+    ties,
     preprocessing,
     centre,
     combined,

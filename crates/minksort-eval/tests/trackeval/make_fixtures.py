@@ -72,6 +72,8 @@ CASES = {
     "crowded": ("iou", None, {"s": (*te.make_sequence(18, n_objects=12, n_frames=15, area=(200, 150), jitter=3.0),
                                     15)}),
     "preprocessing": ("iou", None, {"s": (*preprocessing_case(), 20)}),
+    # exact ties of IoU on a pixel lattice, rows shuffled: SciPy's tie-breaks decide
+    "ties": ("iou", None, {f"s{k}": (*te.lattice_ties(k), 12) for k in range(8)}),
     "centre": ("centre", 0.03, {"a": (*te.make_sequence(44, n_objects=10, n_frames=20, miss=0.1, fp=0.1,
                                                         switch=0.03), 20),
                                 "b": (*te.make_sequence(45, n_objects=5, n_frames=20), 20)}),
