@@ -18,67 +18,103 @@
 /// cost of assigning every row to a distinct column; requires `rows <= cols`.
 /// `cost` is row-major `rows x cols`. Returns the column of each row.
 pub fn hungarian_min(rows: usize, cols: usize, cost: &[f64]) -> Vec<usize> {
-    assert!(rows <= cols && cost.len() == rows * cols);
-    // 1-based indices with a virtual column 0, as in the classical formulation.
-    let mut u = vec![0.0f64; rows + 1];
-    let mut v = vec![0.0f64; cols + 1];
-    let mut row_of_col = vec![0usize; cols + 1];
-    let mut way = vec![0usize; cols + 1];
-    let mut min_slack = vec![0.0f64; cols + 1];
-    let mut used = vec![false; cols + 1];
-    for i in 1..=rows {
-        row_of_col[0] = i;
-        let mut j0 = 0usize;
-        min_slack.iter_mut().for_each(|x| *x = f64::INFINITY);
-        used.iter_mut().for_each(|x| *x = false);
-        loop {
-            used[j0] = true;
-            let i0 = row_of_col[j0];
-            let mut delta = f64::INFINITY;
-            let mut j1 = 0usize;
-            let row = &cost[(i0 - 1) * cols..i0 * cols];
-            for j in 1..=cols {
-                if !used[j] {
-                    let cur = row[j - 1] - u[i0] - v[j];
-                    if cur < min_slack[j] {
-                        min_slack[j] = cur;
-                        way[j] = j0;
-                    }
-                    if min_slack[j] < delta {
-                        delta = min_slack[j];
-                        j1 = j;
+    Hungarian::default().solve(rows, cols, cost).to_vec()
+}
+
+/// [`hungarian_min`] with its working space kept between calls (a frame solves many small
+/// components, and the tie check re-solves some of them).
+#[derive(Default)]
+pub struct Hungarian {
+    u: Vec<f64>,
+    v: Vec<f64>,
+    row_of_col: Vec<usize>,
+    way: Vec<usize>,
+    min_slack: Vec<f64>,
+    used: Vec<bool>,
+    col_of_row: Vec<usize>,
+}
+
+impl Hungarian {
+    /// As [`hungarian_min`]; the returned slice lives until the next call.
+    pub fn solve(&mut self, rows: usize, cols: usize, cost: &[f64]) -> &[usize] {
+        assert!(rows <= cols && cost.len() == rows * cols);
+        // 1-based indices with a virtual column 0, as in the classical formulation.
+        let reset = |x: &mut Vec<f64>, n: usize| {
+            x.clear();
+            x.resize(n, 0.0);
+        };
+        reset(&mut self.u, rows + 1);
+        reset(&mut self.v, cols + 1);
+        reset(&mut self.min_slack, cols + 1);
+        self.row_of_col.clear();
+        self.row_of_col.resize(cols + 1, 0);
+        self.way.clear();
+        self.way.resize(cols + 1, 0);
+        self.used.clear();
+        self.used.resize(cols + 1, false);
+        let (u, v, row_of_col, way, min_slack, used) = (
+            &mut self.u,
+            &mut self.v,
+            &mut self.row_of_col,
+            &mut self.way,
+            &mut self.min_slack,
+            &mut self.used,
+        );
+        for i in 1..=rows {
+            row_of_col[0] = i;
+            let mut j0 = 0usize;
+            min_slack.iter_mut().for_each(|x| *x = f64::INFINITY);
+            used.iter_mut().for_each(|x| *x = false);
+            loop {
+                used[j0] = true;
+                let i0 = row_of_col[j0];
+                let mut delta = f64::INFINITY;
+                let mut j1 = 0usize;
+                let row = &cost[(i0 - 1) * cols..i0 * cols];
+                for j in 1..=cols {
+                    if !used[j] {
+                        let cur = row[j - 1] - u[i0] - v[j];
+                        if cur < min_slack[j] {
+                            min_slack[j] = cur;
+                            way[j] = j0;
+                        }
+                        if min_slack[j] < delta {
+                            delta = min_slack[j];
+                            j1 = j;
+                        }
                     }
                 }
-            }
-            for j in 0..=cols {
-                if used[j] {
-                    u[row_of_col[j]] += delta;
-                    v[j] -= delta;
-                } else {
-                    min_slack[j] -= delta;
+                for j in 0..=cols {
+                    if used[j] {
+                        u[row_of_col[j]] += delta;
+                        v[j] -= delta;
+                    } else {
+                        min_slack[j] -= delta;
+                    }
+                }
+                j0 = j1;
+                if row_of_col[j0] == 0 {
+                    break;
                 }
             }
-            j0 = j1;
-            if row_of_col[j0] == 0 {
-                break;
+            loop {
+                let j1 = way[j0];
+                row_of_col[j0] = row_of_col[j1];
+                j0 = j1;
+                if j0 == 0 {
+                    break;
+                }
             }
         }
-        loop {
-            let j1 = way[j0];
-            row_of_col[j0] = row_of_col[j1];
-            j0 = j1;
-            if j0 == 0 {
-                break;
+        self.col_of_row.clear();
+        self.col_of_row.resize(rows, 0);
+        for (j, &i) in row_of_col.iter().enumerate().skip(1) {
+            if i != 0 {
+                self.col_of_row[i - 1] = j - 1;
             }
         }
+        &self.col_of_row
     }
-    let mut col_of_row = vec![0usize; rows];
-    for j in 1..=cols {
-        if row_of_col[j] != 0 {
-            col_of_row[row_of_col[j] - 1] = j - 1;
-        }
-    }
-    col_of_row
 }
 
 /// SciPy's `linear_sum_assignment(cost)` (minimising; SciPy 1.17, the one TrackEval runs on
@@ -197,6 +233,8 @@ pub struct SparseMatcher {
     component_of_root: Vec<u32>,
     local_index: Vec<u32>,
     edge_component: Vec<u32>,
+    hungarian: Hungarian,
+    assignment: Vec<usize>,
 }
 
 fn find(parent: &mut [u32], mut x: u32) -> u32 {
@@ -312,6 +350,33 @@ impl SparseMatcher {
                     cols.push(c);
                 }
             }
+            // A star (one row or one column: a box that overlaps several others, the common
+            // case) matches its heaviest edge, the first of equal ones.
+            if rows.len() == 1 || cols.len() == 1 {
+                let mut best = comp[0];
+                for &e in &comp[1..] {
+                    if edges[e].2 > edges[best].2 {
+                        best = e;
+                    }
+                }
+                let w = edges[best].2;
+                let tied = check_ties
+                    && w > 0.0
+                    && comp
+                        .iter()
+                        .any(|&e| e != best && edges[e].2 >= w - 1e-9 * w);
+                for &r in &rows {
+                    self.local_index[r as usize] = u32::MAX;
+                }
+                for &c in &cols {
+                    self.local_index[n_rows + c as usize] = u32::MAX;
+                }
+                if tied {
+                    return None;
+                }
+                matched.push(best);
+                continue;
+            }
             // Orient so that rows <= cols, then minimise the negated weights.
             let transpose = rows.len() > cols.len();
             let (nr, nc) = if transpose {
@@ -335,8 +400,19 @@ impl SparseMatcher {
                 dense[at] = -w;
                 edge_at[at] = e;
             }
-            let assignment = hungarian_min(nr, nc, &dense);
-            if check_ties && has_rival_optimum(nr, nc, &mut dense, &edge_at, &assignment) {
+            self.assignment.clear();
+            let solved = self.hungarian.solve(nr, nc, &dense);
+            self.assignment.extend_from_slice(solved);
+            let assignment = &self.assignment;
+            if check_ties
+                && has_rival_optimum(
+                    &mut self.hungarian,
+                    (nr, nc),
+                    &mut dense,
+                    &edge_at,
+                    assignment,
+                )
+            {
                 // leave the scratch space clean for the next call
                 for &r in &rows {
                     self.local_index[r as usize] = u32::MAX;
@@ -381,22 +457,26 @@ fn assigned_weight(nc: usize, dense: &[f64], edge_at: &[usize], assignment: &[us
 /// optimum's edges (one that kept them all and added an edge would weigh more), so the best
 /// matching without each of them in turn is the best rival.
 fn has_rival_optimum(
-    nr: usize,
-    nc: usize,
+    hungarian: &mut Hungarian,
+    (nr, nc): (usize, usize),
     dense: &mut [f64],
     edge_at: &[usize],
     assignment: &[usize],
 ) -> bool {
     let best = assigned_weight(nc, dense, edge_at, assignment);
-    let tolerance = 1e-9 * best.abs();
+    if best <= 0.0 {
+        // only weightless edges: no matching of them counts
+        return false;
+    }
+    let tolerance = 1e-9 * best;
     for (i, &j) in assignment.iter().enumerate() {
         let at = i * nc + j;
         if edge_at[at] == usize::MAX {
             continue;
         }
         let kept = std::mem::replace(&mut dense[at], 0.0);
-        let rival = hungarian_min(nr, nc, dense);
-        let rival_weight = assigned_weight(nc, dense, edge_at, &rival);
+        let rival = hungarian.solve(nr, nc, dense);
+        let rival_weight = assigned_weight(nc, dense, edge_at, rival);
         dense[at] = kept;
         if rival_weight >= best - tolerance {
             return true;
