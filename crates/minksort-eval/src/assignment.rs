@@ -117,8 +117,8 @@ impl Hungarian {
     }
 }
 
-/// SciPy's `linear_sum_assignment(cost)` (minimising; SciPy 1.17, the one TrackEval runs on
-/// here), step by step: the shortest augmenting path method of Crouse (2016) as SciPy's
+/// SciPy's `linear_sum_assignment(cost)` (minimising; `rectangular_lsap.cpp` as in SciPy 1.10
+/// to 1.18, unchanged since 2022), step by step: the shortest augmenting path method of Crouse (2016) as SciPy's
 /// `rectangular_lsap` takes it, rows in order, the free columns scanned from the last one,
 /// a scanned column removed by moving the last one into its place, and on equal path costs an
 /// unassigned column preferred (the later one scanned). A tall matrix is solved transposed.
