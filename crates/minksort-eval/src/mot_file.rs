@@ -735,7 +735,21 @@ mod tests {
         let e = MotTable::parse("1,1,1,1,1\n", "t", FileKind::Tracker)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("at least 6"), "{e}");
+        assert!(e.contains("at least 6") && e.contains("column 6"), "{e}");
+        // the line counted past leading blank lines, for a short row and for a bad field of
+        // the first row (which sets the column count)
+        let e = MotTable::parse("\n \n1,1,1,1\n", "t", FileKind::Tracker)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 3") && e.contains("column 5"), "{e}");
+        let e = MotTable::parse("\n \n1,x,1\n", "t", FileKind::Tracker)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 3") && e.contains("column 2"), "{e}");
+        let table = MotTable::parse("1,1,1,1,1,1,1\n", "t", FileKind::Tracker).unwrap();
+        assert!(!table.rows().is_empty() && table.rows().len() == 1);
+        let table = MotTable::parse("", "t", FileKind::Tracker).unwrap();
+        assert!(table.rows().is_empty());
         let e = MotTable::parse("1,1,1,1,1,1,1\n1,2,1,1,1,1\n", "t", FileKind::Tracker)
             .unwrap_err()
             .to_string();
@@ -863,6 +877,9 @@ mod tests {
         );
         assert_eq!(fast(" 1 ,\t2 , 3,\r\nx"), Some((13, vec![1.0, 2.0, 3.0])));
         assert_eq!(fast("1 2\t3"), Some((5, vec![1.0, 2.0, 3.0])));
+        // a trailing comma, then blanks, ends the line; a lone CR does not
+        assert_eq!(fast("1,2, \t\nx"), Some((7, vec![1.0, 2.0])));
+        assert_eq!(fast("1,2,\r3"), None);
         // files written on Windows: a CRLF right after the last number, or after blanks
         assert_eq!(fast("1,2\r\nx"), Some((5, vec![1.0, 2.0])));
         assert_eq!(fast("1 2 \r\n"), Some((6, vec![1.0, 2.0])));

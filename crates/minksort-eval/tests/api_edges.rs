@@ -202,3 +202,77 @@ fn hota_matching_maximises_the_sum_of_jaccard_alignments() {
     );
     assert_eq!(shared, x);
 }
+
+/// A ground-truth object that is never matched has no fragments (TrackEval counts a
+/// fragmentation as each matched stretch after the first), and is mostly lost.
+#[test]
+fn an_object_never_matched_has_no_fragments() {
+    let mut gt = String::new();
+    let mut tr = String::new();
+    for f in 1..=4 {
+        gt += &format!("{f},1,0,0,10,10,1,1,1\n{f},2,100,0,10,10,1,1,1\n");
+        // frame 3: the tracker box is elsewhere (a frame without tracker rows would not
+        // break the match: TrackEval skips such frames)
+        let left = if f == 3 { 500 } else { 0 };
+        tr += &format!("{f},7,{left},0,10,10,1\n");
+    }
+    let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
+    let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
+    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
+        .unwrap()
+        .clear;
+    // object 1: matched in frames 1-2 and 4 (3 of 4: partly tracked), one fragmentation;
+    // object 2: never matched, mostly lost, no fragmentation
+    assert_eq!((clear.frag, clear.pt, clear.ml), (1, 1, 1));
+}
+
+/// No ground truth but tracker rows: TrackEval's early return (every tracker row a false
+/// positive, LocA 1, the rest 0), whichever side is empty.
+#[test]
+fn an_empty_side_gives_trackevals_early_return() {
+    let rows = "1,7,0,0,10,10,1\n2,7,0,0,10,10,1\n";
+    let some = |kind| MotTable::parse(rows, "rows", kind).unwrap();
+    let none = |kind| MotTable::parse("", "empty", kind).unwrap();
+    let empty_gt = evaluate(
+        &Sequence::new(none(FileKind::GroundTruth), some(FileKind::Tracker)),
+        Similarity::BoxIou,
+    )
+    .unwrap()
+    .hota;
+    assert!(empty_gt.fp.iter().all(|&v| v == 2.0), "{:?}", empty_gt.fp);
+    assert!(
+        empty_gt.loc_a.iter().all(|&v| v == 1.0),
+        "{:?}",
+        empty_gt.loc_a
+    );
+    assert!(empty_gt.hota.iter().chain(&empty_gt.tp).all(|&v| v == 0.0));
+    let gt_rows = "1,1,0,0,10,10,1,1,1\n2,1,0,0,10,10,1,1,1\n";
+    let empty_tracker = evaluate(
+        &Sequence::new(
+            MotTable::parse(gt_rows, "gt", FileKind::GroundTruth).unwrap(),
+            none(FileKind::Tracker),
+        ),
+        Similarity::BoxIou,
+    )
+    .unwrap()
+    .hota;
+    assert!(empty_tracker.fn_.iter().all(|&v| v == 2.0));
+    assert!(empty_tracker.loc_a.iter().all(|&v| v == 1.0));
+}
+
+/// A tracker box whose left edge lies a hair inside the sweep's reach (the widest tracker box
+/// to the left of the ground truth) still overlaps it, and is scored.
+#[test]
+fn a_box_at_the_edge_of_the_sweep_is_scored() {
+    let gt = MotTable::parse("1,1,0,0,10,10,1,1,1\n", "gt", FileKind::GroundTruth).unwrap();
+    // left edge -10 + 1e-8: overlaps by 1e-8 px, IoU ~5e-10 > 0
+    let tr = MotTable::parse("1,7,-9.99999999,0,10,10,1\n", "tr", FileKind::Tracker).unwrap();
+    let prepared = minksort_eval::prepare(&Sequence::new(gt, tr), Similarity::BoxIou).unwrap();
+    let pairs = &prepared.frames[0].pairs;
+    assert_eq!(pairs.len(), 1);
+    assert!(
+        pairs[0].sim > 0.0 && pairs[0].sim < 1e-9,
+        "{}",
+        pairs[0].sim
+    );
+}
