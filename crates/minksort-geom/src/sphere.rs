@@ -1199,6 +1199,9 @@ mod tests {
     fn samples_needed_is_the_stopping_rule() {
         let o = SphereFitOptions::default();
         assert_eq!(samples_needed(0.5, &o), 108); // 107.03
+                                                  // all inliers, or within rounding of it: certain, no further sample
+        assert_eq!(samples_needed(1.0, &o), 0);
+        assert_eq!(samples_needed(1.0 - 1e-14, &o), 0);
         assert_eq!(samples_needed(0.3, &o), 850); // 849.35
         assert_eq!(samples_needed(0.9, &o), 7); // 6.47
         assert_eq!(samples_needed(1.0, &o), 0);
@@ -1311,6 +1314,101 @@ mod tests {
             r: 0.0,
         };
         assert!(levenberg_marquardt(&pts, &idx, zero, Some(0.0), 5).is_none());
+    }
+
+    /// From a start far off (the Gauss-Newton step overshoots and raises the cost), damping
+    /// is raised until a step lowers it, and LM still reaches the sphere; capped at one
+    /// iteration it returns where that iteration got to, not a refusal.
+    #[test]
+    fn levenberg_marquardt_damps_a_far_start_and_stops_at_its_cap() {
+        let c = [0.0, 0.0, 0.5];
+        let pts = partial_sphere(c, 0.03, 0.3, 200, 0.0, 0.0, 5);
+        let idx: Vec<usize> = (0..pts.len()).collect();
+        let far = Sphere {
+            c: Vector3::new(0.04, 0.03, 0.56),
+            r: 0.005,
+        };
+        let s = levenberg_marquardt(&pts, &idx, far, None, 200).unwrap();
+        assert!((s.c - Vector3::from(c)).norm() < 1e-7, "{s:?}");
+        assert!((s.r - 0.03).abs() < 1e-7, "{s:?}");
+        let near = Sphere {
+            c: Vector3::new(0.001, 0.0, 0.5),
+            r: 0.03,
+        };
+        let one = levenberg_marquardt(&pts, &idx, near, None, 1).unwrap();
+        assert!(
+            one.r > 0.0 && (one.c - Vector3::from(c)).norm() < 0.001,
+            "{one:?}"
+        );
+    }
+
+    /// Four points determine a sphere and are enough for LM and for a fit; three are not.
+    #[test]
+    fn four_points_are_enough_three_are_not() {
+        let r = 0.03;
+        let c = Vector3::new(0.0, 0.0, 0.5);
+        // a regular tetrahedron inscribed in the sphere
+        let dirs = [
+            [1.0, 1.0, 1.0],
+            [1.0, -1.0, -1.0],
+            [-1.0, 1.0, -1.0],
+            [-1.0, -1.0, 1.0],
+        ];
+        let pts: Vec<[f64; 3]> = dirs
+            .iter()
+            .map(|d| {
+                let p = c + Vector3::from(*d).normalize() * r;
+                [p.x, p.y, p.z]
+            })
+            .collect();
+        let start = Sphere {
+            c: c + Vector3::new(0.002, 0.0, 0.0),
+            r: 0.028,
+        };
+        let s = levenberg_marquardt(&pts, &[0, 1, 2, 3], start, None, 50).unwrap();
+        assert!((s.c - c).norm() < 1e-9 && (s.r - r).abs() < 1e-9, "{s:?}");
+        assert!(levenberg_marquardt(&pts, &[0, 1, 2], start, None, 50).is_none());
+        let fit = fit_sphere(&pts, &SphereFitOptions::default()).unwrap();
+        assert_eq!(fit.num_inliers, 4);
+        assert!((fit.radius - r).abs() < 1e-9, "{fit:?}");
+        assert!(fit_sphere(&pts[..3], &SphereFitOptions::default()).is_err());
+    }
+
+    /// A free fit below the radius range is re-fitted with the radius pinned at the range's
+    /// lower bound (as one above it is pinned at the upper bound).
+    #[test]
+    fn a_radius_below_the_range_is_pinned_to_its_bound() {
+        let pts = partial_sphere([0.0, 0.0, 0.5], 0.01, 0.3, 400, 0.0002, 0.0, 3);
+        let fit = fit_sphere(
+            &pts,
+            &SphereFitOptions {
+                inlier_threshold: 0.01,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(fit.radius, 0.015, "{fit:?}");
+    }
+
+    /// The tightened threshold needs `MIN_RESIDUALS_FOR_SD` residuals, no fewer.
+    #[test]
+    fn tightened_threshold_needs_enough_residuals() {
+        let res = vec![0.0001; MIN_RESIDUALS_FOR_SD];
+        assert!(tightened_threshold(res.clone(), 0.003).is_some());
+        assert!(tightened_threshold(res[1..].to_vec(), 0.003).is_none());
+    }
+
+    /// Points spread less than `MIN_SPREAD` coincide, however many there are.
+    #[test]
+    fn points_within_min_spread_coincide() {
+        let pts: Vec<[f64; 3]> = (0..100)
+            .map(|k| {
+                let t = (k as f64 / 99.0 - 0.5) * 1e-9;
+                [t, -t, 0.5 + t]
+            })
+            .collect();
+        let e = check_spread(&pts).unwrap_err().to_string();
+        assert!(e.contains("coincide"), "{e}");
     }
 
     /// The refinement's subset: every point, or `max_points` of them evenly strided
