@@ -1390,6 +1390,17 @@ mod tests {
         assert_eq!(fit.radius, 0.015, "{fit:?}");
     }
 
+    /// Clutter 2 mm outside the surface, inside the 3 mm threshold, would bias the radius by
+    /// about 0.4 mm; the threshold tightened to the surface points' spread leaves it out.
+    #[test]
+    fn the_tightened_threshold_leaves_out_clutter_grazing_the_shell() {
+        let c = [0.0, 0.0, 0.5];
+        let mut pts = partial_sphere(c, 0.03, 0.3, 400, 0.0001, 0.0, 7);
+        pts.extend(partial_sphere(c, 0.032, 0.3, 100, 0.0, 0.0, 8));
+        let fit = fit_sphere(&pts, &SphereFitOptions::default()).unwrap();
+        assert!((fit.radius - 0.03).abs() < 1e-4, "{fit:?}");
+    }
+
     /// The tightened threshold needs `MIN_RESIDUALS_FOR_SD` residuals, no fewer.
     #[test]
     fn tightened_threshold_needs_enough_residuals() {
