@@ -126,6 +126,14 @@ impl Hungarian {
 /// `tests/scipy_ties.rs` checks it against assignments recorded from SciPy. Returns `(row,
 /// col)` for every row (every column when `cols < rows`), rows increasing. `cost` is row-major
 /// `rows x cols` with finite entries.
+///
+/// ```
+/// use minksort_eval::assignment::scipy_linear_sum_assignment;
+/// // two equal costs: SciPy takes column 0 (scanned last, and free)
+/// assert_eq!(scipy_linear_sum_assignment(1, 2, &[-1.0, -1.0]), vec![(0, 0)]);
+/// // a tall matrix is solved transposed and reported by row
+/// assert_eq!(scipy_linear_sum_assignment(3, 1, &[0.0, -1.0, 0.0]), vec![(1, 0)]);
+/// ```
 pub fn scipy_linear_sum_assignment(rows: usize, cols: usize, cost: &[f64]) -> Vec<(usize, usize)> {
     assert!(cost.len() == rows * cols && cost.iter().all(|c| c.is_finite()));
     if rows == 0 || cols == 0 {
