@@ -94,7 +94,11 @@ bench: setup
 # proptest-regressions/ (which, in place, would land in the tree).
 # MUTANTS_IN_PLACE=1 mutates this tree itself and reuses ./target (no copy, no rebuild of the
 # dependencies); only on a tree of your own with nothing else building in it.
+# MUTANTS_MIN_TIMEOUT: the least time a mutant's tests get (s; 3x the unmutated run otherwise).
+# The crates' tests take 1-3 s, so 20 is ample on an idle machine; every mutant that hangs a
+# loop (many in the assignment solvers) costs this much.
 CARGO_MUTANTS_VERSION ?= 27.1.0
+MUTANTS_MIN_TIMEOUT ?= 60
 MUTANTS_CRATES ?= minksort minksort-geom minksort-net minksort-eval
 MUTANTS_SHARD ?=
 MUTANTS_JOBS ?= 1
@@ -108,7 +112,7 @@ mutants:
 	  rm -rf mutants.out/$$c; mkdir -p mutants.out; \
 	  PROPTEST_DISABLE_FAILURE_PERSISTENCE=1 PROPTEST_MAX_SHRINK_ITERS=0 \
 	  cargo mutants -p $$c --test-tool cargo \
-	    --timeout-multiplier 3 --minimum-test-timeout 60 --build-timeout 900 \
+	    --timeout-multiplier 3 --minimum-test-timeout $(MUTANTS_MIN_TIMEOUT) --build-timeout 900 \
 	    $(if $(MUTANTS_SHARD),--shard $(MUTANTS_SHARD) --sharding round-robin) \
 	    $(if $(MUTANTS_IN_PLACE),--in-place,--jobs $(MUTANTS_JOBS)) --output mutants.out/.run $(MUTANTS_ARGS); \
 	  rc=$$?; [ $$rc -gt $$status ] && status=$$rc; \
