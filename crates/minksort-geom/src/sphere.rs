@@ -1279,20 +1279,25 @@ mod tests {
         assert!(sphere_through(&big(1e-12)).is_none());
     }
 
-    /// A cap of a sphere larger than the range is fitted with the radius pinned to the
-    /// violated bound (here the upper), not at its own radius.
+    /// A cap of a sphere outside the radius range is fitted with the radius pinned to the
+    /// violated bound, not at its own radius: a 6 cm sphere at the upper bound (5 cm), a 1 cm
+    /// sphere at the lower one (1.5 cm).
     #[test]
-    fn a_radius_above_the_range_is_pinned_to_its_bound() {
-        let pts = partial_sphere([0.0, 0.0, 0.5], 0.06, 0.05, 400, 0.001, 0.0, 3);
-        let fit = fit_sphere(
-            &pts,
-            &SphereFitOptions {
-                inlier_threshold: 0.01,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        assert_eq!(fit.radius, 0.05, "{fit:?}");
+    fn a_radius_outside_the_range_is_pinned_to_the_violated_bound() {
+        for (radius, coverage, noise, pinned) in
+            [(0.06, 0.05, 0.001, 0.05), (0.01, 0.3, 0.0002, 0.015)]
+        {
+            let pts = partial_sphere([0.0, 0.0, 0.5], radius, coverage, 400, noise, 0.0, 3);
+            let fit = fit_sphere(
+                &pts,
+                &SphereFitOptions {
+                    inlier_threshold: 0.01,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            assert_eq!(fit.radius, pinned, "{fit:?}");
+        }
     }
 
     /// Levenberg-Marquardt converges from a start 1 cm off (many steps, not one), and never
@@ -1374,24 +1379,8 @@ mod tests {
         assert!(fit_sphere(&pts[..3], &SphereFitOptions::default()).is_err());
     }
 
-    /// A free fit below the radius range is re-fitted with the radius pinned at the range's
-    /// lower bound (as one above it is pinned at the upper bound).
-    #[test]
-    fn a_radius_below_the_range_is_pinned_to_its_bound() {
-        let pts = partial_sphere([0.0, 0.0, 0.5], 0.01, 0.3, 400, 0.0002, 0.0, 3);
-        let fit = fit_sphere(
-            &pts,
-            &SphereFitOptions {
-                inlier_threshold: 0.01,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        assert_eq!(fit.radius, 0.015, "{fit:?}");
-    }
-
     /// Clutter 2 mm outside the surface, inside the 3 mm threshold, would bias the radius by
-    /// about 0.4 mm; the threshold tightened to the surface points' spread leaves it out.
+    /// about 0.3 mm; the threshold tightened to the surface points' spread leaves it out.
     #[test]
     fn the_tightened_threshold_leaves_out_clutter_grazing_the_shell() {
         let c = [0.0, 0.0, 0.5];
