@@ -243,6 +243,7 @@ pub struct SparseMatcher {
     edge_component: Vec<u32>,
     hungarian: Hungarian,
     assignment: Vec<usize>,
+    dense_solves: usize,
 }
 
 fn find(parent: &mut [u32], mut x: u32) -> u32 {
@@ -275,8 +276,17 @@ impl SparseMatcher {
     pub fn solve_like_scipy(&mut self, n_rows: usize, n_cols: usize, edges: &[Edge]) -> Vec<usize> {
         match self.solve_components(n_rows, n_cols, edges, true) {
             Some(matched) => matched,
-            None => dense_like_scipy(n_rows, n_cols, edges),
+            None => {
+                self.dense_solves += 1;
+                dense_like_scipy(n_rows, n_cols, edges)
+            }
         }
+    }
+
+    /// How many calls of [`Self::solve_like_scipy`] found a rival optimum and solved densely
+    /// (the slow path; a diagnostic for benchmarks and tests).
+    pub fn dense_solves(&self) -> usize {
+        self.dense_solves
     }
 
     /// The per-component optimum; `None` when `check_ties` is set and some component has a
@@ -578,6 +588,31 @@ mod tests {
         let m = SparseMatcher::new().solve_like_scipy(rows, cols, &edges);
         assert_eq!(m.len(), 2);
         assert_eq!(m[1], 2);
+    }
+
+    /// Only a rival optimum sends a frame to SciPy's dense steps: a star or a larger component
+    /// with one optimum stays on the fast path, weightless edges never count as a tie.
+    #[test]
+    fn only_rival_optima_take_the_dense_path() {
+        let mut m = SparseMatcher::new();
+        let unique: [&[Edge]; 4] = [
+            &[(0, 0, 0.7), (0, 1, 0.6), (0, 2, 0.5)], // a star
+            &[(0, 0, 0.7), (1, 0, 0.6)],              // a star on a column
+            &[(0, 0, 1.0), (0, 1, 0.5), (1, 1, 1.0), (1, 0, 0.4)], // 2 x 2, one optimum
+            &[(0, 0, 0.0), (0, 1, 0.0)],              // weightless
+        ];
+        for (k, edges) in unique.iter().enumerate() {
+            m.solve_like_scipy(2, 3, edges);
+            assert_eq!(m.dense_solves(), 0, "case {k}");
+        }
+        // a tied star, then a 2 x 2 whose two matchings weigh the same
+        m.solve_like_scipy(1, 2, &[(0, 0, 0.5), (0, 1, 0.5)]);
+        assert_eq!(m.dense_solves(), 1);
+        m.solve_like_scipy(2, 2, &[(0, 0, 1.0), (0, 1, 0.5), (1, 1, 1.0), (1, 0, 1.5)]);
+        assert_eq!(m.dense_solves(), 2);
+        // the plain solve never goes dense
+        m.solve(1, 2, &[(0, 0, 0.5), (0, 1, 0.5)]);
+        assert_eq!(m.dense_solves(), 2);
     }
 
     /// A rival optimum sends the frame to SciPy's dense steps; a unique optimum does not need
