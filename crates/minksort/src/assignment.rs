@@ -375,6 +375,13 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    #[test]
+    fn a_matrix_knows_its_shape() {
+        let m = MaskedCosts::all_forbidden(2, 3);
+        assert_eq!((m.rows(), m.cols()), (2, 3));
+        assert!(!m.is_allowed(1, 2));
+    }
+
     /// Every matching over allowed pairs, by recursion over rows: returns the best
     /// (number of matches, total cost) lexicographically (more matches, then less cost).
     fn brute_force(m: &MaskedCosts) -> (usize, f64) {

@@ -181,7 +181,14 @@ mod tests {
         for &b in &vals {
             for &c in &vals {
                 for &e in &vals {
-                    for &(a, d, f) in &[(1.0, 1.0, 1.0), (0.5, 2.0, 1.5), (2.0, 0.3, 0.8)] {
+                    // the last triple: a + d - b^2 > 0 although a d - b^2 < 0, with det > 0
+                    // for some c, e (a wrong second minor would pass them)
+                    for &(a, d, f) in &[
+                        (1.0, 1.0, 1.0),
+                        (0.5, 2.0, 1.5),
+                        (2.0, 0.3, 0.8),
+                        (0.1, 5.0, -1.0),
+                    ] {
                         let m = Matrix3::new(a, b, c, b, d, e, c, e, f);
                         if f64::abs(m.determinant()) < 1e-6 {
                             continue;

@@ -55,7 +55,13 @@ fn three_objects_where_greedy_fails() {
     assert!(close(t.objects()[1].mean()[0], 0.25 + (0.1 - 0.25) * k));
     assert!(close(t.objects()[2].mean()[0], 3.0 + 0.01 * k));
     assert_eq!(t.objects().len(), 3);
-    assert_eq!(t.last_stats().matched, 3);
+    let stats = t.last_stats();
+    assert_eq!(stats.matched, 3);
+    // A-d0, B-d0, A-d1, C-d2 pass the position gate; without features that is all
+    assert_eq!(
+        (stats.pairs, stats.position_allowed, stats.allowed),
+        (9, 4, 4)
+    );
 }
 
 #[test]

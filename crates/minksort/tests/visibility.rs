@@ -161,6 +161,53 @@ fn every_image_edge_is_where_the_margin_says() {
     }
 }
 
+/// Without an image margin, a centre on the image's last half pixel rounds to the column
+/// past the edge: the depth is read from the edge column (not from the next row's first).
+#[test]
+fn depth_at_the_image_edge_is_read_from_the_edge_pixel() {
+    let mut cfg = config(VisibilityMode::Occlusion);
+    cfg.visibility.image_margin = 0.0;
+    let mut t = Tracker::new(cfg).unwrap();
+    // u = 100 * 0.8 + 79.5 = 159.5 (the right edge), v = 59.5: pixel (row 60, column 159)
+    t.step(&[det([0.8, 0.0, 1.0])]).unwrap();
+    let mut depth = vec![1.5f32; 160 * 120];
+    depth[61 * 160] = 0.5; // row 61, column 0: in front of the object, were it read
+    assert_eq!(
+        t.expected_visible(&camera_with_depth(depth.clone()))
+            .unwrap(),
+        vec![true]
+    );
+    depth[60 * 160 + 159] = 0.5; // the edge pixel itself: hidden
+    assert_eq!(
+        t.expected_visible(&camera_with_depth(depth)).unwrap(),
+        vec![false]
+    );
+}
+
+/// A camera reports its centre (the pose's translation) and its depth image.
+#[test]
+fn a_camera_reports_its_centre_and_depth() {
+    let mut pose = IDENTITY;
+    pose[0][3] = 0.25;
+    pose[2][3] = -1.5;
+    let depth = vec![2.0f32; 160 * 120];
+    let cam = Camera::new(K, pose, Some(Cow::Owned(depth.clone()))).unwrap();
+    assert_eq!(cam.centre(), [0.25, 0.0, -1.5]);
+    assert_eq!(cam.depth(), Some(&depth[..]));
+    assert_eq!(camera().depth(), None);
+}
+
+/// The sensor range must have min < max: an empty range is refused, the next float is not.
+#[test]
+fn an_empty_sensor_range_is_refused() {
+    let with = |sensor_range| VisibilityConfig {
+        sensor_range,
+        ..VisibilityConfig::with_mode(VisibilityMode::Frustum)
+    };
+    assert!(with((0.5, 0.5)).validate().is_err());
+    assert!(with((0.5, f64::next_up(0.5))).validate().is_ok());
+}
+
 /// An occluder dropped by `max_age` hides nothing afterwards: the step's occluder index (kept
 /// from step to step) loses its leaf when the last object of the world model goes.
 #[test]
