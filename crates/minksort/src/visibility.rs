@@ -437,6 +437,30 @@ mod tests {
     use crate::config::TrackerConfig;
     use crate::{Detection, Tracker};
 
+    /// The kept tree is rebuilt (binned) once it has grown by more than a quarter since its
+    /// last build, and not before: 8 leaves built, 10 (exactly a quarter more) kept, 11 rebuilt.
+    #[test]
+    fn the_tree_is_rebuilt_once_it_has_grown_by_a_quarter() {
+        let config = TrackerConfig {
+            visibility: VisibilityConfig::with_mode(VisibilityMode::Occlusion),
+            ..Default::default()
+        };
+        let mut tracker = Tracker::new(config.clone()).unwrap();
+        let mut index = OccluderIndex::default();
+        let dets = |n: usize| -> Vec<Detection<'static>> {
+            (0..n)
+                .map(|k| Detection::isotropic([k as f64, 0.0, 2.0], 1e-4))
+                .collect()
+        };
+        for (n, built_at) in [(8, 8), (10, 8), (11, 11)] {
+            tracker.step(&dets(n)).unwrap();
+            assert_eq!(tracker.objects().len(), n);
+            index.sync(tracker.objects(), &config.visibility);
+            assert_eq!(index.bvh.leaf_count() as usize, n);
+            assert_eq!(index.built_at, built_at, "{n} leaves");
+        }
+    }
+
     /// The index a tracker keeps across steps (partial updates, removals, refits, rebuilds
     /// after objects were forgotten) answers exactly as one built afresh, step after step.
     #[test]
