@@ -95,6 +95,16 @@ def test_feature_gate_is_a_mask_when_appearance_is_used(lam):
     assert ids.tolist() == ([1] if lam == 0.0 else [2])
 
 
+@pytest.mark.parametrize("budget", [None, 2])
+def test_features_may_start_after_the_first_frames(budget):
+    # objects made from featureless frames start their galleries at the first features (a
+    # gallery of the wrong dimension used to panic in the Rust core once its budget was full)
+    t = minksort.Tracker(appearance_weight=0.5, gallery_budget=budget)
+    assert t.step(pts(0.0), iso(1)).tolist() == [1]
+    for _ in range(4):
+        assert t.step(pts(0.0), iso(1), features=[[1.0, 0.0]]).tolist() == [1]
+
+
 def test_appearance_resolves_a_crossing():
     feats = np.array([[1.0, 0, 0], [0, 1.0, 0]])
 

@@ -376,10 +376,15 @@ mod tests {
     use proptest::prelude::*;
 
     #[test]
-    fn a_matrix_knows_its_shape() {
-        let m = MaskedCosts::all_forbidden(2, 3);
+    fn a_matrix_knows_its_shape_and_entries() {
+        let mut m = MaskedCosts::all_forbidden(2, 3);
         assert_eq!((m.rows(), m.cols()), (2, 3));
         assert!(!m.is_allowed(1, 2));
+        m.allow(1, 2, 0.75);
+        assert!(m.is_allowed(1, 2) && !m.is_allowed(0, 2));
+        assert_eq!(m.cost(1, 2), 0.75);
+        m.allow(0, 1, f64::NAN);
+        assert!(!m.is_allowed(0, 1));
     }
 
     /// Every matching over allowed pairs, by recursion over rows: returns the best

@@ -195,6 +195,13 @@ impl Tracker {
             object.last_update_time = time;
             if keep_features {
                 if let Some(row) = det.feature_row {
+                    // an object made before the tracker's first feature has an empty gallery
+                    // of dimension 0: it starts one of the features' dimension
+                    if object.gallery.dim() != feature_dim {
+                        debug_assert!(object.gallery.is_empty());
+                        object.gallery =
+                            FeatureGallery::new(feature_dim, self.config.gallery_budget);
+                    }
                     object
                         .gallery
                         .push(&features[row * feature_dim..(row + 1) * feature_dim]);

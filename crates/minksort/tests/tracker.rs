@@ -133,6 +133,51 @@ fn feature_gate_is_a_hard_mask_when_appearance_is_used() {
     }
 }
 
+/// The feature gate is inclusive: a cosine distance of exactly the gate (orthogonal features,
+/// distance 1) passes, one above it does not.
+#[test]
+fn the_feature_gate_admits_a_distance_equal_to_it() {
+    for (gate, expect) in [(1.0, 1), (f64::next_down(1.0), 2)] {
+        let mut t = tracker(TrackerConfig {
+            appearance_weight: 0.5,
+            feature_gate: Some(gate),
+            ..Default::default()
+        });
+        t.step(&[det(0.0).with_feature(&[1.0, 0.0])]).unwrap();
+        let ids = t.step(&[det(0.0).with_feature(&[0.0, 1.0])]).unwrap();
+        assert_eq!(ids, vec![expect], "gate {gate}");
+    }
+}
+
+/// An object made before the tracker's first feature (from a detection without one) has no
+/// gallery: it costs no gallery distance, a featured detection near it is matched at the
+/// missing-feature distance, and from then on its gallery holds the features (with a budget
+/// too, where a gallery of the wrong dimension used to panic once full).
+#[test]
+fn objects_made_before_the_first_feature_start_their_gallery_later() {
+    for gallery_budget in [None, Some(2)] {
+        let mut t = tracker(TrackerConfig {
+            appearance_weight: 0.5,
+            gallery_budget,
+            ..Default::default()
+        });
+        t.step(&[det(0.0)]).unwrap();
+        let red = [1.0f32, 0.0];
+        assert_eq!(t.step(&[det(0.0).with_feature(&red)]).unwrap(), vec![1]);
+        let s = t.last_stats();
+        assert_eq!(
+            (s.position_allowed, s.feature_distances, s.allowed),
+            (1, 0, 1)
+        );
+        for _ in 0..3 {
+            assert_eq!(t.step(&[det(0.0).with_feature(&red)]).unwrap(), vec![1]);
+        }
+        assert_eq!(t.last_stats().feature_distances, 1);
+        let g = t.objects()[0].gallery();
+        assert_eq!((g.dim(), g.len()), (2, gallery_budget.unwrap_or(4)));
+    }
+}
+
 #[test]
 fn appearance_resolves_what_position_gets_wrong() {
     let red = [1.0f32, 0.0, 0.0];
@@ -512,6 +557,13 @@ fn bad_config_is_rejected_by_field() {
         (
             TrackerConfig {
                 gallery_budget: Some(0),
+                ..Default::default()
+            },
+            "gallery_budget",
+        ),
+        (
+            TrackerConfig {
+                gallery_budget: Some(minksort::config::MAX_GALLERY_BUDGET + 1),
                 ..Default::default()
             },
             "gallery_budget",
