@@ -865,6 +865,41 @@ fn process_noise_is_accepted_up_to_its_bound_and_refused_just_above() {
     }
 }
 
+/// Symmetry is checked relative to the matrix's scale: an asymmetry of 1e-5 of it is refused,
+/// 1e-7 of it passes (float32-computed covariances), whatever the scale.
+#[test]
+fn covariance_symmetry_is_relative_to_its_scale() {
+    for scale in [1e-2, 1.0, 1e3] {
+        for (asymmetry, ok) in [(1e-5, false), (1e-7, true)] {
+            let mut cov = [[scale, 0.0, 0.0], [0.0, scale, 0.0], [0.0, 0.0, scale]];
+            cov[0][1] = asymmetry * scale;
+            let got =
+                tracker(TrackerConfig::default()).step(&[Detection::new([0.0, 0.0, 1.0], cov)]);
+            assert_eq!(
+                got.is_ok(),
+                ok,
+                "scale {scale}, asymmetry {asymmetry}: {got:?}"
+            );
+            if !ok {
+                assert!(matches!(
+                    got,
+                    Err(TrackerError::NotSymmetric { index: 0, .. })
+                ));
+            }
+        }
+    }
+}
+
+/// With appearance weight 0 (3D-SORT) features play no part and are not kept.
+#[test]
+fn features_are_not_kept_without_appearance() {
+    let mut t = tracker(TrackerConfig::default());
+    for _ in 0..3 {
+        t.step(&[det(0.0).with_feature(&[1.0, 0.0])]).unwrap();
+    }
+    assert_eq!(t.objects()[0].gallery().len(), 0);
+}
+
 #[test]
 fn detection_variance_is_accepted_up_to_its_limit_and_refused_just_above() {
     assert_eq!((MAX_DETECTION_VARIANCE, MAX_VARIANCE), (1e20, 1e24));
