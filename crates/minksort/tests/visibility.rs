@@ -195,6 +195,9 @@ fn a_camera_reports_its_centre_and_depth() {
     assert_eq!(cam.centre(), [0.25, 0.0, -1.5]);
     assert_eq!(cam.depth(), Some(&depth[..]));
     assert_eq!(camera().depth(), None);
+    // the pinhole: u = fx x / z + cx, v = fy y / z + cy; nothing behind the camera
+    assert_eq!(camera().project([0.1, -0.2, 2.0]), Some((84.5, 49.5)));
+    assert_eq!(camera().project([0.1, -0.2, 0.0]), None);
 }
 
 /// The sensor range must have min < max: an empty range is refused, the next float is not.
