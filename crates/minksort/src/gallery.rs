@@ -128,6 +128,11 @@ mod tests {
         assert_eq!(kept, vec![vec![-1.0, 0.0], vec![0.0, 1.0]]);
         // distance to [1, 0] is now 1 - 0 = 1 (the [1, 0] entry is gone)
         assert!((g.min_cosine_distance(&[1.0, 0.0]).unwrap() - 1.0).abs() < 1e-7);
+        // the ring moves on: the next one replaces the then oldest, [0, 1]
+        g.push(&[0.0, -1.0]);
+        let mut kept: Vec<Vec<f32>> = g.features().map(|f| f.to_vec()).collect();
+        kept.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        assert_eq!(kept, vec![vec![-1.0, 0.0], vec![0.0, -1.0]]);
     }
 
     #[test]

@@ -335,6 +335,8 @@ fn gallery_budget_keeps_newest_features() {
     }
     assert_eq!(t.objects().len(), 1);
     assert_eq!(t.objects()[0].gallery().len(), 3);
+    assert_eq!(t.feature_dim(), Some(2));
+    assert_eq!(tracker(TrackerConfig::default()).feature_dim(), None);
     let unlimited = {
         let mut t = tracker(TrackerConfig {
             appearance_weight: 0.5,
