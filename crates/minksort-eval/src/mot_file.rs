@@ -716,6 +716,11 @@ mod tests {
 
     #[test]
     fn errors_name_file_line_and_column() {
+        let tracker_error = |text: &str| {
+            MotTable::parse(text, "t", FileKind::Tracker)
+                .unwrap_err()
+                .to_string()
+        };
         let bad = "1,3,10,20,30,40,1,1,1\n\n2,3,10,x,30,40,1,1,1\n";
         let e = MotTable::parse(bad, "gt.txt", FileKind::GroundTruth)
             .unwrap_err()
@@ -724,43 +729,27 @@ mod tests {
             e.contains("gt.txt") && e.contains("line 3") && e.contains("column 4"),
             "{e}"
         );
-        let e = MotTable::parse("0,1,1,1,1,1\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("0,1,1,1,1,1\n");
         assert!(e.contains("column 1"), "{e}");
-        let e = MotTable::parse("1,1.5,1,1,1,1\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("1,1.5,1,1,1,1\n");
         assert!(e.contains("column 2"), "{e}");
-        let e = MotTable::parse("1,1,1,1,1\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("1,1,1,1,1\n");
         assert!(e.contains("at least 6") && e.contains("column 6"), "{e}");
         // the line counted past leading blank lines, for a short row and for a bad field of
         // the first row (which sets the column count)
-        let e = MotTable::parse("\n \n1,1,1,1\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("\n \n1,1,1,1\n");
         assert!(e.contains("line 3") && e.contains("column 5"), "{e}");
-        let e = MotTable::parse("\n \n1,x,1\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("\n \n1,x,1\n");
         assert!(e.contains("line 3") && e.contains("column 2"), "{e}");
         let table = MotTable::parse("1,1,1,1,1,1,1\n", "t", FileKind::Tracker).unwrap();
         assert!(!table.rows().is_empty() && table.rows().len() == 1);
         let table = MotTable::parse("", "t", FileKind::Tracker).unwrap();
         assert!(table.rows().is_empty());
-        let e = MotTable::parse("1,1,1,1,1,1,1\n1,2,1,1,1,1\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("1,1,1,1,1,1,1\n1,2,1,1,1,1\n");
         assert!(e.contains("line 2") && e.contains("columns"), "{e}");
-        let e = MotTable::parse("1,1,1,1,1,nan\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("1,1,1,1,1,nan\n");
         assert!(e.contains("column 6"), "{e}");
-        let e = MotTable::parse("1,1,1,1,1,1,1,2\n", "t", FileKind::Tracker)
-            .unwrap_err()
-            .to_string();
+        let e = tracker_error("1,1,1,1,1,1,1,2\n");
         assert!(e.contains("column 8"), "{e}");
         let e = MotTable::parse("1,1,1,1,1,1,1,14,1\n", "g", FileKind::GroundTruth)
             .unwrap_err()
