@@ -514,6 +514,30 @@ mod tests {
     }
 
     #[test]
+    fn a_later_cheaper_row_takes_a_contested_column() {
+        // Rows meet the solver in order; when a search ends in its row's "unmatched" column
+        // the duals' forbidden counts move (u up, v down), and a later cheaper row must still
+        // see the contested column at its true reduced cost. Found by the mutant that adds
+        // instead of subtracting forbidden counts: 600 random cases rarely build this.
+        let mut m = MaskedCosts::all_forbidden(3, 3);
+        for (r, c) in [(0, 0.9), (1, 0.5), (2, 0.1)] {
+            m.allow(r, 0, c);
+        }
+        assert_eq!(solve(&m), vec![(2, 0)]);
+        // the case proptest shrank to: rows 1, 2 and 4 contest column 2, row 3 is elsewhere
+        let mut m = MaskedCosts::all_forbidden(5, 6);
+        m.allow(1, 2, 1.0);
+        m.allow(2, 2, 1.0);
+        for c in [1, 4, 5] {
+            m.allow(3, c, 0.0);
+        }
+        m.allow(4, 2, 0.0);
+        let pairs = solve(&m);
+        assert_eq!(pairs.len(), 2);
+        assert!(pairs.contains(&(4, 2)), "{pairs:?}");
+    }
+
+    #[test]
     fn tall_matrix_is_transposed() {
         // 3 rows, 1 column: the cheapest row wins
         let m = MaskedCosts::from_parts(3, 1, vec![3.0, 1.0, 2.0], vec![true; 3]);
