@@ -524,7 +524,8 @@ mod tests {
             m.allow(r, 0, c);
         }
         assert_eq!(solve(&m), vec![(2, 0)]);
-        // the case proptest shrank to: rows 1, 2 and 4 contest column 2, row 3 is elsewhere
+        // the case proptest shrank to (the mutant fails it, not the plain case above): rows 1,
+        // 2 and 4 contest column 2, and row 3's search in between moves the duals elsewhere
         let mut m = MaskedCosts::all_forbidden(5, 6);
         m.allow(1, 2, 1.0);
         m.allow(2, 2, 1.0);
