@@ -551,6 +551,20 @@ fn bad_config_is_rejected_by_field() {
         ),
         (
             TrackerConfig {
+                feature_gate: Some(f64::INFINITY),
+                ..Default::default()
+            },
+            "feature_gate",
+        ),
+        (
+            TrackerConfig {
+                feature_gate: Some(-1e-12),
+                ..Default::default()
+            },
+            "feature_gate",
+        ),
+        (
+            TrackerConfig {
                 process_noise: -1.0,
                 ..Default::default()
             },
@@ -578,6 +592,31 @@ fn bad_config_is_rejected_by_field() {
             }
             other => panic!("{field}: expected InvalidConfig, got {other:?}"),
         }
+    }
+}
+
+#[test]
+fn config_bounds_themselves_are_accepted() {
+    // each validator's bound is inclusive where its message says so (">= 0", "<= MAX", "in [0, 1]")
+    let at_bounds = [
+        TrackerConfig {
+            appearance_weight: 0.0,
+            feature_gate: Some(0.0),
+            process_noise: 0.0,
+            gallery_budget: Some(1),
+            ..Default::default()
+        },
+        TrackerConfig {
+            appearance_weight: 1.0,
+            position_gate: f64::MIN_POSITIVE,
+            process_noise: minksort::config::MAX_PROCESS_NOISE,
+            gallery_budget: Some(minksort::config::MAX_GALLERY_BUDGET),
+            ..Default::default()
+        },
+    ];
+    for cfg in at_bounds {
+        assert!(cfg.validate().is_ok(), "{cfg:?}");
+        assert!(Tracker::new(cfg).is_ok());
     }
 }
 
