@@ -730,6 +730,23 @@ fn bad_visibility_config_is_rejected_by_field() {
             },
             "existence_threshold",
         ),
+        (
+            // the threshold must lie strictly below the initial value
+            VisibilityConfig {
+                existence_threshold: 0.5,
+                existence_initial: 0.5,
+                ..Default::default()
+            },
+            "existence_threshold",
+        ),
+        (
+            // an empty range: max must exceed min
+            VisibilityConfig {
+                sensor_range: (0.0, 0.0),
+                ..Default::default()
+            },
+            "sensor_range",
+        ),
     ];
     for (visibility, field) in cases {
         let e = Tracker::new(TrackerConfig {
@@ -739,6 +756,21 @@ fn bad_visibility_config_is_rejected_by_field() {
         .unwrap_err();
         assert!(e.to_string().starts_with(field), "{e}");
     }
+    // every inclusive bound itself is accepted
+    let at_bounds = VisibilityConfig {
+        sensor_range: (0.0, f64::MIN_POSITIVE),
+        image_margin: 0.5f64.next_down(),
+        depth_margin: 0.0,
+        occlusion_margin: 0.0,
+        default_radius: f64::MIN_POSITIVE,
+        existence_hit: 0.0,
+        existence_miss: 0.0,
+        existence_threshold: 0.5f64.next_down(),
+        existence_initial: 0.5,
+        existence_max: 0.5,
+        ..Default::default()
+    };
+    assert!(at_bounds.validate().is_ok(), "{at_bounds:?}");
     let infinite_range = VisibilityConfig {
         sensor_range: (0.0, f64::INFINITY),
         ..Default::default()
