@@ -169,6 +169,11 @@ mod tests {
         let two_negative = Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, -1.0);
         assert!(two_negative.determinant() > 0.0);
         assert!(!is_positive_definite(&two_negative) && spd_inverse(&two_negative).is_none());
+        // singular, with both leading minors positive: only `det > 0` (strict) refuses it
+        // (the third row is the sum of the first two; every product here is exact)
+        let singular = Matrix3::<f64>::new(1.0, 0.5, 1.5, 0.5, 1.0, 1.5, 1.5, 1.5, 3.0);
+        assert!(singular.determinant().abs() < 1e-15);
+        assert!(!is_positive_definite(&singular) && spd_inverse(&singular).is_none());
     }
 
     /// Sylvester's test against a Cholesky factorisation on a grid of symmetric matrices whose
