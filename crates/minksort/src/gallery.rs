@@ -136,6 +136,22 @@ mod tests {
     }
 
     #[test]
+    fn a_budgeted_gallery_reserves_its_budget_once_and_never_moves() {
+        // a gallery of a long-lived object fills to its budget over many frames: one
+        // allocation of exactly budget x dim, not a reallocation (and a copy) per doubling
+        let (dim, budget) = (5, 37);
+        let mut g = FeatureGallery::new(dim, Some(budget));
+        assert_eq!(g.data.capacity(), 0, "nothing reserved before the first feature");
+        g.push(&[0.5; 5]);
+        assert_eq!(g.data.capacity(), budget * dim);
+        let start = g.data.as_ptr();
+        for _ in 1..budget + 3 {
+            g.push(&[0.5; 5]);
+        }
+        assert_eq!((g.data.as_ptr(), g.data.capacity()), (start, budget * dim));
+    }
+
+    #[test]
     fn min_distance_picks_the_closest_entry() {
         let mut g = FeatureGallery::new(3, None);
         assert_eq!(g.min_cosine_distance(&[1.0, 0.0, 0.0]), None);
