@@ -143,12 +143,13 @@ mod tests {
         let mut g = FeatureGallery::new(dim, Some(budget));
         assert_eq!(g.data.capacity(), 0, "nothing reserved before the first feature");
         g.push(&[0.5; 5]);
-        assert_eq!(g.data.capacity(), budget * dim);
+        // (`reserve_exact` promises at least what it is asked for)
+        assert!(g.data.capacity() >= budget * dim, "{}", g.data.capacity());
         let start = g.data.as_ptr();
         for _ in 1..budget + 3 {
             g.push(&[0.5; 5]);
         }
-        assert_eq!((g.data.as_ptr(), g.data.capacity()), (start, budget * dim));
+        assert_eq!(g.data.as_ptr(), start, "the gallery moved as it filled");
     }
 
     #[test]
