@@ -141,7 +141,11 @@ mod tests {
         // allocation of exactly budget x dim, not a reallocation (and a copy) per doubling
         let (dim, budget) = (5, 37);
         let mut g = FeatureGallery::new(dim, Some(budget));
-        assert_eq!(g.data.capacity(), 0, "nothing reserved before the first feature");
+        assert_eq!(
+            g.data.capacity(),
+            0,
+            "nothing reserved before the first feature"
+        );
         g.push(&[0.5; 5]);
         // (`reserve_exact` promises at least what it is asked for)
         assert!(g.data.capacity() >= budget * dim, "{}", g.data.capacity());

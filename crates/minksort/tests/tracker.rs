@@ -1095,6 +1095,24 @@ fn a_long_unseen_run_at_the_process_noise_bound_stays_finite_and_gated() {
     }
 }
 
+/// A prediction landing exactly on MAX_VARIANCE is accepted ("above the limit" is refused).
+#[test]
+fn recording_time_accepts_a_variance_exactly_at_the_limit() {
+    let cfg = TrackerConfig {
+        process_noise: 1.0,
+        ..recording_time()
+    };
+    let mut t = tracker(cfg);
+    t.step_at(&[Detection::isotropic([0.0; 3], 1.0)], Some(0.0))
+        .unwrap();
+    // P = 1 + 1 x MAX_VARIANCE, which rounds to MAX_VARIANCE (1 is far below its ulp)
+    assert_eq!(1.0 + MAX_VARIANCE, MAX_VARIANCE);
+    let mut probe = t.clone();
+    probe.step_at(&[], Some(MAX_VARIANCE)).unwrap();
+    assert_eq!(probe.objects()[0].cov()[0][0], MAX_VARIANCE);
+    assert_time_rejected(&mut t, &[], Some(MAX_VARIANCE.next_up()), "MAX_VARIANCE");
+}
+
 /// The recording-time clock refuses a time whose prediction would take some object's variance
 /// above MAX_VARIANCE, naming that object, and accepts one just below (where gating and the
 /// update still work).

@@ -365,6 +365,46 @@ fn evidence_step_by_step() {
 }
 
 #[test]
+fn an_object_exactly_at_the_threshold_stays_active() {
+    // "inactive below the threshold": with dyadic log-odds the sums are exact, so two misses
+    // from 1 by 1 land exactly on -1 (still active) and a third below it (inactive)
+    let cfg = TrackerConfig {
+        visibility: VisibilityConfig {
+            mode: VisibilityMode::Frustum,
+            existence_initial: 1.0,
+            existence_miss: -1.0,
+            existence_threshold: -1.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut t = Tracker::new(cfg).unwrap();
+    t.step(&[det([0.0, 0.0, 1.0])]).unwrap();
+    for (expect, active) in [(0.0, true), (-1.0, true), (-2.0, false)] {
+        t.step_with_camera(&[], None, Some(&camera())).unwrap();
+        let o = &t.objects()[0];
+        assert_eq!((o.existence(), o.is_active()), (expect, active));
+    }
+}
+
+#[test]
+fn the_radius_is_the_mean_of_the_detections_radii() {
+    let mut t = Tracker::new(config(VisibilityMode::Occlusion)).unwrap();
+    for (r, expect) in [
+        (Some(0.03), 0.03),
+        (None, 0.03),
+        (Some(0.05), 0.04),
+        (Some(0.01), 0.03),
+    ] {
+        let d = det([0.0, 0.0, 1.0]);
+        let d = if let Some(r) = r { d.with_radius(r) } else { d };
+        assert_eq!(t.step(&[d]).unwrap(), vec![1]);
+        let got = t.objects()[0].radius().unwrap();
+        assert!((got - expect).abs() < 1e-15, "{got} vs {expect}");
+    }
+}
+
+#[test]
 fn evidence_is_capped() {
     let mut t = world(VisibilityMode::Frustum, &[[0.0, 0.0, 1.0]]);
     for _ in 0..10 {
