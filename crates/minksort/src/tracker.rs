@@ -138,8 +138,8 @@ impl Tracker {
         // 1. Validate everything before touching any state.
         self.check_time(time)?;
         self.check_camera(camera)?;
-        let (prepared, features, step_dim) = self.prepare(detections)?;
-        let feature_dim = self.feature_dim.or(step_dim).unwrap_or(0);
+        let (prepared, features, dim) = self.prepare(detections)?;
+        let feature_dim = dim.unwrap_or(0);
 
         // 2. Predict.
         match time {
@@ -280,9 +280,7 @@ impl Tracker {
         if self.config.visibility.delete_inactive && stats.deactivated > 0 {
             self.objects.retain(|o| o.active);
         }
-        if self.feature_dim.is_none() {
-            self.feature_dim = step_dim;
-        }
+        self.feature_dim = dim; // set by the first step with features, then unchanged
         self.last_stats = stats;
         Ok(ids)
     }
@@ -366,7 +364,8 @@ impl Tracker {
     }
 
     /// Validates a frame and converts it: symmetrised covariances, unit features packed in one
-    /// buffer. Returns the step's feature dimension, if it has features.
+    /// buffer. Also returns the feature dimension: the tracker's, or else this step's if it has
+    /// features (`None` while no step has had any).
     #[allow(clippy::type_complexity)]
     fn prepare(
         &self,
@@ -460,8 +459,7 @@ impl Tracker {
                 radius: det.radius,
             });
         }
-        let step_dim = if rows > 0 { dim } else { None };
-        Ok((prepared, features, step_dim))
+        Ok((prepared, features, dim))
     }
 }
 
