@@ -182,6 +182,20 @@ fn depth_at_the_image_edge_is_read_from_the_edge_pixel() {
         t.expected_visible(&camera_with_depth(depth)).unwrap(),
         vec![false]
     );
+    // the bottom edge: v = 100 * 0.6 + 59.5 = 119.5 rounds to row 120, past the last (119)
+    let mut t = Tracker::new(t.config().clone()).unwrap();
+    t.step(&[det([0.0, 0.6, 1.0])]).unwrap();
+    let mut depth = vec![1.5f32; 160 * 120];
+    assert_eq!(
+        t.expected_visible(&camera_with_depth(depth.clone()))
+            .unwrap(),
+        vec![true]
+    );
+    depth[119 * 160 + 80] = 0.5; // row 119, column 80 (u = 79.5 rounds up)
+    assert_eq!(
+        t.expected_visible(&camera_with_depth(depth)).unwrap(),
+        vec![false]
+    );
 }
 
 /// A camera reports its centre (the pose's translation) and its depth image.
