@@ -198,6 +198,15 @@ fn depth_at_the_image_edge_is_read_from_the_edge_pixel() {
     );
 }
 
+/// A tracker's `Debug` says how many occluders its kept tree holds (a cache, not state).
+#[test]
+fn debug_output_counts_the_occluder_leaves() {
+    let mut t = world(VisibilityMode::Occlusion, &[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]]);
+    assert!(format!("{t:?}").contains("OccluderIndex(0 leaves)"));
+    t.step_with_camera(&[], None, Some(&camera())).unwrap();
+    assert!(format!("{t:?}").contains("OccluderIndex(2 leaves)"), "{t:?}");
+}
+
 /// A camera reports its centre (the pose's translation) and its depth image.
 #[test]
 fn a_camera_reports_its_centre_and_depth() {
