@@ -198,13 +198,54 @@ fn depth_at_the_image_edge_is_read_from_the_edge_pixel() {
     );
 }
 
+/// The frustum test projects through the depth: `v = fy y / z + cy` (z = 1 would hide a
+/// product in place of the quotient).
+#[test]
+fn the_frustum_test_divides_by_depth() {
+    let points = [
+        [0.0, 0.5, 2.0],  // v = 100 x 0.25 + 59.5 = 84.5: in view
+        [0.0, 0.5, 0.5],  // v = 159.5: below the image
+        [0.5, 0.0, 2.0],  // u = 104.5: in view
+        [0.5, 0.0, 0.25], // u = 279.5: right of the image
+    ];
+    let t = world(VisibilityMode::Frustum, &points);
+    assert_eq!(
+        t.expected_visible(&camera()).unwrap(),
+        vec![true, false, true, false]
+    );
+}
+
+/// "Behind the measured surface" means more than `depth_margin` behind it: a front exactly
+/// `depth_margin` behind the depth reading is still visible (all values here are exact).
+#[test]
+fn a_front_exactly_at_the_depth_margin_is_visible() {
+    let mut cfg = config(VisibilityMode::Occlusion);
+    cfg.visibility.depth_margin = 0.46875;
+    let mut t = Tracker::new(cfg).unwrap();
+    t.step(&[det([0.0, 0.0, 1.0]).with_radius(0.03125)])
+        .unwrap();
+    // front = 1 - 0.03125 = 0.96875, depth 0.5: exactly 0.46875 behind it
+    let depth = |d: f32| camera_with_depth(vec![d; 160 * 120]);
+    assert_eq!(t.expected_visible(&depth(0.5)).unwrap(), vec![true]);
+    assert_eq!(
+        t.expected_visible(&depth(0.5f32.next_down())).unwrap(),
+        vec![false]
+    );
+}
+
 /// A tracker's `Debug` says how many occluders its kept tree holds (a cache, not state).
 #[test]
 fn debug_output_counts_the_occluder_leaves() {
-    let mut t = world(VisibilityMode::Occlusion, &[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]]);
+    let mut t = world(
+        VisibilityMode::Occlusion,
+        &[[0.0, 0.0, 1.0], [0.0, 0.0, 2.0]],
+    );
     assert!(format!("{t:?}").contains("OccluderIndex(0 leaves)"));
     t.step_with_camera(&[], None, Some(&camera())).unwrap();
-    assert!(format!("{t:?}").contains("OccluderIndex(2 leaves)"), "{t:?}");
+    assert!(
+        format!("{t:?}").contains("OccluderIndex(2 leaves)"),
+        "{t:?}"
+    );
 }
 
 /// A camera reports its centre (the pose's translation) and its depth image.
