@@ -276,3 +276,37 @@ fn a_box_at_the_edge_of_the_sweep_is_scored() {
         pairs[0].sim
     );
 }
+
+/// Mostly tracked means matched in *more* than 80 % of an object's frames, partly tracked in at
+/// least 20 % (TrackEval: `np.greater(ratio, 0.8)`, `np.greater_equal(ratio, 0.2)`): exactly
+/// 4 of 5 frames is partly tracked, exactly 1 of 5 too.
+#[test]
+fn track_quality_thresholds_are_trackevals() {
+    let mut gt = String::new();
+    let mut tr = String::new();
+    for f in 1..=5 {
+        gt += &format!("{f},1,0,0,10,10,1,1,1\n{f},2,100,0,10,10,1,1,1\n{f},3,200,0,10,10,1,1,1\n");
+        let left1 = if f == 5 { 500 } else { 0 }; // object 1: 4 of 5
+        let left3 = if f == 1 { 200 } else { 700 }; // object 3: 1 of 5
+        tr += &format!("{f},7,{left1},0,10,10,1\n{f},8,100,0,10,10,1\n{f},9,{left3},0,10,10,1\n");
+    }
+    let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
+    let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
+    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
+        .unwrap()
+        .clear;
+    assert_eq!((clear.mt, clear.pt, clear.ml), (1, 2, 0));
+}
+
+/// Tracker rows in a frame without ground truth are false positives (TrackEval's first
+/// branch of its frame loop), counted however many such frames and rows there are.
+#[test]
+fn tracker_rows_in_frames_without_ground_truth_are_false_positives() {
+    let gt = MotTable::parse("1,1,0,0,10,10,1,1,1\n", "gt", FileKind::GroundTruth).unwrap();
+    let tr = "1,7,0,0,10,10,1\n2,7,0,0,10,10,1\n2,8,50,0,10,10,1\n3,7,0,0,10,10,1\n";
+    let t = MotTable::parse(tr, "tr", FileKind::Tracker).unwrap();
+    let clear = evaluate(&Sequence::new(gt, t), Similarity::BoxIou)
+        .unwrap()
+        .clear;
+    assert_eq!((clear.tp, clear.fp, clear.fn_), (1, 3, 0));
+}
