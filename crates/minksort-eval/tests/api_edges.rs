@@ -310,3 +310,23 @@ fn tracker_rows_in_frames_without_ground_truth_are_false_positives() {
         .clear;
     assert_eq!((clear.tp, clear.fp, clear.fn_), (1, 3, 0));
 }
+
+/// A frame without tracker rows still counts in an object's frames (TrackEval skips its
+/// matching, not its ground truth): matched in 4 of its 5 frames is partly tracked.
+#[test]
+fn frames_without_tracker_rows_count_in_track_quality() {
+    let mut gt = String::new();
+    let mut tr = String::new();
+    for f in 1..=5 {
+        gt += &format!("{f},1,0,0,10,10,1,1,1\n");
+        if f < 5 {
+            tr += &format!("{f},7,0,0,10,10,1\n");
+        }
+    }
+    let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
+    let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
+    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
+        .unwrap()
+        .clear;
+    assert_eq!((clear.tp, clear.fn_, clear.mt, clear.pt), (4, 1, 0, 1));
+}
