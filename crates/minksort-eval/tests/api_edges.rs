@@ -3,7 +3,9 @@
 //! alignment (each test was added for a mutant that a sample of cargo-mutants left alive; see
 //! docs/reliability.md, "Mutation testing (sample)").
 
-use minksort_eval::{evaluate, EvalError, FileKind, MotTable, Sequence, Similarity};
+use minksort_eval::{
+    evaluate, EvalError, FileKind, MotTable, PreparedSequence, Sequence, Similarity,
+};
 
 /// One object in frames 1-2 with a world centre (12 GT columns, 13 tracker columns).
 fn centre_sequence() -> Sequence {
@@ -329,4 +331,47 @@ fn frames_without_tracker_rows_count_in_track_quality() {
         .unwrap()
         .clear;
     assert_eq!((clear.tp, clear.fn_, clear.mt, clear.pt), (4, 1, 0, 1));
+}
+
+/// HOTA's per-frame potential `sim / (row sum + column sum - sim)` is taken only where that
+/// denominator exceeds machine epsilon (TrackEval's `sim_iou_denom > 0 + eps`): a lone pair of
+/// similarity exactly `EPS` adds nothing to its alignment. Built by hand (no box pair has an
+/// IoU of exactly 2^-52): frame 1 holds that pair (g0, t0); in frame 2, g0 overlaps t0 and t1
+/// equally (0.6), so the alignments decide: A(g0, t0) = 0.5 / (2 + 2 - 0.5) = 1/7 against
+/// A(g0, t1) = 0.5 / (2 + 1 - 0.5) = 1/5, and g0 is matched to t1 (AssA 1 / (2 + 1 - 1) = 1/2).
+/// Had the lone pair counted, A(g0, t0) would be 1.5 / 2.5 and t0 taken (AssA 1/3).
+#[test]
+fn a_pair_whose_potential_denominator_is_eps_adds_nothing() {
+    use minksort_eval::hota::hota;
+    use minksort_eval::sequence::{Frame, PairSim};
+    use minksort_eval::similarity::EPS;
+    let pair = |gt, tracker, sim, key| PairSim {
+        gt,
+        tracker,
+        sim,
+        key,
+    };
+    let seq = PreparedSequence {
+        frames: vec![
+            Frame {
+                gt_ids: vec![0],
+                tracker_ids: vec![0],
+                pairs: vec![pair(0, 0, EPS, 0)],
+            },
+            Frame {
+                gt_ids: vec![0],
+                tracker_ids: vec![0, 1],
+                pairs: vec![pair(0, 0, 0.6, 0), pair(0, 1, 0.6, 1)],
+            },
+        ],
+        num_gt_ids: 1,
+        num_tracker_ids: 2,
+        num_gt_dets: 2,
+        num_tracker_dets: 3,
+        key_gt: vec![0, 0],
+        key_tracker: vec![0, 1],
+    };
+    let res = hota(&seq);
+    assert_eq!(res.tp[0], 1.0);
+    assert!((res.ass_a[0] - 0.5).abs() < 1e-12, "{}", res.ass_a[0]);
 }
