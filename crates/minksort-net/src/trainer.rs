@@ -430,6 +430,33 @@ impl<'a> Trainer<'a> {
 mod tests {
     use super::*;
 
+    /// P x K sampling needs positives: ids with a single cloud are left out while at least
+    /// two ids have two or more; with fewer such ids every id is drawn from.
+    #[test]
+    fn triplet_batches_draw_ids_with_positives() {
+        let cfg = TrainConfig {
+            loss: crate::feature_net::LossKind::CeTriplet,
+            batch_size: 4,
+            triplet_k: 2,
+            ..TrainConfig::default()
+        };
+        let mut rng = crate::rng::stream(7, 0);
+        let by_class = vec![vec![0], vec![1, 2, 3], vec![4], vec![5, 6], vec![7]];
+        let batches = make_batches(&cfg, &by_class, 8, 50, &mut rng);
+        assert_eq!(batches.len(), 50);
+        for b in &batches {
+            // two ids (P = 4 / 2), two clouds each
+            assert_eq!(b.len(), 4, "{b:?}");
+            assert!(b.iter().all(|r| ![0, 4, 7].contains(r)), "{b:?}");
+        }
+        let by_class = vec![vec![0], vec![1, 2], vec![3]];
+        let batches = make_batches(&cfg, &by_class, 4, 200, &mut rng);
+        let mut seen: Vec<usize> = batches.concat();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen, vec![0, 1, 2, 3]);
+    }
+
     /// Every training option at the bounds of its rule: accepted at the bound where it is
     /// inclusive, refused just past it (and at NaN / inf).
     #[test]
