@@ -397,6 +397,8 @@ mod tests {
         assert_eq!(r.offset_pairs(14), &[(1, 0), (2, 1)]);
         assert_eq!(r.offset_pairs(12), &[(0, 1), (1, 2)]);
         assert_eq!(r.pairs.len(), 7);
+        // one multiply-accumulate per pair and per (input, output) channel
+        assert_eq!(r.macs(2, 3), 7 * 2 * 3);
         let t = r.transposed();
         assert_eq!(t.offset_pairs(14), &[(0, 1), (1, 2)]);
     }
