@@ -755,6 +755,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("column 8"), "{e}");
+        // whitespace-separated: the column of a bad field; two numbers without a blank
+        // between them ("30-40") are one bad field, not two numbers
+        let e = tracker_error("1 3 x 20 30 40 1\n");
+        assert!(e.contains("line 1, column 3"), "{e}");
+        let e = tracker_error("1 3 10 20 30-40 1\n");
+        assert!(e.contains("column 5") && e.contains("'30-40'"), "{e}");
+    }
+
+    #[test]
+    fn a_trailing_comma_and_blanks_may_end_the_text() {
+        // the last line without a line ending: the comma and blanks after its last number
+        let t = MotTable::parse("1,1,1,1,1,1,1,  ", "t", FileKind::Tracker).unwrap();
+        assert_eq!((t.rows().len(), t.columns), (1, 7));
+        let t =
+            MotTable::parse("1,1,1,1,1,1,1\n2,1,1,1,1,1,1, \t", "t", FileKind::Tracker).unwrap();
+        assert_eq!((t.rows().len(), t.columns), (2, 7));
     }
 
     #[test]
