@@ -759,8 +759,13 @@ mod tests {
         // between them ("30-40") are one bad field, not two numbers
         let e = tracker_error("1 3 x 20 30 40 1\n");
         assert!(e.contains("line 1, column 3"), "{e}");
-        let e = tracker_error("1 3 10 20 30-40 1\n");
-        assert!(e.contains("column 5") && e.contains("'30-40'"), "{e}");
+        for text in [
+            "1 3 10 20 30-40 1\n",
+            "1 3 10 20 30 40 1\n2 3 10 20 30-40 1\n",
+        ] {
+            let e = tracker_error(text);
+            assert!(e.contains("column 5") && e.contains("'30-40'"), "{e}");
+        }
     }
 
     #[test]
