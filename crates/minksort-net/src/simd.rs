@@ -579,6 +579,34 @@ mod tests {
             .collect()
     }
 
+    /// `MINKSORT_SIMD=off` turns the fused kernels off for the whole process (read once, at
+    /// the first use): checked in a child process of this test binary, which runs only this
+    /// test with the variable set.
+    #[test]
+    fn simd_off_in_the_environment_turns_the_fused_kernels_off() {
+        const NAME: &str = "simd::tests::simd_off_in_the_environment_turns_the_fused_kernels_off";
+        if std::env::var("MINKSORT_SIMD").as_deref() == Ok("off") {
+            assert_eq!((isa(), available()), (None, false));
+            return;
+        }
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([NAME, "--exact", "--test-threads", "1"])
+            .env("MINKSORT_SIMD", "off")
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{stdout}");
+        assert!(
+            stdout.contains("1 passed"),
+            "the child ran no test: {stdout}"
+        );
+        // and in this process, without the variable, the choice is the CPU's best set
+        if std::env::var_os("MINKSORT_SIMD").is_none() {
+            assert_eq!(isa(), choose(None));
+            assert_eq!(available(), isa().is_some());
+        }
+    }
+
     /// Every kernel set this CPU can run (each is checked against matrixmultiply, whichever
     /// one the process chose).
     fn supported_sets() -> Vec<Isa> {
