@@ -153,6 +153,24 @@ mod tests {
         assert!((f[0] - 0.03).abs() < 1e-6 && (f[2] - 0.05).abs() < 1e-6);
         assert!((f[3] - 20.0 / 255.0).abs() < 1e-6 && (f[5] - 40.0 / 255.0).abs() < 1e-6);
         assert!((v.feats[6] - 0.15).abs() < 1e-6 && v.feats[9] == 1.0);
+        // every channel of both voxels: centred coordinates over 0.1 m, colours over 255
+        let want = [
+            0.03,
+            0.04,
+            0.05,
+            20.0 / 255.0,
+            30.0 / 255.0,
+            40.0 / 255.0,
+            0.15,
+            0.0,
+            0.0,
+            1.0,
+            1.0,
+            1.0,
+        ];
+        for (k, (got, want)) in v.feats.iter().zip(want).enumerate() {
+            assert!((got - want).abs() < 1e-6, "channel {k}: {got} vs {want}");
+        }
     }
 
     #[test]
