@@ -620,3 +620,28 @@ pub fn check_labels(labels: &[usize], n: usize) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pool hands out the smallest free buffer that fits (else the largest), emptied, and
+    /// keeps no buffer without capacity (nothing to reuse in it).
+    #[test]
+    fn the_pool_reuses_the_smallest_fitting_buffer() {
+        let mut pool = Pool::<f32>::default();
+        pool.give(Vec::new());
+        assert!(pool.free.is_empty(), "a buffer without capacity was kept");
+        for n in [10, 100, 1000] {
+            pool.give(vec![1.0; n]);
+        }
+        let fits = pool.empty(50);
+        assert!(fits.is_empty() && (100..1000).contains(&fits.capacity()));
+        let largest = pool.empty(5000);
+        assert!(largest.is_empty() && largest.capacity() >= 1000);
+        assert_eq!(pool.free.len(), 1);
+        let last = pool.empty(1);
+        assert!(last.capacity() >= 10 && pool.free.is_empty());
+        assert_eq!(pool.empty(8).capacity(), 0, "an empty pool gives a new buffer");
+    }
+}
