@@ -375,3 +375,17 @@ fn a_pair_whose_potential_denominator_is_eps_adds_nothing() {
     assert_eq!(res.tp[0], 1.0);
     assert!((res.ass_a[0] - 0.5).abs() < 1e-12, "{}", res.ass_a[0]);
 }
+
+/// Six-column ground truth (no conf, class or visibility columns) is scored in full: conf 1,
+/// the evaluated class.
+#[test]
+fn six_column_ground_truth_is_scored() {
+    let rows = "1,1,0,0,10,10\n2,1,0,0,10,10\n3,2,50,0,10,10\n";
+    let g = MotTable::parse(rows, "gt", FileKind::GroundTruth).unwrap();
+    let t = MotTable::parse(rows, "tr", FileKind::Tracker).unwrap();
+    assert_eq!(g.rows().conf(2), 1.0);
+    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
+        .unwrap()
+        .clear;
+    assert_eq!((clear.tp, clear.fn_, clear.fp), (3, 0, 0));
+}
