@@ -389,3 +389,29 @@ fn six_column_ground_truth_is_scored() {
         .clear;
     assert_eq!((clear.tp, clear.fn_, clear.fp), (3, 0, 0));
 }
+
+/// A sequence needs one table of each kind (two ground-truth tables, or two tracker tables,
+/// are refused), and at most `MAX_FRAMES` frames (refused before anything is allocated).
+#[test]
+fn a_sequence_needs_both_kinds_and_a_bounded_length() {
+    let rows = "1,1,0,0,10,10,1,1,1\n";
+    let g = || MotTable::parse(rows, "gt", FileKind::GroundTruth).unwrap();
+    let t = || MotTable::parse(rows, "tr", FileKind::Tracker).unwrap();
+    for seq in [
+        Sequence::new(g(), g()),
+        Sequence::new(t(), t()),
+        Sequence::new(t(), g()),
+    ] {
+        let e = evaluate(&seq, Similarity::BoxIou).unwrap_err().to_string();
+        assert!(
+            e.contains("a ground-truth table and a tracker table"),
+            "{e}"
+        );
+    }
+    let mut seq = Sequence::new(g(), t());
+    seq.seq_length = Some(minksort_eval::sequence::MAX_FRAMES as u32 + 1);
+    let e = evaluate(&seq, Similarity::BoxIou).unwrap_err().to_string();
+    assert!(e.contains("exceeds 10000000 frames"), "{e}");
+    seq.seq_length = Some(1);
+    assert_eq!(evaluate(&seq, Similarity::BoxIou).unwrap().clear.tp, 1);
+}
