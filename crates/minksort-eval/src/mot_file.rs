@@ -769,6 +769,22 @@ mod tests {
     }
 
     #[test]
+    fn the_shortest_rows_fit_the_room_reserved_for_them() {
+        // a row of n one-digit numbers takes 2 n bytes with its newline, 2 n - 1 without:
+        // the room per chunk, (bytes + 1) / (2 columns), must count the last line's missing
+        // newline
+        for text in [
+            "1,1,1,1,1,1",
+            "1,1,1,1,1,1\n2,1,1,1,1,1",
+            "1 1 1 1 1 1\n2 1 1 1 1 1",
+        ] {
+            let t = MotTable::parse(text, "t", FileKind::Tracker).unwrap();
+            assert_eq!(t.rows().len(), text.lines().count(), "{text:?}");
+            assert_eq!(t.rows().frame(t.rows().len() - 1) as usize, t.rows().len());
+        }
+    }
+
+    #[test]
     fn a_trailing_comma_and_blanks_may_end_the_text() {
         // the last line without a line ending: the comma and blanks after its last number
         let t = MotTable::parse("1,1,1,1,1,1,1,  ", "t", FileKind::Tracker).unwrap();
