@@ -67,6 +67,11 @@ mod tests {
         assert_eq!(box_iou(&a, &[10.0, 0.0, 10.0, 10.0]), 0.0);
         // a zero-area box never overlaps
         assert_eq!(box_iou(&[0.0, 0.0, 0.0, 10.0], &a), 0.0);
+        // nor one of area at most eps (TrackEval zeroes the intersection of either side's
+        // such boxes), although it lies inside the other one
+        let tiny = [1.0, 1.0, 1e-9, 1e-9];
+        assert_eq!((box_iou(&tiny, &a), box_iou(&a, &tiny)), (0.0, 0.0));
+        assert!(box_iou(&[1.0, 1.0, 1e-7, 1e-7], &a) > 0.0, "area 1e-14 > eps counts");
     }
 
     #[test]
