@@ -71,7 +71,10 @@ mod tests {
         // such boxes), although it lies inside the other one
         let tiny = [1.0, 1.0, 1e-9, 1e-9];
         assert_eq!((box_iou(&tiny, &a), box_iou(&a, &tiny)), (0.0, 0.0));
-        assert!(box_iou(&[1.0, 1.0, 1e-7, 1e-7], &a) > 0.0, "area 1e-14 > eps counts");
+        assert!(
+            box_iou(&[1.0, 1.0, 1e-7, 1e-7], &a) > 0.0,
+            "area 1e-14 > eps counts"
+        );
     }
 
     #[test]

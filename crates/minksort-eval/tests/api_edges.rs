@@ -279,6 +279,23 @@ fn a_box_at_the_edge_of_the_sweep_is_scored() {
     );
 }
 
+/// The sweep's window is widened by its slack (1e-9 relative), never narrowed: far from the
+/// origin (x = 1000, where the slack is ~1e-6 px) boxes overlapping the ground truth by 5e-7 px
+/// on its left and on its right are both scored.
+#[test]
+fn the_sweep_window_keeps_its_slack_far_from_the_origin() {
+    let gt = MotTable::parse("1,1,1000,0,10,10,1,1,1\n", "gt", FileKind::GroundTruth).unwrap();
+    let tr = "1,7,990.0000005,0,10,10,1\n1,8,1009.9999995,0,10,10,1\n";
+    let tr = MotTable::parse(tr, "tr", FileKind::Tracker).unwrap();
+    let prepared = minksort_eval::prepare(&Sequence::new(gt, tr), Similarity::BoxIou).unwrap();
+    let pairs = &prepared.frames[0].pairs;
+    assert_eq!(pairs.len(), 2, "{pairs:?}");
+    assert!(
+        pairs.iter().all(|p| p.sim > 0.0 && p.sim < 1e-7),
+        "{pairs:?}"
+    );
+}
+
 /// Mostly tracked means matched in *more* than 80 % of an object's frames, partly tracked in at
 /// least 20 % (TrackEval: `np.greater(ratio, 0.8)`, `np.greater_equal(ratio, 0.2)`): exactly
 /// 4 of 5 frames is partly tracked, exactly 1 of 5 too.
