@@ -644,4 +644,32 @@ mod tests {
         assert!(last.capacity() >= 10 && pool.free.is_empty());
         assert_eq!(pool.empty(8).capacity(), 0, "an empty pool gives a new buffer");
     }
+
+    /// A finished pass gives its input, block outputs and batch-norm caches back to the pool
+    /// (what the next training step reuses).
+    #[test]
+    fn a_pass_returns_its_activation_buffers() {
+        let v = |n: usize| vec![0.5f32; n];
+        let pass = Forward {
+            x0: v(6),
+            outs: vec![v(8), v(16)],
+            bn: vec![crate::layers::BatchNormCache {
+                xhat: v(8),
+                inv_std: v(2),
+            }],
+            pooled: v(4),
+            pool_arg: vec![0; 4],
+            feat: v(4),
+            norms: v(1),
+            hidden: Vec::new(),
+            logits: Vec::new(),
+        };
+        let mut pool = Pool::default();
+        pass.recycle(&mut pool);
+        // the four buffers of x0, outs and xhat (each of at least its length)
+        let mut sizes: Vec<usize> = pool.free.iter().map(|b| b.capacity()).collect();
+        sizes.sort_unstable();
+        assert_eq!(sizes.len(), 4, "{sizes:?}");
+        assert!(sizes.iter().zip([6, 8, 8, 16]).all(|(got, min)| *got >= min), "{sizes:?}");
+    }
 }
