@@ -555,3 +555,29 @@ pub(crate) fn make_batches(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Between steps the workspace keeps the pass's input buffer for the next batch's stack
+    /// and its other activation buffers in its pool.
+    #[test]
+    fn the_step_workspace_keeps_a_pass_buffers() {
+        let pass = Forward {
+            x0: vec![0.5f32; 6],
+            outs: vec![vec![0.5; 300]],
+            bn: Vec::new(),
+            pooled: Vec::new(),
+            pool_arg: Vec::new(),
+            feat: Vec::new(),
+            norms: Vec::new(),
+            hidden: Vec::new(),
+            logits: Vec::new(),
+        };
+        let mut ws = StepWorkspace::<f32>::default();
+        ws.recycle(pass);
+        assert!(ws.x0.capacity() >= 6);
+        assert!(ws.pool.empty(200).capacity() >= 300);
+    }
+}

@@ -642,7 +642,11 @@ mod tests {
         assert_eq!(pool.free.len(), 1);
         let last = pool.empty(1);
         assert!(last.capacity() >= 10 && pool.free.is_empty());
-        assert_eq!(pool.empty(8).capacity(), 0, "an empty pool gives a new buffer");
+        assert_eq!(
+            pool.empty(8).capacity(),
+            0,
+            "an empty pool gives a new buffer"
+        );
     }
 
     /// A finished pass gives its input, block outputs and batch-norm caches back to the pool
@@ -670,6 +674,12 @@ mod tests {
         let mut sizes: Vec<usize> = pool.free.iter().map(|b| b.capacity()).collect();
         sizes.sort_unstable();
         assert_eq!(sizes.len(), 4, "{sizes:?}");
-        assert!(sizes.iter().zip([6, 8, 8, 16]).all(|(got, min)| *got >= min), "{sizes:?}");
+        assert!(
+            sizes
+                .iter()
+                .zip([6, 8, 8, 16])
+                .all(|(got, min)| *got >= min),
+            "{sizes:?}"
+        );
     }
 }
