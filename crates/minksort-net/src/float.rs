@@ -192,6 +192,14 @@ pub fn gemm<F: Float>(
 mod tests {
     use super::*;
 
+    /// With an empty inner dimension the product is zero: C becomes beta C.
+    #[test]
+    fn gemm_with_k_zero_scales_c_by_beta() {
+        let mut c = vec![2.0f32, -4.0];
+        gemm(Trans::None, 1, 0, 2, &[], &[], 0.5, &mut c);
+        assert_eq!(c, vec![1.0, -2.0]);
+    }
+
     fn naive(trans: Trans, m: usize, k: usize, n: usize, a: &[f64], b: &[f64]) -> Vec<f64> {
         let mut c = vec![0.0; m * n];
         for i in 0..m {

@@ -649,6 +649,25 @@ mod tests {
         );
     }
 
+    /// Every width and the hidden size must be positive, each on its own.
+    #[test]
+    fn zero_widths_or_hidden_are_refused() {
+        let d = Architecture::default();
+        assert!(d.validate().is_ok());
+        let mut widths = d.widths.clone();
+        widths[3] = 0;
+        for bad in [
+            Architecture {
+                widths,
+                ..d.clone()
+            },
+            Architecture { hidden: 0, ..d },
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains("must be positive"), "{e}");
+        }
+    }
+
     /// A finished pass gives its input, block outputs and batch-norm caches back to the pool
     /// (what the next training step reuses).
     #[test]
