@@ -107,7 +107,8 @@ mod tests {
         assert_eq!(t.get([2, 2, 2]), None);
         assert_eq!((t.len(), t.is_empty()), (cs.len(), false));
         let mut t = CoordTable::with_capacity(4);
-        assert!(t.is_empty() && t.len() == 0);
+        assert!(t.is_empty());
+        assert_eq!(t.len(), 0);
         assert_eq!(t.insert_next([1, 1, 1]), (0, true));
         assert_eq!(t.insert_next([1, 1, 1]), (0, false));
         assert_eq!(t.len(), 1);
