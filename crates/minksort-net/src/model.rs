@@ -666,6 +666,13 @@ mod tests {
             let e = bad.validate().unwrap_err().to_string();
             assert!(e.contains("must be positive"), "{e}");
         }
+        // widths and strides of unequal (non-zero) lengths
+        let short = Architecture {
+            strides: vec![1, 2, 1],
+            ..Architecture::default()
+        };
+        let e = short.validate().unwrap_err().to_string();
+        assert!(e.contains("of equal length"), "{e}");
     }
 
     /// A finished pass gives its input, block outputs and batch-norm caches back to the pool
