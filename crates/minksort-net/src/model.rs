@@ -673,6 +673,69 @@ mod tests {
         };
         let e = short.validate().unwrap_err().to_string();
         assert!(e.contains("of equal length"), "{e}");
+        // each bound on its own: one width, the hidden size, the stride-2 count, the layer
+        // count, the voxel size, the coordinate scale
+        let d = Architecture::default();
+        let mut wide = d.widths.clone();
+        wide[1] = MAX_WIDTH + 1;
+        let many = MAX_STRIDE2_LAYERS + 1;
+        let deep = MAX_LAYERS + 1;
+        for (bad, what) in [
+            (
+                Architecture {
+                    widths: wide,
+                    ..d.clone()
+                },
+                "widths and hidden must be <=",
+            ),
+            (
+                Architecture {
+                    hidden: MAX_WIDTH + 1,
+                    ..d.clone()
+                },
+                "widths and hidden must be <=",
+            ),
+            (
+                Architecture {
+                    widths: vec![8; many],
+                    strides: vec![2; many],
+                    ..d.clone()
+                },
+                "at most",
+            ),
+            (
+                Architecture {
+                    widths: vec![8; deep],
+                    strides: vec![1; deep],
+                    ..d.clone()
+                },
+                "at most",
+            ),
+            (
+                Architecture {
+                    voxel_size: 0.0,
+                    ..d.clone()
+                },
+                "voxel_size and coord_scale",
+            ),
+            (
+                Architecture {
+                    coord_scale: f32::NAN,
+                    ..d.clone()
+                },
+                "voxel_size and coord_scale",
+            ),
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains(what), "{e}");
+        }
+        let at_bounds = Architecture {
+            widths: vec![8; MAX_STRIDE2_LAYERS],
+            strides: vec![2; MAX_STRIDE2_LAYERS],
+            hidden: MAX_WIDTH,
+            ..d
+        };
+        assert!(at_bounds.validate().is_ok());
     }
 
     /// A finished pass gives its input, block outputs and batch-norm caches back to the pool
