@@ -4,8 +4,15 @@
 //! docs/reliability.md, "Mutation testing (sample)").
 
 use minksort_eval::{
-    evaluate, EvalError, FileKind, MotTable, PreparedSequence, Sequence, Similarity,
+    evaluate, EvalError, FileKind, Metrics, MotTable, PreparedSequence, Sequence, Similarity,
 };
+
+/// The metrics of ground-truth and tracker MOT texts under box IoU.
+fn box_iou_metrics(gt: &str, tr: &str) -> Metrics {
+    let g = MotTable::parse(gt, "gt", FileKind::GroundTruth).unwrap();
+    let t = MotTable::parse(tr, "tr", FileKind::Tracker).unwrap();
+    evaluate(&Sequence::new(g, t), Similarity::BoxIou).unwrap()
+}
 
 /// One object in frames 1-2 with a world centre (12 GT columns, 13 tracker columns).
 fn centre_sequence() -> Sequence {
@@ -142,11 +149,7 @@ fn hota_matching_follows_the_global_alignment_not_the_frame_iou() {
         }
         t
     };
-    let run = |b_left: f64| {
-        let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
-        let t = MotTable::parse(&tracks(b_left), "tr", FileKind::Tracker).unwrap();
-        evaluate(&Sequence::new(g, t), Similarity::BoxIou).unwrap()
-    };
+    let run = |b_left: f64| box_iou_metrics(&gt, &tracks(b_left));
     let (overlapping, away) = (run(0.0), run(300.0));
     assert_eq!(overlapping.hota, away.hota);
     // LocA at alpha 0.05: IoU 1 in frames 1-9, then id 7's 0.6 (not 8's 0.9) in frame 10
@@ -184,11 +187,7 @@ fn hota_matching_maximises_the_sum_of_jaccard_alignments() {
         }
         gt += last_frame;
         tr += last_tracks;
-        let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
-        let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
-        evaluate(&Sequence::new(g, t), Similarity::BoxIou)
-            .unwrap()
-            .hota
+        box_iou_metrics(&gt, &tr).hota
     };
     let shared = run(
         "10,1,0,0,10,10,1,1,1\n10,2,0,0,10,10,1,1,1\n",
@@ -218,11 +217,7 @@ fn an_object_never_matched_has_no_fragments() {
         let left = if f == 3 { 500 } else { 0 };
         tr += &format!("{f},7,{left},0,10,10,1\n");
     }
-    let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
-    let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
-    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
-        .unwrap()
-        .clear;
+    let clear = box_iou_metrics(&gt, &tr).clear;
     // object 1: matched in frames 1-2 and 4 (3 of 4: partly tracked), one fragmentation;
     // object 2: never matched, mostly lost, no fragmentation
     assert_eq!((clear.frag, clear.pt, clear.ml), (1, 1, 1));
@@ -309,11 +304,7 @@ fn track_quality_thresholds_are_trackevals() {
         let left3 = if f == 1 { 200 } else { 700 }; // object 3: 1 of 5
         tr += &format!("{f},7,{left1},0,10,10,1\n{f},8,100,0,10,10,1\n{f},9,{left3},0,10,10,1\n");
     }
-    let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
-    let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
-    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
-        .unwrap()
-        .clear;
+    let clear = box_iou_metrics(&gt, &tr).clear;
     assert_eq!((clear.mt, clear.pt, clear.ml), (1, 2, 0));
 }
 
@@ -321,12 +312,8 @@ fn track_quality_thresholds_are_trackevals() {
 /// branch of its frame loop), counted however many such frames and rows there are.
 #[test]
 fn tracker_rows_in_frames_without_ground_truth_are_false_positives() {
-    let gt = MotTable::parse("1,1,0,0,10,10,1,1,1\n", "gt", FileKind::GroundTruth).unwrap();
     let tr = "1,7,0,0,10,10,1\n2,7,0,0,10,10,1\n2,8,50,0,10,10,1\n3,7,0,0,10,10,1\n";
-    let t = MotTable::parse(tr, "tr", FileKind::Tracker).unwrap();
-    let clear = evaluate(&Sequence::new(gt, t), Similarity::BoxIou)
-        .unwrap()
-        .clear;
+    let clear = box_iou_metrics("1,1,0,0,10,10,1,1,1\n", tr).clear;
     assert_eq!((clear.tp, clear.fp, clear.fn_), (1, 3, 0));
 }
 
@@ -342,11 +329,7 @@ fn frames_without_tracker_rows_count_in_track_quality() {
             tr += &format!("{f},7,0,0,10,10,1\n");
         }
     }
-    let g = MotTable::parse(&gt, "gt", FileKind::GroundTruth).unwrap();
-    let t = MotTable::parse(&tr, "tr", FileKind::Tracker).unwrap();
-    let clear = evaluate(&Sequence::new(g, t), Similarity::BoxIou)
-        .unwrap()
-        .clear;
+    let clear = box_iou_metrics(&gt, &tr).clear;
     assert_eq!((clear.tp, clear.fn_, clear.mt, clear.pt), (4, 1, 0, 1));
 }
 
