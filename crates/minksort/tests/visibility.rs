@@ -161,41 +161,42 @@ fn every_image_edge_is_where_the_margin_says() {
     }
 }
 
-/// Without an image margin, a centre on the image's last half pixel rounds to the column
-/// past the edge: the depth is read from the edge column (not from the next row's first).
+/// Without an image margin, a centre on the image's last half pixel rounds to the pixel past
+/// the edge: the depth is read from the edge pixel (not from the next row's first, nor from
+/// past the image's end), for the right and the bottom edge.
 #[test]
 fn depth_at_the_image_edge_is_read_from_the_edge_pixel() {
     let mut cfg = config(VisibilityMode::Occlusion);
     cfg.visibility.image_margin = 0.0;
-    let mut t = Tracker::new(cfg).unwrap();
-    // u = 100 * 0.8 + 79.5 = 159.5 (the right edge), v = 59.5: pixel (row 60, column 159)
-    t.step(&[det([0.8, 0.0, 1.0])]).unwrap();
-    let mut depth = vec![1.5f32; 160 * 120];
-    depth[61 * 160] = 0.5; // row 61, column 0: in front of the object, were it read
-    assert_eq!(
-        t.expected_visible(&camera_with_depth(depth.clone()))
-            .unwrap(),
-        vec![true]
-    );
-    depth[60 * 160 + 159] = 0.5; // the edge pixel itself: hidden
-    assert_eq!(
-        t.expected_visible(&camera_with_depth(depth)).unwrap(),
-        vec![false]
-    );
-    // the bottom edge: v = 100 * 0.6 + 59.5 = 119.5 rounds to row 120, past the last (119)
-    let mut t = Tracker::new(t.config().clone()).unwrap();
-    t.step(&[det([0.0, 0.6, 1.0])]).unwrap();
-    let mut depth = vec![1.5f32; 160 * 120];
-    assert_eq!(
-        t.expected_visible(&camera_with_depth(depth.clone()))
-            .unwrap(),
-        vec![true]
-    );
-    depth[119 * 160 + 80] = 0.5; // row 119, column 80 (u = 79.5 rounds up)
-    assert_eq!(
-        t.expected_visible(&camera_with_depth(depth)).unwrap(),
-        vec![false]
-    );
+    // (object, a pixel in front of it that must not be read, the edge pixel that is read)
+    let cases = [
+        // u = 100 * 0.8 + 79.5 = 159.5 (the right edge), v = 59.5: pixel (row 60, column 159);
+        // row 61, column 0 would be read without the column clamp
+        ([0.8, 0.0, 1.0], Some(61 * 160), 60 * 160 + 159),
+        // v = 100 * 0.6 + 59.5 = 119.5 rounds to row 120, past the last (119); u = 79.5
+        // rounds up to column 80
+        ([0.0, 0.6, 1.0], None, 119 * 160 + 80),
+    ];
+    for (point, decoy, edge) in cases {
+        let mut t = Tracker::new(cfg.clone()).unwrap();
+        t.step(&[det(point)]).unwrap();
+        let mut depth = vec![1.5f32; 160 * 120];
+        if let Some(k) = decoy {
+            depth[k] = 0.5;
+        }
+        assert_eq!(
+            t.expected_visible(&camera_with_depth(depth.clone()))
+                .unwrap(),
+            vec![true],
+            "{point:?}"
+        );
+        depth[edge] = 0.5; // the edge pixel itself: hidden
+        assert_eq!(
+            t.expected_visible(&camera_with_depth(depth)).unwrap(),
+            vec![false],
+            "{point:?}"
+        );
+    }
 }
 
 /// The frustum test projects through the depth: `v = fy y / z + cy` (z = 1 would hide a
