@@ -353,6 +353,23 @@ fn checkpoint_round_trip_gives_identical_embeddings_and_bad_files_are_errors() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `embed` promises unit rows: a network whose last batch norm outputs zero everywhere pools
+/// every cloud to the zero vector, and that is an error naming the cloud, not a feature.
+#[test]
+fn a_cloud_pooling_to_a_zero_feature_is_an_error() {
+    let mut net = FeatureNet::new(small_arch(), 4).unwrap();
+    let cloud = tomato_cloud(TomatoLook::of_id(2), [0.1, 0.0, 0.9], 120, 3);
+    let feature = net.embed(&[&cloud], None).unwrap();
+    let n2: f32 = feature.iter().map(|x| x * x).sum();
+    assert!((n2 - 1.0).abs() < 1e-5, "a working net gives a unit row, got {n2}");
+
+    let last = net.params.bn_gamma.len() - 1;
+    net.params.bn_gamma[last].fill(0.0);
+    net.params.bn_beta[last].fill(0.0);
+    let e = net.embed(&[&cloud], None).unwrap_err().to_string();
+    assert!(e.contains("cloud 0") && e.contains("no usable feature"), "{e}");
+}
+
 #[test]
 fn bad_inputs_are_errors_naming_the_cloud_and_change_nothing() {
     let net = FeatureNet::new(small_arch(), 0).unwrap();
