@@ -158,6 +158,38 @@ fn batch_norm_gradients_span_several_tasks() {
     }
 }
 
+/// Evaluation batch norm from its definition, `gamma (x - mean) / sqrt(var + eps) + beta`, on
+/// three channels of their own statistics and more rows than one parallel task takes (the rows
+/// are split into tasks of whole rows).
+#[test]
+fn batch_norm_eval_is_its_definition_on_every_channel_and_row() {
+    let c = 3;
+    let bn = BatchNorm::new(c);
+    let mut r = stream(8, 0);
+    let rows = 2 * 1024 + 37;
+    let x: Vec<f64> = (0..rows * c).map(|_| normal(&mut r)).collect();
+    let (gamma, beta) = ([2.0, -0.5, 1.5], [0.25, 1.0, -2.0]);
+    let (mean, var) = ([0.5, -1.0, 3.0], [4.0, 0.25, 9.0]);
+    let y = bn.forward_eval(&x, &gamma, &beta, &mean, &var);
+    assert_eq!(y.len(), x.len());
+    for (i, (&yi, &xi)) in y.iter().zip(&x).enumerate() {
+        let j = i % c;
+        let want = gamma[j] * (xi - mean[j]) / (var[j] + bn.eps).sqrt() + beta[j];
+        assert!((yi - want).abs() < 1e-12, "row {} channel {j}: {yi} vs {want}", i / c);
+    }
+}
+
+/// A batch of one row has no unbiased variance (n / (n - 1) is undefined): its biased variance
+/// (0) enters the running variance as it is, which stays finite.
+#[test]
+fn batch_norm_training_on_one_row_keeps_the_running_variance_finite() {
+    let bn = BatchNorm::new(2);
+    let (mut m, mut v) = (vec![0.0f64, 1.0], vec![1.0f64, 2.0]);
+    bn.forward_train(&[3.0f64, -1.0], &[1.0, 1.0], &[0.0, 0.0], &mut m, &mut v);
+    assert!((m[0] - 0.3).abs() < 1e-12 && (m[1] - 0.8).abs() < 1e-12, "{m:?}");
+    assert!((v[0] - 0.9).abs() < 1e-12 && (v[1] - 1.8).abs() < 1e-12, "{v:?}");
+}
+
 #[test]
 fn batch_norm_eval_uses_running_statistics() {
     let bn = BatchNorm::new(1);

@@ -4,6 +4,7 @@
 use minksort_net::conv::SparseConv;
 use minksort_net::coords::Coord;
 use minksort_net::kernel_map::{build_rulebook, downsample, kernel_offset, KERNEL_VOLUME};
+use minksort_net::model::{forward_macs, stack};
 use minksort_net::rng::{normal, stream};
 use minksort_net::synthetic::{tomato_cloud, TomatoLook};
 use minksort_net::{Architecture, Augmentation, FeatureNet, LabelledClouds, LossKind, TrainConfig};
@@ -351,6 +352,27 @@ fn checkpoint_round_trip_gives_identical_embeddings_and_bad_files_are_errors() {
         .collect();
     assert!(leftovers.is_empty());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `forward_macs` counts every convolution pair once per input and output channel, and the
+/// two linear layers once per cloud.
+#[test]
+fn forward_macs_counts_the_convolution_pairs_and_the_linear_layers() {
+    let arch = small_arch();
+    let net = FeatureNet::new(arch.clone(), 0).unwrap();
+    let data: Vec<Vec<f32>> = (0..3)
+        .map(|i| tomato_cloud(TomatoLook::of_id(i), [0.2, 0.1, 1.0], 150, i))
+        .collect();
+    let prepared = net.prepare(&refs(&data), None, "cloud").unwrap();
+    let (_, geo) = stack::<f32>(&prepared);
+    let mut conv = 0u64;
+    for (l, m) in arch.conv_layers().iter().zip(&geo.maps) {
+        assert!(!m.forward.pairs.is_empty());
+        conv += (m.forward.pairs.len() * l.cin * l.cout) as u64;
+    }
+    let (d, h) = (arch.feature_dim() as u64, arch.hidden as u64);
+    assert_eq!(forward_macs(&arch, &geo, 0), conv + 3 * d * h);
+    assert_eq!(forward_macs(&arch, &geo, 7), conv + 3 * (d * h + h * 7));
 }
 
 /// `embed` promises unit rows: a network whose last batch norm outputs zero everywhere pools
