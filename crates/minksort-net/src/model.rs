@@ -729,13 +729,21 @@ mod tests {
             let e = bad.validate().unwrap_err().to_string();
             assert!(e.contains(what), "{e}");
         }
+        let mut widest = vec![8; MAX_STRIDE2_LAYERS];
+        widest[0] = MAX_WIDTH;
         let at_bounds = Architecture {
-            widths: vec![8; MAX_STRIDE2_LAYERS],
+            widths: widest,
             strides: vec![2; MAX_STRIDE2_LAYERS],
             hidden: MAX_WIDTH,
-            ..d
+            ..d.clone()
         };
         assert!(at_bounds.validate().is_ok());
+        let deepest = Architecture {
+            widths: vec![8; MAX_LAYERS],
+            strides: vec![1; MAX_LAYERS],
+            ..d
+        };
+        assert!(deepest.validate().is_ok());
     }
 
     /// A finished pass gives its input, block outputs and batch-norm caches back to the pool
