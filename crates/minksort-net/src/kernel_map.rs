@@ -388,6 +388,27 @@ impl BatchGeometry {
 mod tests {
     use super::*;
 
+    /// Consecutive stride-1 layers at one tensor stride share a map, and that map is the one
+    /// built for them on its own; a stride-2 layer between them starts a new one.
+    #[test]
+    fn consecutive_stride1_layers_share_their_map() {
+        let coords: Vec<Coord> = (0..60).map(|i| [i % 5, (i / 5) % 4, i / 20]).collect();
+        let g = CloudGeometry::build(&coords, &[1, 1, 1, 2, 1, 1]);
+        assert_eq!(g.maps.len(), 6);
+        let level1 = downsample(&coords, 1);
+        let fresh0 = build_rulebook(&coords, &coords, 1);
+        let fresh1 = build_rulebook(&level1, &level1, 2);
+        for i in [0, 1, 2] {
+            assert_eq!(g.maps[i].forward, fresh0, "layer {i}");
+            assert_eq!(g.maps[i].transposed, fresh0.transposed(), "layer {i}");
+        }
+        assert_eq!(g.maps[3].forward, build_rulebook(&coords, &level1, 1));
+        for i in [4, 5] {
+            assert_eq!(g.maps[i].forward, fresh1, "layer {i}");
+        }
+        assert_eq!(g.level_sizes, vec![60, 60, 60, 60, level1.len(), level1.len(), level1.len()]);
+    }
+
     #[test]
     fn stride_one_map_of_a_line_links_neighbours() {
         let coords = vec![[0, 0, 0], [1, 0, 0], [2, 0, 0]];

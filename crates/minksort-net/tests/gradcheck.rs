@@ -158,6 +158,24 @@ fn batch_norm_gradients_span_several_tasks() {
     }
 }
 
+/// Top-1 of tied logits is the first of them, as `torch.argmax` returns (the paper's stack).
+#[test]
+fn cross_entropy_counts_a_tie_for_the_first_class() {
+    let logits = [2.0f64, 2.0, 1.0, 0.5, 3.0, 3.0];
+    let (_, _, correct) = cross_entropy(&logits, &[0, 1], 3);
+    assert_eq!(correct, 2, "ties of classes 0, 1 and of 1, 2 go to classes 0 and 1");
+}
+
+/// Two clouds with the same feature are 0 apart: the triplet distance keeps its `eps` inside
+/// the root, so loss and gradient stay finite (a plain `sqrt(0)` has an infinite derivative).
+#[test]
+fn triplet_loss_is_finite_for_coincident_features() {
+    let feats = [0.6f64, 0.8, 0.6, 0.8, 1.0, 0.0, 0.0, 1.0];
+    let (loss, grad, _) = triplet_loss(&feats, &[0, 0, 1, 1], 2, 1.0);
+    assert!(loss.is_finite(), "{loss}");
+    assert!(grad.iter().all(|g| g.is_finite()), "{grad:?}");
+}
+
 /// Evaluation batch norm from its definition, `gamma (x - mean) / sqrt(var + eps) + beta`, on
 /// three channels of their own statistics and more rows than one parallel task takes (the rows
 /// are split into tasks of whole rows).

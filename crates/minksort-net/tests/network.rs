@@ -493,6 +493,20 @@ fn bad_inputs_are_errors_naming_the_cloud_and_change_nothing() {
         .contains("ce+triplet"));
 }
 
+/// Every loss name parses to its kind and back (the British spelling of the centre loss too).
+#[test]
+fn loss_names_parse_to_their_kinds_and_back() {
+    for (name, kind) in [
+        ("ce", LossKind::Ce),
+        ("ce+center", LossKind::CeCentre),
+        ("ce+centre", LossKind::CeCentre),
+        ("ce+triplet", LossKind::CeTriplet),
+    ] {
+        assert_eq!(LossKind::parse(name).unwrap(), kind, "{name}");
+        assert_eq!(LossKind::parse(kind.name()).unwrap(), kind);
+    }
+}
+
 #[test]
 fn embedding_is_unit_norm_batched_consistently_and_independent_of_batch_mates() {
     let net = FeatureNet::new(small_arch(), 9).unwrap();
