@@ -164,6 +164,35 @@ mod tests {
         }
     }
 
+    /// Colour gains keep the cloud's colour scale: 0-255 colours are capped at 255, 0-1 colours
+    /// at 1 (the scale is read off the largest colour value).
+    #[test]
+    fn colour_gains_are_capped_at_the_clouds_own_scale() {
+        let a = Augmentation {
+            max_rotation: 0.0,
+            brightness: 0.5,
+            ..Augmentation::none()
+        };
+        for (colour, cap) in [([200.0f32, 250.0, 30.0], 255.0f32), ([0.8, 1.0, 0.1], 1.0)] {
+            let c: Vec<f32> = cloud()
+                .chunks(6)
+                .flat_map(|p| [p[0], p[1], p[2], colour[0], colour[1], colour[2]])
+                .collect();
+            for seed in 0..10 {
+                let r = a.apply(&c, &mut stream(seed, 3));
+                // the blue channel is never capped (at most 1.5 x 30 or 1.5 x 0.1)
+                let bright = r[5] / colour[2];
+                assert!((0.5..=1.5).contains(&bright), "{bright}");
+                for q in r.chunks(6) {
+                    for ch in 0..3 {
+                        let want = (colour[ch] * bright).min(cap);
+                        assert!((q[3 + ch] - want).abs() <= 1e-4 * cap, "{} vs {want}", q[3 + ch]);
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn crops_keep_at_least_the_minimum_share() {
         let c = cloud();
