@@ -165,7 +165,7 @@ mod tests {
     }
 
     /// Colour gains keep the cloud's colour scale: 0-255 colours are capped at 255, 0-1 colours
-    /// at 1 (the scale is read off the largest colour value).
+    /// at 1 (the scale is read off the largest colour value; a white 1.0 is still 0-1).
     #[test]
     fn colour_gains_are_capped_at_the_clouds_own_scale() {
         let a = Augmentation {
