@@ -611,16 +611,6 @@ pub fn forward_macs(arch: &Architecture, geo: &BatchGeometry, num_classes: usize
     conv + b * (arch.feature_dim() * arch.hidden + arch.hidden * num_classes) as u64
 }
 
-/// Checks that a list of class indices is usable with `n` classes.
-pub fn check_labels(labels: &[usize], n: usize) -> Result<()> {
-    if let Some(l) = labels.iter().find(|&&l| l >= n) {
-        return Err(invalid(format!(
-            "label index {l} out of range for {n} classes"
-        )));
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
