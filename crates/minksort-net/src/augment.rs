@@ -186,7 +186,11 @@ mod tests {
                 for q in r.chunks(6) {
                     for ch in 0..3 {
                         let want = (colour[ch] * bright).min(cap);
-                        assert!((q[3 + ch] - want).abs() <= 1e-4 * cap, "{} vs {want}", q[3 + ch]);
+                        assert!(
+                            (q[3 + ch] - want).abs() <= 1e-4 * cap,
+                            "{} vs {want}",
+                            q[3 + ch]
+                        );
                     }
                 }
             }

@@ -559,6 +559,69 @@ pub(crate) fn make_batches(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synthetic::{tomato_cloud, TomatoLook};
+
+    fn small_net_and_batch() -> (FeatureNet, Vec<Prepared>) {
+        let arch = Architecture {
+            widths: vec![8, 8],
+            strides: vec![1, 2],
+            hidden: 8,
+            voxel_size: 0.005,
+            ..Default::default()
+        };
+        let net = FeatureNet::new(arch, 1).unwrap();
+        let clouds: Vec<Vec<f32>> = (0..4)
+            .map(|i| tomato_cloud(TomatoLook::of_id(i), [0.0; 3], 80, i))
+            .collect();
+        let refs: Vec<&[f32]> = clouds.iter().map(|c| c.as_slice()).collect();
+        let prepared = net.prepare(&refs, None, "cloud").unwrap();
+        (net, prepared)
+    }
+
+    /// A workspace carried from one network to another with a different classifier gives the
+    /// gradients a fresh workspace gives: its gradient buffers are rebuilt, not reused.
+    #[test]
+    fn a_workspace_moves_between_networks_of_other_classifiers() {
+        let (net, prepared) = small_net_and_batch();
+        let cfg = TrainConfig::default();
+        let mut ws = StepWorkspace::<f32>::default();
+        for classes in [3usize, 5, 2] {
+            let mut p = net.params.clone();
+            p.init_classifier(&net.arch, classes, 7);
+            let labels: Vec<usize> = (0..4).map(|i| i % classes).collect();
+            let (l1, g1, c1) =
+                loss_and_gradients_in(&net.arch, &mut p.clone(), &prepared, &labels, &cfg, &mut ws);
+            let g1 = g1.clone();
+            let (l2, g2, c2) = loss_and_gradients(&net.arch, &mut p, &prepared, &labels, &cfg);
+            assert_eq!(l1.to_bits(), l2.to_bits(), "{classes} classes");
+            assert_eq!(c1, c2);
+            assert!(g1 == g2, "{classes} classes: gradients differ");
+        }
+    }
+
+    /// `train_step` is `train_step_in` with a fresh workspace: the same loss, hits and step.
+    #[test]
+    fn train_step_is_one_step_in_a_fresh_workspace() {
+        let (mut a, prepared) = small_net_and_batch();
+        a.params.init_classifier(&a.arch, 2, 2);
+        let (mut b, before) = (a.clone(), a.params.clone());
+        let sizes: Vec<usize> = a
+            .params
+            .trainable_mut()
+            .iter()
+            .map(|(t, _)| t.len())
+            .collect();
+        let decay: Vec<bool> = a.params.trainable_mut().iter().map(|(_, d)| *d).collect();
+        let (mut oa, mut ob) = (AdamW::new(&sizes, 0.01), AdamW::new(&sizes, 0.01));
+        let cfg = TrainConfig::default();
+        let labels = [0, 1, 0, 1];
+        let ra = a.train_step(&prepared, &labels, &cfg, &mut oa, &decay, 1e-3);
+        let mut ws = StepWorkspace::default();
+        let rb = b.train_step_in(&mut ws, &prepared, &labels, &cfg, &mut ob, &decay, 1e-3);
+        assert!(ra.0.is_finite() && ra.0 > 0.0, "{ra:?}");
+        assert_eq!((ra.0.to_bits(), ra.1), (rb.0.to_bits(), rb.1));
+        assert!(a.params == b.params && a.params != before);
+    }
 
     /// Between steps the workspace keeps the pass's input buffer for the next batch's stack
     /// and its other activation buffers in its pool.

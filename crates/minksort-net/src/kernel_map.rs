@@ -406,7 +406,10 @@ mod tests {
         for i in [4, 5] {
             assert_eq!(g.maps[i].forward, fresh1, "layer {i}");
         }
-        assert_eq!(g.level_sizes, vec![60, 60, 60, 60, level1.len(), level1.len(), level1.len()]);
+        assert_eq!(
+            g.level_sizes,
+            vec![60, 60, 60, 60, level1.len(), level1.len(), level1.len()]
+        );
     }
 
     #[test]

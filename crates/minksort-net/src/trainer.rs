@@ -430,6 +430,25 @@ impl<'a> Trainer<'a> {
 mod tests {
     use super::*;
 
+    /// The extent check leaves augmentation room: a point just inside half the coordinate
+    /// range (in metres at the voxel size) is accepted, one just beyond refused naming its cloud.
+    #[test]
+    fn training_clouds_beyond_half_the_coordinate_range_are_refused() {
+        let voxel = 0.005f32;
+        let limit = 0.5 * crate::coords::COORD_LIMIT as f64 * voxel as f64;
+        let near = [(limit * 0.999) as f32, 0.0, 0.0, 0.5, 0.5, 0.5];
+        let far = [0.0, (-limit * 1.001) as f32, 0.0, 0.5, 0.5, 0.5];
+        let centre = [0.0f32; 3];
+        assert!(check_extents(&[(&near[..], 0, centre)], voxel).is_ok());
+        let e = check_extents(&[(&near[..], 0, centre), (&far[..], 1, centre)], voxel)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("train cloud 1") && e.contains("limit 1311 m"),
+            "{e}"
+        );
+    }
+
     /// P x K sampling needs positives: ids with a single cloud are left out while at least
     /// two ids have two or more; with fewer such ids every id is drawn from.
     #[test]

@@ -163,7 +163,10 @@ fn batch_norm_gradients_span_several_tasks() {
 fn cross_entropy_counts_a_tie_for_the_first_class() {
     let logits = [2.0f64, 2.0, 1.0, 0.5, 3.0, 3.0];
     let (_, _, correct) = cross_entropy(&logits, &[0, 1], 3);
-    assert_eq!(correct, 2, "ties of classes 0, 1 and of 1, 2 go to classes 0 and 1");
+    assert_eq!(
+        correct, 2,
+        "ties of classes 0, 1 and of 1, 2 go to classes 0 and 1"
+    );
 }
 
 /// Two clouds with the same feature are 0 apart: the triplet distance keeps its `eps` inside
@@ -193,7 +196,11 @@ fn batch_norm_eval_is_its_definition_on_every_channel_and_row() {
     for (i, (&yi, &xi)) in y.iter().zip(&x).enumerate() {
         let j = i % c;
         let want = gamma[j] * (xi - mean[j]) / (var[j] + bn.eps).sqrt() + beta[j];
-        assert!((yi - want).abs() < 1e-12, "row {} channel {j}: {yi} vs {want}", i / c);
+        assert!(
+            (yi - want).abs() < 1e-12,
+            "row {} channel {j}: {yi} vs {want}",
+            i / c
+        );
     }
 }
 
@@ -204,8 +211,14 @@ fn batch_norm_training_on_one_row_keeps_the_running_variance_finite() {
     let bn = BatchNorm::new(2);
     let (mut m, mut v) = (vec![0.0f64, 1.0], vec![1.0f64, 2.0]);
     bn.forward_train(&[3.0f64, -1.0], &[1.0, 1.0], &[0.0, 0.0], &mut m, &mut v);
-    assert!((m[0] - 0.3).abs() < 1e-12 && (m[1] - 0.8).abs() < 1e-12, "{m:?}");
-    assert!((v[0] - 0.9).abs() < 1e-12 && (v[1] - 1.8).abs() < 1e-12, "{v:?}");
+    assert!(
+        (m[0] - 0.3).abs() < 1e-12 && (m[1] - 0.8).abs() < 1e-12,
+        "{m:?}"
+    );
+    assert!(
+        (v[0] - 0.9).abs() < 1e-12 && (v[1] - 1.8).abs() < 1e-12,
+        "{v:?}"
+    );
 }
 
 #[test]

@@ -383,13 +383,19 @@ fn a_cloud_pooling_to_a_zero_feature_is_an_error() {
     let cloud = tomato_cloud(TomatoLook::of_id(2), [0.1, 0.0, 0.9], 120, 3);
     let feature = net.embed(&[&cloud], None).unwrap();
     let n2: f32 = feature.iter().map(|x| x * x).sum();
-    assert!((n2 - 1.0).abs() < 1e-5, "a working net gives a unit row, got {n2}");
+    assert!(
+        (n2 - 1.0).abs() < 1e-5,
+        "a working net gives a unit row, got {n2}"
+    );
 
     let last = net.params.bn_gamma.len() - 1;
     net.params.bn_gamma[last].fill(0.0);
     net.params.bn_beta[last].fill(0.0);
     let e = net.embed(&[&cloud], None).unwrap_err().to_string();
-    assert!(e.contains("cloud 0") && e.contains("no usable feature"), "{e}");
+    assert!(
+        e.contains("cloud 0") && e.contains("no usable feature"),
+        "{e}"
+    );
 }
 
 #[test]
