@@ -436,9 +436,9 @@ mod tests {
     fn training_clouds_beyond_half_the_coordinate_range_are_refused() {
         let voxel = 0.005f32;
         let limit = 0.5 * crate::coords::COORD_LIMIT as f64 * voxel as f64;
-        let near = [(limit * 0.999) as f32, 0.0, 0.0, 0.5, 0.5, 0.5];
-        let far = [0.0, (-limit * 1.001) as f32, 0.0, 0.5, 0.5, 0.5];
-        let centre = [0.0f32; 3];
+        let centre = [400.0f32, -300.0, 50.0];
+        let near = [400.0 + (limit * 0.999) as f32, -300.0, 50.0, 0.5, 0.5, 0.5];
+        let far = [400.0, -300.0 - (limit * 1.001) as f32, 50.0, 0.5, 0.5, 0.5];
         assert!(check_extents(&[(&near[..], 0, centre)], voxel).is_ok());
         let e = check_extents(&[(&near[..], 0, centre), (&far[..], 1, centre)], voxel)
             .unwrap_err()
