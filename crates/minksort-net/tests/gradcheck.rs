@@ -158,6 +158,41 @@ fn batch_norm_gradients_span_several_tasks() {
     }
 }
 
+/// The weight gradient is linear in `dy` against the forward pass: for any weights `W`,
+/// `sum(dy * forward(x, W)) = sum(dW * W)`. Checked in f64 (the gathered path) on an 18^3 block,
+/// where every offset has more pairs than one gradient block takes (4096), so the blocks of an
+/// offset must add up.
+#[test]
+fn weight_gradient_of_offsets_with_many_blocks_is_the_forward_pass_adjoint() {
+    let coords: Vec<Coord> = (0..18 * 18 * 18)
+        .map(|i| [i % 18, (i / 18) % 18, i / 324])
+        .collect();
+    let rb = build_rulebook(&coords, &coords, 1);
+    let fewest = (0..KERNEL_VOLUME)
+        .map(|k| rb.starts[k + 1] - rb.starts[k])
+        .filter(|&n| n > 0)
+        .min()
+        .unwrap();
+    assert!(fewest > 4096, "{fewest}");
+    let (cin, cout) = (2, 3);
+    let conv = SparseConv { cin, cout };
+    let mut r = stream(21, 0);
+    let mut draw = |n: usize| -> Vec<f64> { (0..n).map(|_| normal(&mut r)).collect() };
+    let x = draw(coords.len() * cin);
+    let dy = draw(coords.len() * cout);
+    let dw = conv.backward_weight(&x, &dy, &rb);
+    for _ in 0..3 {
+        let w = draw(KERNEL_VOLUME * cin * cout);
+        let y = conv.forward(&x, &w, &rb);
+        let lhs: f64 = dy.iter().zip(&y).map(|(a, b)| a * b).sum();
+        let rhs: f64 = dw.iter().zip(&w).map(|(a, b)| a * b).sum();
+        assert!(
+            (lhs - rhs).abs() <= 1e-9 * lhs.abs().max(1.0),
+            "{lhs} vs {rhs}"
+        );
+    }
+}
+
 /// Top-1 of tied logits is the first of them, as `torch.argmax` returns (the paper's stack).
 #[test]
 fn cross_entropy_counts_a_tie_for_the_first_class() {
