@@ -447,6 +447,9 @@ mod tests {
             e.contains("train cloud 1") && e.contains("limit 1311 m"),
             "{e}"
         );
+        // inclusive: at a voxel of 2^-8 m the limit is 1024 m, and a point exactly there passes
+        let exact = [400.0 + 1024.0, -300.0, 50.0, 0.5, 0.5, 0.5];
+        assert!(check_extents(&[(&exact[..], 0, centre)], 1.0 / 256.0).is_ok());
     }
 
     /// P x K sampling needs positives: ids with a single cloud are left out while at least
