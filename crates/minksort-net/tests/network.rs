@@ -101,6 +101,42 @@ fn sparse_conv_equals_dense_conv_on_a_full_grid() {
     }
 }
 
+/// A layer wider than the fused kernels' depth (`simd::KC` input channels) takes the gathered
+/// path in f32 too: forward and input gradient agree with f64 on either side of the bound.
+#[test]
+fn layers_on_either_side_of_the_fused_kernels_depth_agree_with_f64() {
+    let coords: Vec<Coord> = (0..64).map(|i| [i % 4, (i / 4) % 4, i / 16]).collect();
+    let map = build_rulebook(&coords, &coords, 1);
+    let transposed = map.transposed();
+    let mut r = stream(12, 0);
+    for cin in [minksort_net::simd::KC, minksort_net::simd::KC + 1] {
+        let conv = SparseConv { cin, cout: 2 };
+        let x: Vec<f64> = (0..coords.len() * cin).map(|_| normal(&mut r)).collect();
+        let w: Vec<f64> = (0..KERNEL_VOLUME * cin * 2)
+            .map(|_| normal(&mut r))
+            .collect();
+        let dy: Vec<f64> = (0..coords.len() * 2).map(|_| normal(&mut r)).collect();
+        let f32s = |v: &[f64]| v.iter().map(|&a| a as f32).collect::<Vec<f32>>();
+        let (x32, w32, dy32) = (f32s(&x), f32s(&w), f32s(&dy));
+        let pairs = [
+            (conv.forward(&x, &w, &map), conv.forward(&x32, &w32, &map)),
+            (
+                conv.backward_input(&dy, &w, &transposed),
+                conv.backward_input(&dy32, &w32, &transposed),
+            ),
+        ];
+        for (want, got) in pairs {
+            assert_eq!(want.len(), got.len());
+            for (a, b) in want.iter().zip(&got) {
+                assert!(
+                    (a - *b as f64).abs() < 1e-3 * (1.0 + a.abs()),
+                    "cin {cin}: {a} vs {b}"
+                );
+            }
+        }
+    }
+}
+
 fn dataset(ids: u64, per_id: u64, seed: u64) -> (Vec<Vec<f32>>, Vec<i64>, Vec<[f32; 3]>) {
     let mut clouds = vec![];
     let mut labels = vec![];
