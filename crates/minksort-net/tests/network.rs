@@ -7,7 +7,9 @@ use minksort_net::kernel_map::{build_rulebook, downsample, kernel_offset, KERNEL
 use minksort_net::model::{forward_macs, stack};
 use minksort_net::rng::{normal, stream};
 use minksort_net::synthetic::{tomato_cloud, TomatoLook};
-use minksort_net::{Architecture, Augmentation, FeatureNet, LabelledClouds, LossKind, TrainConfig};
+use minksort_net::{
+    Architecture, Augmentation, FeatureNet, LabelledClouds, LossKind, Pooling, TrainConfig,
+};
 
 /// Dense 3x3x3 convolution on an `n^3` grid, zero padding 1, stride 1 or 2 (outputs at even
 /// positions, as a sparse stride-2 layer places them): written from the definition
@@ -535,9 +537,10 @@ fn bad_inputs_are_errors_naming_the_cloud_and_change_nothing() {
         .contains("ce+triplet"));
 }
 
-/// Every loss name parses to its kind and back (the British spelling of the centre loss too).
+/// Every loss and pooling name parses to its kind and back (the British spelling of the centre
+/// loss and pooling's aliases too).
 #[test]
-fn loss_names_parse_to_their_kinds_and_back() {
+fn loss_and_pooling_names_parse_to_their_kinds_and_back() {
     for (name, kind) in [
         ("ce", LossKind::Ce),
         ("ce+center", LossKind::CeCentre),
@@ -547,6 +550,11 @@ fn loss_names_parse_to_their_kinds_and_back() {
         assert_eq!(LossKind::parse(name).unwrap(), kind, "{name}");
         assert_eq!(LossKind::parse(kind.name()).unwrap(), kind);
     }
+    for kind in [Pooling::Average, Pooling::Max] {
+        assert_eq!(Pooling::parse(kind.name()), Some(kind));
+    }
+    assert_eq!(Pooling::parse("mean"), Some(Pooling::Average));
+    assert_eq!(Pooling::parse("median"), None);
 }
 
 #[test]
