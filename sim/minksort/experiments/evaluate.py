@@ -29,7 +29,7 @@ from ..seeds import Protocol, protocol_rng
 from ..trackers import TrackerSetup
 from .context import RunContext, context_key, worker_context
 
-__all__ = ["Cell", "evaluate_trackers", "evaluate_cell", "selected_detections", "metrics_by_visibility",
+__all__ = ["Cell", "evaluate_trackers", "evaluate_cell", "cell_sequences", "combined_scalars", "selected_detections", "metrics_by_visibility",
            "gt_visibility", "MIN_PARALLEL_JOBS"]
 
 #: fewer jobs than this run in this process: starting workers (a fresh interpreter each, then
@@ -84,6 +84,17 @@ def evaluate_trackers(ctx: RunContext, cells: Sequence[Cell], orders: Sequence[s
 
 def evaluate_cell(ctx: RunContext, cell: Cell, order: str, subset: int) -> dict:
     """One job: every plant of ``cell`` on one order and subset, combined over the plants."""
+    pairs, seq_lengths, vis_by_seq = cell_sequences(ctx, cell, order, subset)
+    result = {"combined": _scalars(evaluate_sequences(pairs, seq_lengths=seq_lengths)["COMBINED"])}
+    if cell.gt_ignore_bins is not None:
+        result["visibility_bins"] = metrics_by_visibility(pairs, seq_lengths, vis_by_seq, cell.gt_ignore_bins)
+    return result
+
+
+def cell_sequences(ctx: RunContext, cell: Cell, order: str, subset: int) -> tuple[list, list, list]:
+    """Every plant of ``cell`` tracked on one order and subset: per plant the (renumbered GT,
+    tracks) pair, the number of processed frames and (with ``gt_ignore_bins``) the visible
+    fraction of each GT row; what :func:`evaluate_cell` evaluates combined."""
     setup = cell.setup
     pairs, seq_lengths, vis_by_seq = [], [], []
     for p, d in enumerate(Path(x) for x in cell.plants):
@@ -101,10 +112,7 @@ def evaluate_cell(ctx: RunContext, cell: Cell, order: str, subset: int) -> dict:
         seq_lengths.append(len(processed))
         if cell.gt_ignore_bins is not None:
             vis_by_seq.append(gt_visibility(inp.visibility, gt, processed))
-    result = {"combined": _scalars(evaluate_sequences(pairs, seq_lengths=seq_lengths)["COMBINED"])}
-    if cell.gt_ignore_bins is not None:
-        result["visibility_bins"] = metrics_by_visibility(pairs, seq_lengths, vis_by_seq, cell.gt_ignore_bins)
-    return result
+    return pairs, seq_lengths, vis_by_seq
 
 
 def selected_detections(ctx: RunContext, cell: Cell, p: int, subset: int = 0) -> tuple:
@@ -148,6 +156,11 @@ def gt_visibility(lookup: dict, gt_rows_renumbered: np.ndarray, order: list[int]
     for i, row in enumerate(gt_rows_renumbered):
         out[i] = lookup.get((order[int(row[0]) - 1], int(row[1])), 1.0)
     return out
+
+
+def combined_scalars(pairs: list, seq_lengths: list) -> dict:
+    """The TrackEval-combined scalar metrics of (GT, tracks) pairs (:func:`cell_sequences`)."""
+    return _scalars(evaluate_sequences(pairs, seq_lengths=seq_lengths)["COMBINED"])
 
 
 def _scalars(m: dict) -> dict:

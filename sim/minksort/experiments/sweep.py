@@ -68,7 +68,7 @@ from .config import ExperimentConfig, get_preset
 from .paper import BASELINE
 from .stats import paired_ttest, significance_stars
 
-__all__ = ["Cell", "load_sweep", "sweep_cells", "cell_configs", "run_sweep", "sweep_rows", "csv_rows",
+__all__ = ["Cell", "load_sweep", "sweep_cells", "knob_changes", "merge_changes", "check_config", "cell_configs", "run_sweep", "sweep_rows", "csv_rows",
            "sweep_markdown", "plot_drops", "plot_knob", "swept_knobs", "CELLS_DIR"]
 
 _DICT_FIELDS = ("sim_overrides", "detector_overrides", "detect_options", "tracker_options", "net_options")
@@ -109,8 +109,8 @@ def _knob_target(knob: str, where: str) -> tuple[str, str | None]:
                      f"{', '.join(p + '.KEY' for p in _KNOB_PREFIX)})")
 
 
-def _knob_changes(knobs: dict, where: str) -> tuple[dict, int | None]:
-    """The cell changes (as a [[cell]] would write them) and the seed of a grid point."""
+def knob_changes(knobs: dict, where: str) -> tuple[dict, int | None]:
+    """``{knob: value}`` -> the cell changes (as a [[cell]] would write them) and the seed of a grid point."""
     changes: dict[str, Any] = {}
     seed = None
     for knob, value in knobs.items():
@@ -166,7 +166,7 @@ def _grid_cells(grid: Any, where: str) -> list[dict]:
         knobs = dict(zip(grid, combo))
         name = "_".join(f"{s}-{_fmt(v)}" for s, v in zip(shown, combo))
         name = re.sub(r"[^A-Za-z0-9_.-]", "-", name)
-        changes, seed = _knob_changes(knobs, where)
+        changes, seed = knob_changes(knobs, where)
         cells.append({"name": name, "changes": changes, "seed": seed, "knobs": knobs})
     return cells
 
@@ -208,7 +208,8 @@ def load_sweep(path: "str | Path") -> dict:
     return out
 
 
-def _merge(base: ExperimentConfig, changes: dict, where: str) -> ExperimentConfig:
+def merge_changes(base: ExperimentConfig, changes: dict, where: str) -> ExperimentConfig:
+    """``base`` with a cell's ``changes`` (dict fields merged key by key); errors name ``where``."""
     known = {f.name for f in dataclasses.fields(ExperimentConfig)}
     cfg = dataclasses.replace(base)
     for key, value in changes.items():
@@ -279,7 +280,7 @@ def sweep_cells(spec: dict, values: bool = True) -> list[Cell]:
     """Every cell of a sweep (file order, or the grid's combinations), checked; with the value
     of each swept knob in each cell (:func:`swept_knobs`) unless ``values`` is False."""
     where0 = spec.get("path", "sweep")
-    base = _merge(get_preset(spec["base"]), spec["base_overrides"], f"{where0}: base_overrides")
+    base = merge_changes(get_preset(spec["base"]), spec["base_overrides"], f"{where0}: base_overrides")
     default_seed = _check_seed(spec["seed"], f"{where0}: seed")
     if "grid" in spec:
         raw = _grid_cells(spec["grid"], where0)
@@ -287,10 +288,10 @@ def sweep_cells(spec: dict, values: bool = True) -> list[Cell]:
         for knob, vals in spec["grid"].items():
             for v in vals:
                 where = f"{where0}: grid knob {knob!r} = {v!r}"
-                changes, seed = _knob_changes({knob: v}, where)
+                changes, seed = knob_changes({knob: v}, where)
                 if seed is not None:
                     _check_seed(seed, where)
-                check_config(_merge(base, changes, where), where)
+                check_config(merge_changes(base, changes, where), where)
     else:
         raw = []
         for c in spec["cells"]:
@@ -300,7 +301,7 @@ def sweep_cells(spec: dict, values: bool = True) -> list[Cell]:
     cells = []
     for r in raw:
         where = f"{where0}: cell {r['name']}"
-        cfg = _merge(base, r["changes"], where)
+        cfg = merge_changes(base, r["changes"], where)
         cfg.name = f"{base.name}:{r['name']}"
         check_config(cfg, where)
         seed = default_seed if r["seed"] is None else _check_seed(r["seed"], where)
