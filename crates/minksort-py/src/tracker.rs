@@ -158,9 +158,12 @@ fn check_shape(
 ///     usable for any number of steps (at most ``1e20 + 1e6 * 2**64``); with the recording
 ///     clock a ``time`` that would predict a variance above ``1e24`` m^2 is refused (an
 ///     object has ``(1e24 - 1e20) / q`` units of time either side of its last update first:
-///     detections' variances are at most ``1e20``).
+///     detections' variances are at most ``1e20``). The paper states no ``q``: the default
+///     ``1e-3`` (m^2 per step) is the authors' later MOT-DETR code's, an unstated parameter
+///     (docs/calibration.md).
 /// process_noise_clock:
-///     ``"step"`` (the default and the paper: every processed step adds ``q * I``, wherever in
+///     ``"step"`` (the default, and the plain reading of the paper's per-frame prediction, which
+///     does not say: every processed step adds ``q * I``, wherever in
 ///     the recording its frame comes from) or ``"recording_time"``: every ``step`` then takes
 ///     the frame's recording ``time`` (frame number in recording order, or path length in
 ///     metres; the caller decides) and an object is predicted as ``P_post + q I |time -
@@ -200,8 +203,9 @@ fn check_shape(
 /// n_init:
 ///     deep_sort's tentative state: a new object is deleted when a step does not match it,
 ///     until it has been matched ``n_init`` times after its creation. ``0`` (the default) is
-///     the paper: objects are never removed by this rule. The authors' public tracking code
-///     uses ``1``.
+///     the paper's method as written (it states no such rule). The authors' later MOT-DETR
+///     code has the rule (its world model defaults to ``1``) but its one application runs
+///     with ``0``.
 /// soft_gate:
 ///     ``False`` (the default, the paper): gated pairs are forbidden. ``True``: the public
 ///     code's rule: a gated pair gets ``1e5`` added, the position costs are divided by their

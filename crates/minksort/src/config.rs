@@ -1,5 +1,6 @@
 //! The tracker's configuration: every option of the paper's method and each named deviation,
-//! with the paper's values as `Default`, and the range check that [`crate::Tracker::new`]
+//! with the paper's values as `Default` (and, where the paper states none, the authors' later
+//! code's: `process_noise`), and the range check that [`crate::Tracker::new`]
 //! applies. The costs and the tracker both read it; it depends on neither.
 
 use crate::error::TrackerError;
@@ -21,8 +22,9 @@ pub enum CovarianceMode {
 /// gained when it is predicted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ProcessNoiseClock {
-    /// The paper: every processed step adds `Q` to every object's covariance, whatever
-    /// part of the recording the step's frame comes from.
+    /// Every processed step adds `Q` to every object's covariance, whatever part of the
+    /// recording the step's frame comes from: the plain reading of the paper's per-frame
+    /// prediction (the paper does not say which clock).
     #[default]
     Step,
     /// The recording's own clock: each step gives its frame's recording time `t` (a frame
@@ -48,7 +50,9 @@ pub struct TrackerConfig {
     pub feature_gate: Option<f64>,
     /// Process noise variance `q`; prediction adds `Q = q I` to every covariance, per step
     /// or per unit of recording time (see `process_noise_clock`). In `[0, MAX_PROCESS_NOISE]`
-    /// (`1e6`; see the crate's "Covariance growth" rule).
+    /// (`1e6`; see the crate's "Covariance growth" rule). The paper states no `Q`: the default
+    /// `1e-3` m^2 is the authors' later MOT-DETR code's (`tracking/world_model.py`), an
+    /// unstated parameter, not the paper's value.
     pub process_noise: f64,
     /// What `Q` is counted per: processed steps (the paper) or recording time.
     pub process_noise_clock: ProcessNoiseClock,
@@ -65,10 +69,11 @@ pub struct TrackerConfig {
     /// deep_sort's tentative state: a new object is *tentative* until it has been matched
     /// `n_init` times after its creation, and a tentative object that a step does not match
     /// is deleted (its id is never reused). `0` (the default) is the paper: no object is ever
-    /// tentative, none is removed by this rule. The authors' public tracking code
-    /// (github.com/drapado/mot-detr, `tracking/`) uses `1`: in recording order the next
-    /// frame is the neighbouring view, which usually sees the new tomato again; in random
-    /// order it is anywhere on the path.
+    /// tentative, none is removed by this rule. The paper states no such rule. The authors'
+    /// later MOT-DETR code (github.com/drapado/mot-detr, `tracking/`) has it (its world model
+    /// defaults to `1`) but its one application (`inference.py`) runs with `0`: weak evidence
+    /// either way. With `1`, in recording order the next frame is the neighbouring view, which
+    /// usually sees the new tomato again; in random order it is anywhere on the path.
     pub n_init: u64,
     /// The public code's soft position gate instead of the paper's hard one: every pair's
     /// squared Mahalanobis distance is computed, a gated pair gets [`SOFT_GATE_PENALTY`]

@@ -531,6 +531,9 @@ def calibration_markdown(record: dict) -> str:
         lines += ["", f"Fit of {best['name']} (z = (bench - paper) / tolerance; met: |z| <= 1):", "",
                   "| target | metric | bench | paper | z | met | fitted |", "|---|---|---|---|---|---|---|"]
         for f in best["fits"]:
+            if not math.isfinite(f["bench"]):  # a row the search's protocol does not run
+                lines.append(f"| {f['target']} | {f['metric']} | n/a | {f['paper']:g} | | | no |")
+                continue
             lines.append(f"| {f['target']} | {f['metric']} | {f['bench']:.3f} | {f['paper']:g} | {f['z']:+.2f} | "
                          f"{'yes' if f['met'] else 'no'} | {'yes' if f['fit'] else 'no'} |")
         met = sum(f["met"] for f in best["fits"] if f["fit"])

@@ -7,7 +7,8 @@ finished experiment run::
 the run's subsets and orders (:func:`~minksort.experiments.evaluate.evaluate_trackers`, the
 protocol's own evaluation), with these configurations:
 
-* ``3D-SORT``: the paper's baseline (no features, Q = 1e-3 per step, gate chi2(0.95, 3)).
+* ``3D-SORT``: the paper's baseline (no features, gate chi2(0.95, 3); Q = 1e-3 per step, a
+  value the paper does not state: the authors' later MOT-DETR code's).
 * ``3D-SORT tuned``: process noise x position gate chosen on the run's TRAINING plants
   (:data:`~minksort.experiments.choices.Q_GRID` x :data:`~minksort.experiments.choices.GATE_GRID`,
   criterion mean HOTA over both orders and the subsets).
