@@ -97,14 +97,10 @@ class LocalEngine(Engine):
 
     def pool(self):
         if self._pool is None:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+            from ..workers import process_pool
 
-            # "spawn", not fork: a forked child of a process whose Rust thread pool (rayon) is
-            # running inherits the pool's locks but not its threads, and its first parallel
-            # call never returns
-            self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                             mp_context=multiprocessing.get_context("spawn"))
+            # spawned workers that die with this process (minksort.workers says why both)
+            self._pool = process_pool(self.workers)
         return self._pool
 
     def start(self) -> None:

@@ -41,9 +41,11 @@ import datetime
 import errno
 import json
 import os
+import signal
 import socket
 import sys
 import tempfile
+import time
 import uuid
 from typing import Callable, Iterator, Optional, Union
 
@@ -52,9 +54,13 @@ try:
 except ImportError:  # not POSIX: the exclusive create alone, no guard
     fcntl = None
 
-__all__ = ["LOCK_NAME", "LockedError", "OutputLock", "output_lock", "lock_path", "read_lock"]
+__all__ = ["LOCK_NAME", "LockedError", "OutputLock", "output_lock", "lock_path", "read_lock", "pid_alive",
+           "process_start_ticks", "OWNER_ENV", "owned_processes", "reap_orphans"]
 
 LOCK_NAME = ".minksort.lock"
+#: the environment variable naming the process that started a worker (``pid:start-ticks``,
+#: :mod:`minksort.workers`): a stale lock is taken over once its holder's workers are gone
+OWNER_ENV = "MINKSORT_OWNER"
 FORMAT = "minksort-lock/1"
 #: a lock record is a few hundred bytes; a bigger file there is not ours (and is not read whole)
 MAX_LOCK_BYTES = 64 * 1024
@@ -99,7 +105,7 @@ def _proc_stat_fields(pid: int) -> Optional[list]:
     return stat[stat.rfind(")") + 2:].split()
 
 
-def _proc_start_ticks(pid: int) -> Optional[int]:
+def process_start_ticks(pid: int) -> Optional[int]:
     """The kernel's start time of ``pid`` (clock ticks since boot; field 22 of /proc/PID/stat),
     None where /proc is unavailable or the process does not exist."""
     fields = _proc_stat_fields(pid)
@@ -114,7 +120,7 @@ def _proc_state(pid: int) -> Optional[str]:
     return fields[0] if fields else None
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     if pid <= 0:
         return False
     try:
@@ -137,7 +143,7 @@ def _record(command: Optional[str]) -> dict:
         "command": command if command is not None else " ".join([os.path.basename(sys.argv[0] or "python")]
                                                                 + sys.argv[1:]),
         "boot_id": _boot_id(),
-        "proc_start_ticks": _proc_start_ticks(pid),
+        "proc_start_ticks": process_start_ticks(pid),
         "token": uuid.uuid4().hex,
     }
 
@@ -177,13 +183,57 @@ def stale_reason(rec: Optional[dict]) -> Optional[str]:
     boot = _boot_id()
     if boot is not None and rec.get("boot_id") not in (None, boot):
         return f"pid {pid} ran before this machine rebooted"
-    if not _pid_alive(pid):
+    if not pid_alive(pid):
         return f"pid {pid} on {rec['host']} is no longer running"
     ticks = rec.get("proc_start_ticks")
-    now = _proc_start_ticks(pid)
+    now = process_start_ticks(pid)
     if isinstance(ticks, int) and now is not None and now != ticks:
         return f"pid {pid} on {rec['host']} now belongs to another process"
     return None
+
+
+def owned_processes(mark: str) -> list[int]:
+    """Live processes (other than this one) whose environment names ``mark`` as their owner
+    (Linux ``/proc``; empty elsewhere)."""
+    if not sys.platform.startswith("linux") or not os.path.isdir("/proc"):
+        return []
+    want = f"{OWNER_ENV}={mark}".encode()
+    me = os.getpid()
+    out = []
+    for name in os.listdir("/proc"):
+        if not name.isdigit() or int(name) == me:
+            continue
+        try:
+            with open(f"/proc/{name}/environ", "rb") as f:
+                env = f.read()
+        except OSError:  # gone, or another user's
+            continue
+        if want in env.split(b"\0"):
+            if pid_alive(int(name)):
+                out.append(int(name))
+    return sorted(out)
+
+
+def reap_orphans(pid: int, ticks: Optional[int], grace: float = 5.0) -> list[int]:
+    """Wait up to ``grace`` seconds for the processes a dead ``pid`` (started at ``ticks``)
+    left behind to exit (a pool worker's watchdog sees it within 0.1 s, :mod:`minksort.workers`), then SIGKILL
+    those still there; returns the pids that had to be killed."""
+    mark = f"{int(pid)}:{'' if ticks is None else ticks}"
+    deadline = time.monotonic() + grace
+    left = owned_processes(mark)
+    while left and time.monotonic() < deadline:
+        time.sleep(0.05)
+        left = owned_processes(mark)
+    for p in left:
+        try:
+            os.kill(p, signal.SIGKILL)
+        except OSError:
+            pass
+    # SIGKILL is asynchronous: do not return before they are gone
+    end = time.monotonic() + 5.0
+    while owned_processes(mark) and time.monotonic() < end:
+        time.sleep(0.02)
+    return left
 
 
 def _create_exclusive(path: str, data: bytes) -> None:
@@ -270,6 +320,11 @@ class OutputLock:
                     raise LockedError(
                         f"{where} is in use by {describe(holder)}; lock file {self.path}. Wait for that "
                         f"run to end, or remove the lock file if that process is gone") from None
+                # the dead holder's workers may still be finishing a job in this folder: the
+                # lock is ours only once none of them is left
+                killed = reap_orphans(holder["pid"], holder.get("proc_start_ticks"))
+                if killed:
+                    reason += f"; killed {len(killed)} of its worker process(es) still running: {killed}"
                 os.unlink(self.path)
                 _create_exclusive(self.path, data)
                 self.took_over = reason

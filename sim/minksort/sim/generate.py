@@ -629,13 +629,11 @@ def generate_plant_job(job: PlantJob) -> dict:
 
 
 def _generate_in_processes(jobs: list[PlantJob], workers: int, progress: bool) -> list[dict]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from ..workers import process_pool
 
-    # "spawn": a fresh interpreter per worker, never a fork of a process that holds a GL
-    # context or a running Rust thread pool
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    # spawned (a fresh interpreter per worker, never a fork of a process that holds a GL
+    # context or a running Rust thread pool), dying with this process
+    with process_pool(workers) as pool:
         futures = [pool.submit(generate_plant_job, job) for job in jobs]
         bar = progress_bar(total=len(jobs), desc="generate", unit="plant", enabled=progress)
         try:

@@ -37,6 +37,7 @@ from typing import Any, Callable, Optional, Sequence
 import numpy as np
 
 from ..pipeline.frames import Frame
+from ..workers import child_environment
 
 __all__ = ["PROTOCOL", "TrackerError", "TrackerSession", "load_tracker", "frame_message", "DEFAULT_TIMEOUT"]
 
@@ -213,8 +214,12 @@ class CommandSession(TrackerSession):
     def __init__(self, argv: Sequence[str], name: str, timeout: float):
         self.name, self.timeout = name, float(timeout)
         try:
+            # named as this process's child (minksort.workers): a run that takes over the lock
+            # of a killed run waits for (or ends) a tracker process the killed one left; a
+            # client also sees end-of-file on its stdin when this process dies
             self.proc = subprocess.Popen(list(argv), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=subprocess.PIPE, text=True, bufsize=1)
+                                         stderr=subprocess.PIPE, text=True, bufsize=1,
+                                         env=child_environment())
         except OSError as exc:
             raise ValueError(f"tracker {name}: cannot start {argv[0]!r} ({exc.strerror or exc})") from None
         self._buf = ""
