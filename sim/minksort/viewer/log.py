@@ -370,7 +370,8 @@ def _log_all(rr, rec, run: Run, images: bool, plant: bool, summary: dict) -> Non
             covs = np.asarray(dets["cov"])[idx].reshape(-1, 3, 3)
             labels = [str(int(i)) for i in step.ids]
             rec.log(ENTITY_DET_CENTRES, _points(rr, means, cols, labels, radii=0.003))
-            ok = np.all(np.isfinite(covs.reshape(len(covs), -1)), axis=1) & np.all(np.isfinite(means), axis=1)
+            # a frame without detections has zero-length arrays: (0, 9) keeps the reduction defined
+            ok = np.all(np.isfinite(covs.reshape(len(covs), 9)), axis=1) & np.all(np.isfinite(means), axis=1)
             rec.log(ENTITY_DET_COV, _ellipsoids(rr, means[ok], covs[ok], cols[ok], [lb for lb, o in zip(labels, ok) if o]))
             totals["detections"] += len(idx)
             for i, p in zip(step.ids, step.positions):

@@ -82,6 +82,8 @@ def steps_from_tracks(tracks: Any, dets: dict, frame_order: Sequence[int], where
     the detection of frame ``frame_order[k-1]`` with the same box and score. ValueError when a
     row has no such detection (the file was made with another order, subset or detections)."""
     rows = np.asarray(tracks, dtype=np.float64)
+    if rows.size == 0:  # an empty tracks file (no detection was reported): (0, 13), not (0, 0)
+        rows = np.zeros((0, 13))
     if rows.ndim != 2 or (len(rows) and rows.shape[1] < 7):
         raise ValueError(f"{where}: tracker rows must be (M, >= 7), got shape {rows.shape}")
     k_max = int(rows[:, 0].max()) if len(rows) else 0
