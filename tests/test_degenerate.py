@@ -75,9 +75,11 @@ CASES = {
 
 
 def _run(argv: list[str], capsys) -> tuple[int, str]:
-    """``minksort argv`` in this process: (exit code, stderr). An exception out of main fails."""
+    """``minksort argv`` in this process: (exit code, stderr); its stdout in ``_run.out``. An
+    exception out of main fails."""
     rc = cli_main([str(a) for a in argv])
-    err = capsys.readouterr().err
+    cap = capsys.readouterr()
+    err, _run.out = cap.err, cap.out
     assert "Traceback" not in err
     if rc != 0:
         lines = [ln for ln in err.strip().splitlines() if ln.strip()]
@@ -119,6 +121,11 @@ def test_detect_track_eval_on(case, cases, tmp_path, capsys):
     assert len(objects) == (0 if n_det == 0 else len({int(r.split(",")[1]) for r in rows}))
     rc, _ = _run(["eval", "--gt", gt_out, "--tracker", tracks, "--json"], capsys)
     assert rc == 0
+    m = json.loads(_run.out)
+    if n_det == 0:  # nothing matched: TrackEval's HOTA 0 with LocA 100, every GT row missed
+        assert m["HOTA"] == 0.0 and m["LocA"] == 100.0 and m["CLR_FN"] == n_gt and m["CLR_FP"] == 0
+    else:  # GT-mask detections: every GT row found once, one object per tomato
+        assert m["CLR_FN"] == 0 and m["CLR_FP"] == 0 and m["IDSW"] == 0 and m["HOTA"] > 50
     rc, _ = _run(["export", "coco", "--dataset", seq, "--out", tmp_path / "coco.json"], capsys)
     assert rc == 0
     coco = json.loads((tmp_path / "coco.json").read_text())
@@ -137,6 +144,8 @@ def test_eval_and_view_of_empty_and_one_line_tracks_files(cases, tmp_path, capsy
     empty.write_text("")
     rc, _ = _run(["eval", "--gt", seq / "gt.txt", "--tracker", empty, "--json"], capsys)
     assert rc == 0
+    m = json.loads(_run.out)
+    assert m["HOTA"] == 0.0 and m["CLR_FN"] == n_gt
     # one line: the first frame's detection, reported as object 1
     full = tmp_path / "t.txt"
     assert _run(["track", "--dataset", seq, "--detections", dets, "--out", full], capsys)[0] == 0
