@@ -5,12 +5,10 @@ the prediction's bootstrap point equal to the run's own table."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from minksort.cli import main as cli_main

@@ -169,11 +169,12 @@ PAPER_TABLE2 = {0.1: (67.76, 68.83), 0.5: (60.83, 82.33), 0.9: (46.71, 88.07)}
 
 @pytest.fixture(scope="module")
 def realistic_small(tmp_path_factory):
-    """Two training-style plants of the `realistic` preset (seed 5100: disjoint from the test
+    """Two training-style plants of the `realistic-v0` preset (the bench the `paper` detector
+    preset was calibrated on, before the pre-registered calibration; seed 5100: disjoint from the test
     plants' seed 0, the training plants' 1000 and the calibration plants' 5000), 3 x 4 views at
     the paper's 640 x 480. ~5-10 s."""
     out = str(tmp_path_factory.mktemp("realistic"))
-    generate.generate_dataset(out, preset="realistic", plants=2, seed=5100, views=(3, 4), progress=False)
+    generate.generate_dataset(out, preset="realistic-v0", plants=2, seed=5100, views=(3, 4), progress=False)
     return [os.path.join(out, f"plant-{i:04d}") for i in range(2)]
 
 

@@ -1,7 +1,7 @@
-"""The order effect of the `realistic` bench, pinned on a small seeded protocol.
+"""The order effect of the `realistic-v0` bench (`realistic` before its calibration), pinned on a small seeded protocol.
 
 The bench exists to make random frame order hurt the way it does on real plants. On
-`realistic` the paper's tracker loses a few HOTA points in random order (docs/results.md: 2.6-2.8
+`realistic-v0` the paper's tracker loses a few HOTA points in random order (docs/results.md: 2.6-2.8
 on the ablation protocol, against 1.7 on the clean bench), and the tentative-object rule of the
 authors' public code (minksort.studies.public_code) loses several more. A change that makes the
 bench clean again (the sensor model switched off, every tomato visible everywhere, detections
@@ -34,8 +34,9 @@ THRESHOLDS = {"paper": 1.5, "tentative": 5.0}
 
 
 def small_protocol():
-    """One `realistic` test plant, the `quick` path and resolution, five subsets, 3D-SORT."""
-    return get_preset("ablation", sim_preset="realistic", test_plants=1, views=(8, 10), width=320,
+    """One `realistic-v0` test plant (the bench as it was when the drops were recorded, before
+    the calibration), the `quick` path and resolution, five subsets, 3D-SORT."""
+    return get_preset("ablation", sim_preset="realistic-v0", test_plants=1, views=(8, 10), width=320,
                       height=240, min_pixels=30, losses=(), subsets=5)
 
 
