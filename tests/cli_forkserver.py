@@ -60,6 +60,7 @@ def _child(req: dict) -> None:
 
 def serve() -> None:
     _preload()
+    from minksort.workers import owner_mark
     out = sys.stdout
     print(json.dumps({"ready": os.getpid()}), file=out, flush=True)
     for line in sys.stdin:
@@ -68,6 +69,8 @@ def serve() -> None:
         pid = os.fork()
         if pid == 0:
             _child(req)
+        # the child's identity as its workers carry it (minksort.workers): pid and start ticks
+        mark = owner_mark(pid)
         killed = False
         deadline = None if req.get("kill_after") is None else t0 + float(req["kill_after"])
         while True:
@@ -81,7 +84,7 @@ def serve() -> None:
                 break
             time.sleep(0.005)
         rc = os.waitstatus_to_exitcode(status)
-        print(json.dumps({"pid": pid, "rc": None if killed else rc, "killed": killed,
+        print(json.dumps({"pid": pid, "mark": mark, "rc": None if killed else rc, "killed": killed,
                           "seconds": time.monotonic() - t0}), file=out, flush=True)
 
 

@@ -5,7 +5,8 @@ Checked after every kill: every file a reader can see (not hidden) is byte-ident
 same file of an uninterrupted run, and every completeness marker implies the whole output
 (a sequence that ``SequenceReader.is_complete()`` says is complete has all its files; a
 checkpoint that ``FeatureNet.load`` reads comes with its curves; a tracks file with its world
-model and GT; a results.json with the full run). Checked at the end: the resumed output is
+model and GT; a results.json with the full run), and no process carrying the killed run's mark
+(``MINKSORT_OWNER``, minksort.workers) is still running. Checked at the end: the resumed output is
 byte-identical to the uninterrupted one, no lock or temporary file is left behind.
 
 Both runs write to the same absolute path (the reference is moved aside first), because
@@ -33,6 +34,7 @@ import pytest
 from minksort.features import FeatureNet
 from minksort.io.dataset import SequenceReader
 from minksort.io.detections import load_detections
+from minksort.io.lock import owned_processes
 
 KILL_POINTS = int(os.environ.get("MINKSORT_KILL_POINTS", "20"))
 KILL_SEED = int(os.environ.get("MINKSORT_KILL_SEED", "17"))
@@ -155,6 +157,8 @@ def kill_chain(server, first, resume, points, seconds, rng, out: Path, check) ->
         r = server.run(argv, kill_after=delay)
         if r["killed"]:
             kills += 1
+            # nothing of the killed run is left at work (its pool workers die with it)
+            assert _wait_gone(r["mark"]), f"processes of the killed run left: {owned_processes(r['mark'])}"
             check()
             argv = resume
             continue
@@ -172,6 +176,17 @@ def kill_chain(server, first, resume, points, seconds, rng, out: Path, check) ->
 
 
 STATS: dict = {}
+
+
+def _wait_gone(mark: str, timeout: float = 20.0) -> bool:
+    # a bound, not a timing: a worker still importing when its parent died runs its watchdog
+    # only once the import is done, which takes seconds on a loaded machine
+    import time
+
+    end = time.monotonic() + timeout
+    while owned_processes(mark) and time.monotonic() < end:
+        time.sleep(0.05)
+    return not owned_processes(mark)
 
 
 def _leftovers(out: Path) -> list:

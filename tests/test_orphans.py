@@ -61,7 +61,7 @@ def test_engine_pool_workers_die_with_a_killed_parent(tmp_path):
     proc = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, stderr=subprocess.DEVNULL)
     mark = _kill_when_workers_run(proc, 2)
     # each worker's watchdog sees its parent gone within 0.1 s
-    assert _wait(lambda: not owned_processes(mark), 5.0), owned_processes(mark)
+    assert _wait(lambda: not owned_processes(mark), 20.0), owned_processes(mark)
 
 
 def test_a_killed_generate_leaves_no_worker_and_resumes(tmp_path):
@@ -71,7 +71,7 @@ def test_a_killed_generate_leaves_no_worker_and_resumes(tmp_path):
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     mark = _kill_when_workers_run(proc, 2)
-    assert _wait(lambda: not owned_processes(mark), 5.0), owned_processes(mark)
+    assert _wait(lambda: not owned_processes(mark), 20.0), owned_processes(mark)
     assert (out / LOCK_NAME).exists()  # the killed run's lock stays, stale
     res = subprocess.run(argv + ["--resume"], env=env, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr

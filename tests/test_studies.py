@@ -18,7 +18,7 @@ from minksort.cli import main as cli_main
 from minksort.experiments.context import RunContext
 from minksort.experiments.stages.feature_diagnostics import diagnose
 from minksort.io.dataset import SequenceReader
-from minksort.studies import STUDIES, realistic_selection
+from minksort.studies import STUDIES
 from minksort.studies.bench_statistics import dataset_statistics
 
 
@@ -86,33 +86,7 @@ def test_an_unfinished_run_and_an_unknown_study_are_refused(tmp_path, capsys):
     assert "not a readable experiment run" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli_main(["analyse", "nonsense", str(tmp_path)])
-    assert set(STUDIES) == {"baselines", "public-code", "feature-retrieval", "bench-statistics", "realistic-selection"}
-
-
-def test_realistic_selection_writes_into_the_sweep_folder_not_the_package(tmp_path):
-    sweep = tmp_path / "sweep"
-    sweep.mkdir()
-    rows = []
-    for name, seq, rnd, detre in (("near", 42.0, 26.0, 61.0), ("nearer-but-off", 42.8, 24.8, 50.0),
-                                  ("far", 30.0, 30.0, 60.0)):
-        rows.append({"model": "3D-SORT", "name": name, "source": "x", "level": 1, "sequential_HOTA": seq,
-                     "random_HOTA": rnd, "drop": seq - rnd, "drop_p": 0.01, "sequential_AssA": 1.0,
-                     "random_AssA": 1.0, "sequential_IDSW": 1.0, "random_IDSW": 1.0,
-                     "sequential_DetRe": detre, "sequential_DetPr": 82.0})
-    (sweep / "sweep.json").write_text(json.dumps({"sweep": {"path": "/somewhere/else/selection.toml"},
-                                                  "rows": rows}))
-    package_record = realistic_selection.RECORD_PATH.read_bytes()
-    assert cli_main(["analyse", "realistic-selection", str(sweep)]) == 0
-    record = json.loads((sweep / "realistic-selection.json").read_text())
-    assert record["chosen"] == "near"  # the nearer cell's detector is off Table 2
-    assert record["sweep"]["path"] == "selection.toml"  # no path of the machine it ran on
-    assert realistic_selection.RECORD_PATH.read_bytes() == package_record
-    assert cli_main(["analyse", "realistic-selection", str(tmp_path / "none")]) != 0
-
-
-def test_the_checked_in_record_names_no_machine_path():
-    path = json.loads(realistic_selection.RECORD_PATH.read_text())["sweep"]["path"]
-    assert path == Path(path).name
+    assert set(STUDIES) == {"baselines", "public-code", "feature-retrieval", "bench-statistics"}
 
 
 def test_dataset_statistics_on_an_analytic_sequence(tmp_path):

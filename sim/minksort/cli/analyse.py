@@ -13,8 +13,6 @@ _STUDIES = {
     "feature-retrieval": "nearest-neighbour retrieval of hand-made features and the networks (RUN/feature-retrieval/)",
     "bench-statistics": "how much of each tomato the bench shows and how alike its tomatoes are, beside the "
                         "paper's data (RUN/bench-statistics/)",
-    "realistic-selection": "the `realistic` preset's choice from a finished selection sweep "
-                           "(SWEEP/realistic-selection.json)",
 }
 
 
@@ -29,13 +27,10 @@ def register_cli(subparsers) -> None:
     for name, text in _STUDIES.items():
         q = sub.add_parser(name, help=text, description=text,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        q.add_argument("run", metavar="SWEEP" if name == "realistic-selection" else "RUN",
-                       help="the finished sweep folder" if name == "realistic-selection"
-                       else "the finished experiment folder")
-        if name != "realistic-selection":
-            q.add_argument("--workers", type=int, default=0,
-                           help="parallel processes for the tracking jobs (default 0: one per core; "
-                                "results do not depend on it)")
+        q.add_argument("run", metavar="RUN", help="the finished experiment folder")
+        q.add_argument("--workers", type=int, default=0,
+                       help="parallel processes for the tracking jobs (default 0: one per core; "
+                            "results do not depend on it)")
         q.set_defaults(func=_cli)
         _study_arguments(name, q)
 
@@ -52,10 +47,6 @@ def _cli(args) -> int:
 
     mod = study_module(args.study)
     target = Path(args.run)
-    if getattr(mod, "TARGET", "run") == "sweep":
-        out = mod.run(target, args)
-        print(f"wrote {out}")
-        return 0
     from ..experiments.context import RunContext
     from ..experiments.engines import make_engine
 

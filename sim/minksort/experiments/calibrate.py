@@ -16,7 +16,6 @@ a candidate that changes only a detector or tracker knob re-renders and re-train
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
 import json

@@ -13,7 +13,6 @@ outcome is checked here: what a result means is for its reader (docs/results.md)
     public-code           the public code's association rules on the run (RUN/public-code/)
     feature-retrieval     do hand-made features and the networks carry identity (RUN/feature-retrieval/)
     bench-statistics      views per tomato, boxes per image, identity of features... beside the paper's
-    realistic-selection   the `realistic` preset's choice from a selection sweep (SWEEP/realistic-selection.json)
 """
 
 from __future__ import annotations
@@ -29,7 +28,6 @@ STUDIES = {
     "public-code": "minksort.studies.public_code",
     "feature-retrieval": "minksort.studies.feature_retrieval",
     "bench-statistics": "minksort.studies.bench_statistics",
-    "realistic-selection": "minksort.studies.realistic_selection",
 }
 
 
