@@ -1,43 +1,71 @@
-"""The `realistic` scene preset is the one its selection sweep chose (minksort.studies.realistic_selection)."""
+"""The `realistic` bench is the primary set of the pre-registered calibration, as recorded
+(experiments/calibration/bench-v1.result.json; docs/calibration.md)."""
 
 import json
 
 import pytest
 
-from minksort.io.toml import load_toml
-from minksort.studies.realistic_selection import RECORD_PATH, distance_to_table1, eligible, preset_values, select_cell
+from minksort.experiments.calibrate import candidate_config, load_spec
+from minksort.experiments.config import CALIBRATED_DETECTOR, get_preset
+from minksort.sim.config import resolve_config
+
+from test_calibrate import CAL  # noqa: E402  (tests/ is on the path under pytest's rootdir)
+
+SPEC = CAL / "bench-v1.toml"
+RECORD = CAL / "bench-v1.result.json"
 
 
 @pytest.fixture(scope="module")
 def record():
-    return json.loads(RECORD_PATH.read_text())
+    return json.loads(RECORD.read_text())
 
 
-def test_shipped_preset_holds_the_recorded_values(record):
-    # a change to presets/realistic.toml (or to the defaults under it) without a new selection
-    # sweep and record fails here
-    assert preset_values("realistic") == record["preset_values"]
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(SPEC)
 
 
-def test_recorded_choice_follows_from_the_recorded_numbers(record):
-    rows = [{**c, "model": "3D-SORT"} for c in record["cells"]]
-    assert select_cell(rows)["name"] == record["chosen"]
-    for c in rows:
-        assert c["distance"] == pytest.approx(distance_to_table1(c), abs=1e-3)
-        assert c["eligible"] == eligible(c)
+def test_realistic_is_the_chosen_bench_of_the_primary_set(record, spec):
+    assert record["primary"] == spec.primary == "B"
+    knobs = record["sets"]["B"]["chosen"]["knobs"]
+    cfg = candidate_config(spec, knobs, "predict")
+    # the scene: realistic alone resolves to exactly what the calibration's chosen bench ran
+    assert resolve_config("realistic") == resolve_config(cfg.sim_preset, cfg.sim_overrides)
+    # the detector and the camera: the experiment presets on realistic
+    assert CALIBRATED_DETECTOR == cfg.detector_overrides
+    paper = get_preset("paper")
+    assert paper.sim_preset == "realistic" and paper.detector_overrides == cfg.detector_overrides
+    assert (paper.width, paper.height) == (cfg.width, cfg.height) == (640, 360)
+    assert paper.detection_covariance == cfg.detection_covariance == "training"
+    quick = get_preset("quick")
+    assert quick.detector_overrides == CALIBRATED_DETECTOR and quick.width * 9 == quick.height * 16
 
 
-def test_record_matches_its_sweep_file(record):
-    spec = load_toml(RECORD_PATH.with_name("realistic-selection.toml"))
-    assert spec["seed"] == 1000  # selection plants: the seed-0 experiments' training plants
-    names = [c["name"] for c in spec["cell"]]
-    assert [c["name"] for c in record["cells"]] == names
-    chosen = next(c for c in spec["cell"] if c["name"] == record["chosen"])
-    assert dict(chosen.get("sim_overrides", {})) == record["chosen_overrides"]
+def test_the_record_chooses_what_its_numbers_say(record):
+    for name, s in record["sets"].items():
+        eligible = [c for c in s["candidates"] if c["eligible"]]
+        best = min(eligible, key=lambda c: c["loss"])
+        assert s["chosen"]["candidate"] == best["name"], name
+        # each fitted target's z from its bench and paper values
+        for c in s["candidates"]:
+            for f in c["fits"]:
+                if f["fit"]:
+                    assert f["met"] == (abs(f["z"]) <= 1.0)
+    # nested: each set's first candidate is the chosen point of the set it extends
+    for name, s in record["sets"].items():
+        if s["extends"]:
+            assert s["candidates"][0]["knobs"] == record["sets"][s["extends"]]["chosen"]["knobs"]
 
 
-def test_select_cell_refuses_when_detection_is_off_table2():
-    row = {"name": "x", "model": "3D-SORT", "sequential_HOTA": 42.8, "random_HOTA": 24.8,
-           "sequential_DetRe": 40.0, "sequential_DetPr": 82.3}
-    with pytest.raises(ValueError, match="Table 2"):
-        select_cell([row])
+def test_the_record_holds_no_random_order_value(record):
+    for s in record["sets"].values():
+        for c in s["candidates"]:
+            assert not any("random" in f["target"] for f in c["fits"])
+    assert record["search_seed"] == 1000
+
+
+def test_realistic_v0_is_the_preset_before_the_calibration():
+    # the old realistic, values unchanged (suite v1 and the pinned measurements use it)
+    v0 = resolve_config("realistic-v0")
+    assert v0["realism"]["hand_eye_translation"] == 0.02 and v0["sensor"]["bias_fruit"] == 0.017
+    assert v0["camera"]["height"] == 480 and v0["fruit"]["size_model"] == "independent"

@@ -16,7 +16,7 @@ from typing import Any, Optional
 from ..pipeline.orders import SUBSET_FRACTION
 from ..trackers import NamedTracker, default_trackers, parse_tracker
 
-__all__ = ["ExperimentConfig", "EXPERIMENT_PRESETS", "get_preset"]
+__all__ = ["ExperimentConfig", "EXPERIMENT_PRESETS", "CALIBRATED_DETECTOR", "get_preset"]
 
 
 #: where an experiment's detection covariance comes from (ExperimentConfig.detection_covariance)
@@ -123,11 +123,18 @@ class ExperimentConfig:
         return out
 
 
+#: The simulated detector of the calibrated bench (the pre-registered calibration's primary set B,
+#: docs/calibration.md; record experiments/calibration/bench-v1.result.json): the `paper`
+#: detector preset's score offset refitted on the calibrated scene, and its errors correlated
+#: over 1.56 views. Every experiment preset on `realistic` takes it, with the run's own R.
+CALIBRATED_DETECTOR = {"bias": 2.578, "correlation_views": 1.562}
+
 EXPERIMENT_PRESETS: dict[str, ExperimentConfig] = {
-    # The paper's protocol: 2 training + 5 test plants, 10 x 10 viewpoints, 640 x 480, on the
-    # `realistic` bench (every real error source the bench models, chosen on training plants:
-    # sweeps/realistic-selection.toml, docs/results.md).
-    "paper": ExperimentConfig(name="paper", sim_preset="realistic"),
+    # The paper's protocol: 2 training + 5 test plants, 10 x 10 viewpoints at the L515 colour
+    # stream's 640 x 360, on the calibrated `realistic` bench (fitted to the paper's sequential
+    # statistics on selection plants; random order held out: docs/calibration.md).
+    "paper": ExperimentConfig(name="paper", sim_preset="realistic", height=360,
+                              detector_overrides=dict(CALIBRATED_DETECTOR), detection_covariance="training"),
     # The same protocol on the clean bench (ideal depth, 2 mm hand-eye error, per-view sway):
     # what the bench gave before it was made realistic, kept for comparison.
     "paper-ideal": ExperimentConfig(name="paper-ideal", sim_preset="default"),
@@ -135,11 +142,13 @@ EXPERIMENT_PRESETS: dict[str, ExperimentConfig] = {
     "quick": ExperimentConfig(
         name="quick",
         sim_preset="realistic",
+        detector_overrides=dict(CALIBRATED_DETECTOR),
+        detection_covariance="training",
         train_plants=2,
         test_plants=3,
         views=(8, 10),
         width=320,
-        height=240,
+        height=180,
         min_pixels=30,
         subsets=5,
         losses=("ce",),

@@ -9,8 +9,10 @@ misses of small or heavily occluded fruit, masks from a 28 x 28 RoI head with bo
 background, merged neighbours and split fruit, and optionally errors that persist across
 neighbouring views. Seeded per (seed, frame, effect); the recurring sites per seed. Its presets
 are TOML files beside this module (``detector_presets/NAME.toml``, :data:`DETECTOR_PRESETS`);
-``paper`` is calibrated against the paper's Table 2 on the ``realistic`` scene preset
-(docs/results.md, section "Simulated detector"). The detectors of real data (a folder, COCO)
+``paper`` was calibrated against the paper's Table 2 on the ``realistic-v0`` scene preset
+(docs/results.md, section "Simulated detector"); on the calibrated ``realistic`` bench its score
+offset and the errors' correlation across views are refitted
+(:data:`minksort.experiments.config.CALIBRATED_DETECTOR`, docs/calibration.md). The detectors of real data (a folder, COCO)
 are in :mod:`minksort.perception.detectors`.
 """
 
