@@ -24,3 +24,14 @@ def test_compare_results_counts_values_and_finds_each_kind_of_difference():
     n, diffs = compare(a, b, {"seconds", "tracker", "config.trackers"})
     assert n == 3 and diffs == ["new: only in the second", "runs[0].m.HOTA: 40.0 vs 40.5"]
     assert compare({"l": [1, 2]}, {"l": [1]}, set())[1] == ["l: 2 vs 1 items"]
+
+
+def test_calibration_md_holds_what_its_script_prints_from_the_checked_in_records():
+    import re
+
+    render = _load("calibration").render
+    text = (ROOT / "docs" / "calibration.md").read_text()
+    blocks = re.findall(r"<!-- calibration\.py (\w+) -->\n(.*?)\n<!-- end -->", text, re.S)
+    assert {w for w, _ in blocks} >= {"search", "fit"}
+    for which, body in blocks:
+        assert body == render(which), f"docs/calibration.md's {which} table is not what docs/tables/calibration.py prints"
