@@ -221,8 +221,38 @@ def test_calibrate_end_to_end_on_tiny(tmp_path, monkeypatch):
     assert "MinkSORT (CE), lambda = 1" in pred["benches"]["A"]["trackers"]
     md = (out / "prediction.md").read_text()
     assert "24.79" in md and "Bonferroni" in md
+    assert pred["search"] == {n: s["chosen"]["candidate"] for n, s in rec["sets"].items()}
+    # the prediction from the search record alone (as from a checked-in record) is the same bytes
+    record = tmp_path / "record.json"
+    shutil.copy(out / "calibration.json", record)
+    again = tmp_path / "again"
+    assert cli_main(["calibrate", str(spec), "--out", str(again), "--predict", "--draws", "5",
+                     "--search-record", str(record), "--no-progress"]) == 0
+    assert (again / "prediction.json").read_bytes() == (out / "prediction.json").read_bytes()
 
 
 def test_predict_before_a_search_is_a_clear_error(tmp_path, capsys):
     assert cli_main(["calibrate", str(TINY), "--out", str(tmp_path / "none"), "--predict", "--no-progress"]) != 0
     assert "no finished search" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content, message", [
+    ("{not json", "not a search record"),
+    ('{"spec": "tiny.toml"}', "no 'sets' table"),
+    ('{"spec": "bench-v1.toml", "sets": {}}', "is the search of 'bench-v1.toml'"),
+])
+def test_a_bad_search_record_is_a_clear_error_and_runs_nothing(tmp_path, capsys, content, message):
+    record = tmp_path / "record.json"
+    record.write_text(content)
+    out = tmp_path / "out"
+    assert cli_main(["calibrate", str(TINY), "--out", str(out), "--predict", "--search-record", str(record),
+                     "--no-progress"]) != 0
+    assert message in capsys.readouterr().err
+    assert not (out / "predict").exists()
+
+
+def test_search_record_without_predict_is_refused(tmp_path, capsys):
+    assert cli_main(["calibrate", str(TINY), "--out", str(tmp_path / "o"), "--search-record", "x.json",
+                     "--no-progress"]) != 0
+    assert "only read by --predict" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

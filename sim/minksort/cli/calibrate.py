@@ -22,6 +22,9 @@ def register_cli(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--predict", action="store_true",
                    help="run the held-out prediction of a finished search in DIR")
+    p.add_argument("--search-record", metavar="FILE",
+                   help="with --predict: the search record to predict from instead of DIR/calibration.json "
+                        "(e.g. the checked-in minksort/experiments/calibration/bench-v1.result.json)")
     p.add_argument("--draws", type=int, default=200, help="bootstrap draws of the test plants (--predict)")
     p.add_argument("--workers", type=int, default=0, help="processes (0: one per core)")
     add_engine_arguments(p)
@@ -33,12 +36,14 @@ def _cli(args) -> int:
     from ..experiments.calibrate import run_calibration, run_prediction
     from ..experiments.engines import RayMissing
 
+    if args.search_record and not args.predict:
+        raise ValueError("--search-record is only read by --predict")
     if args.draws < 1:
         raise ValueError(f"--draws must be at least 1, got {args.draws}")
     kw = dict(engine=args.engine, workers=args.workers, progress=not args.no_progress, ray_address=args.ray_address)
     try:
         if args.predict:
-            run_prediction(args.spec, args.out, draws=args.draws, **kw)
+            run_prediction(args.spec, args.out, draws=args.draws, search_record=args.search_record, **kw)
             print((Path(args.out) / "prediction.md").read_text())
         else:
             run_calibration(args.spec, args.out, **kw)

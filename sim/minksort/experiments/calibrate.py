@@ -588,17 +588,30 @@ def _interval(values: Sequence[float]) -> list:
 
 def run_prediction(path: "str | Path", out: "str | Path", engine: Any = "local", workers: int = 0,
                    progress: bool = True, log: Callable[[str], None] = print, draws: int = 200,
-                   ray_address: Optional[str] = None) -> dict:
-    """Every chosen bench of a finished search (``out/chosen/``), frozen, on the prediction
-    protocol at the prediction seed (both orders), in ``out/predict/<bench>/``; then the
-    bootstrap over plants and the held-out comparison: ``out/prediction.{json,md}``."""
+                   ray_address: Optional[str] = None, search_record: "str | Path | None" = None) -> dict:
+    """Every chosen bench of a finished search, frozen, on the prediction protocol at the
+    prediction seed (both orders), in ``out/predict/<bench>/``; then the bootstrap over plants and
+    the held-out comparison: ``out/prediction.{json,md}``.
+
+    The search is ``out/calibration.json``, or ``search_record`` (a search record such as the
+    checked-in ``calibration/bench-v1.result.json``), so that the prediction can be rerun from
+    the committed choice without repeating the search."""
     from .engines import make_engine
 
     spec = load_spec(path)
     out = Path(out)
-    if not (out / "calibration.json").exists():
-        raise ValueError(f"{out}: no finished search (calibration.json); run minksort calibrate without --predict first")
-    record = json.loads((out / "calibration.json").read_text())
+    source = Path(search_record) if search_record is not None else out / "calibration.json"
+    if not source.exists():
+        raise ValueError(f"{source}: no finished search record; run minksort calibrate without --predict "
+                         "first, or pass --search-record")
+    try:
+        record = json.loads(source.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{source}: not a search record ({exc})") from None
+    if not isinstance(record, dict) or not isinstance(record.get("sets"), dict):
+        raise ValueError(f"{source}: not a search record (no 'sets' table)")
+    if record.get("spec") != spec.path.name:
+        raise ValueError(f"{source}: is the search of {record.get('spec')!r}, not of {spec.path.name!r}")
     missing = [s.name for s in spec.sets if s.name not in record["sets"]]
     if missing:
         raise ValueError(f"{out}: the search has not finished set(s) {missing}")
@@ -613,6 +626,7 @@ def run_prediction(path: "str | Path", out: "str | Path", engine: Any = "local",
     eng = make_engine(engine, workers, ray_address) if owned else engine
     donors: list = []
     pred: dict = {"spec": spec.path.name, "predict_preset": spec.predict_preset, "predict_seed": spec.predict_seed,
+                  "search": {s: record["sets"][s]["chosen"]["candidate"] for s in record["sets"]},
                   "draws": draws, "held_out": held.name, "benches": {}}
     try:
         for set_name, label, knobs in benches:
