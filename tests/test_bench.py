@@ -140,3 +140,43 @@ def test_the_card_breaks_hota_down_by_visibility_and_draws_it(cards):
     for s in range(suite.subsets):
         theirs = evaluate_cell(ctx, cell, "random", s)["visibility_bins"]
         assert [vis["random"][b]["HOTA"][s] for b in theirs] == [theirs[b]["HOTA"] for b in theirs]
+
+
+def test_the_card_breaks_assa_down_by_steps_since_seen_and_hota_by_range(cards):
+    base, _, c = cards
+    card = c["sort"]
+    for key, metric, first in (("assa_by_views_since_seen", "AssA", "0-1"), ("hota_by_range", "HOTA", "0-0.25")):
+        per_order = card[key]["tiny"]
+        assert set(per_order) == {"sequential", "random"}
+        for order, bins in per_order.items():
+            assert next(iter(bins)) == first
+            for b in bins.values():
+                have = [x for x, n in zip(b[metric], b["gt_rows"]) if n]
+                assert len(b[metric]) == 2 and all((x is None) == (n == 0) for x, n in zip(b[metric], b["gt_rows"]))
+                assert b["mean"] == (pytest.approx(np.mean(have)) if have else None)
+        assert (base / "sort" / f"{key}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # every GT row is in exactly one steps-since-seen bin; each object's first sight is in bin 0-1
+    steps = card["assa_by_views_since_seen"]["tiny"]
+    for order in ("sequential", "random"):
+        rows = [sum(b["gt_rows"][s] for b in steps[order].values()) for s in range(2)]
+        assert rows[0] > 0 and rows == [sum(b["gt_rows"][s] for b in card["hota_by_range"]["tiny"][order].values())
+                                        for s in range(2)]
+    # random order spreads the gaps: fewer rows seen one step before than in sequential order
+    assert steps["random"]["1-2"]["gt_rows"][0] < steps["sequential"]["1-2"]["gt_rows"][0]
+    # a bin no subset has rows in has no value (sequential order on the tiny path never waits 16 steps)
+    assert steps["sequential"]["16-inf"] == {"AssA": [None, None], "gt_rows": [0, 0], "mean": None}
+    md = (base / "sort" / "card.md").read_text()
+    assert "AssA by processing steps since the object was last in the ground truth" in md
+    assert "HOTA by camera-to-fruit distance" in md
+
+
+def test_the_card_places_each_condition_at_its_leaf_density(cards):
+    from minksort.bench import Condition
+
+    base, _, c = cards
+    suite = load_suite("tiny")
+    assert c["sort"]["leaf_density"] == {cond.name: cond.leaf_density() for cond in suite.conditions}
+    assert Condition("x", "default").leaf_density() == 1.0
+    assert Condition("x", "default", (("plant.leaf_density", 4.0),)).leaf_density() == 4.0
+    assert (base / "sort" / "hota_by_leaf_density.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "HOTA by the condition's leaf density" in (base / "sort" / "card.md").read_text()

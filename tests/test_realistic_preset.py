@@ -4,12 +4,11 @@
 import json
 
 import pytest
+from test_calibrate import CAL  # noqa: E402  (tests/ is on the path under pytest's rootdir)
 
 from minksort.experiments.calibrate import candidate_config, load_spec
 from minksort.experiments.config import CALIBRATED_DETECTOR, get_preset
 from minksort.sim.config import resolve_config
-
-from test_calibrate import CAL  # noqa: E402  (tests/ is on the path under pytest's rootdir)
 
 SPEC = CAL / "bench-v1.toml"
 RECORD = CAL / "bench-v1.result.json"

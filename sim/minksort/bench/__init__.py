@@ -32,13 +32,14 @@ import numpy as np
 
 from .. import __version__
 from ..evaluation import evaluate_sequences
-from ..experiments.evaluate import gt_visibility, metrics_by_visibility
+from ..experiments.evaluate import gt_range, gt_visibility, metrics_by_bins, metrics_by_visibility, views_since_seen
 from ..io.atomic import atomic_write_json, atomic_write_text, file_digest
 from ..io.detections import select_detections
 from ..io.toml import load_toml
 from ..pipeline.frames import track_frames
 from ..pipeline.orders import SUBSET_FRACTION, frame_order
 from ..pipeline.tracking import renumber_gt
+from ..sim.config import resolve_config
 from ..trackers.plugins import PROTOCOL, SequenceInfo, load_tracker
 from ..tracking import Camera
 
@@ -53,6 +54,15 @@ CARD_SCHEMA = "minksort-card/1"
 CARD_METRICS = ("HOTA", "DetA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW", "IDF1")
 #: ground-truth visible-fraction bins of the card's HOTA breakdown (the experiment's bins)
 VISIBILITY_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
+#: processing steps since the object was last in the ground truth (0: first sight): what random
+#: order changes (sequential order on a path is mostly 1)
+VIEWS_SINCE_SEEN_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, math.inf)
+#: camera-to-fruit distance (m) bins: the paths' radii lie between 0.3 and 0.4 m
+RANGE_BINS = (0.0, 0.25, 0.35, 0.5, math.inf)
+#: the card's breakdowns by a per-GT-row quantity: key -> (metric, bin edges, axis label)
+BREAKDOWNS = {"hota_by_visibility": ("HOTA", VISIBILITY_BINS, "GT visible fraction"),
+              "assa_by_views_since_seen": ("AssA", VIEWS_SINCE_SEEN_BINS, "steps since last seen (0: first sight)"),
+              "hota_by_range": ("HOTA", RANGE_BINS, "camera-to-fruit distance (m)")}
 
 
 @dataclass(frozen=True)
@@ -62,6 +72,10 @@ class Condition:
     name: str
     scene: str
     overrides: tuple = ()
+
+    def leaf_density(self) -> float:
+        """The scene's ``plant.leaf_density`` (preset and overrides)."""
+        return float(resolve_config(self.scene, dict(self.overrides))["plant"]["leaf_density"])
 
 
 @dataclass(frozen=True)
@@ -174,6 +188,13 @@ def _interval(vals: Sequence[float]) -> list:
     return [m - h, m + h]
 
 
+def _bin_entry(metric: str, per_subset: list) -> dict:
+    vals = [float(v[metric]) if v["gt_rows"] else None for v in per_subset]
+    have = [x for x in vals if x is not None]
+    return {metric: vals, "gt_rows": [v["gt_rows"] for v in per_subset],
+            "mean": float(np.mean(have)) if have else None}
+
+
 def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | os.PathLike",
               timeout: float = 30.0, log: Callable[[str], None] = print, workers: int = 1) -> dict:
     """Track the suite with the tracker ``spec`` (:func:`minksort.trackers.plugins.load_tracker`)
@@ -181,18 +202,20 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
     fingerprint = prepare_suite(suite, cache, workers=workers, log=log)
     out = Path(out)
     conditions: dict = {}
-    visibility: dict = {}
+    breakdowns: dict = {k: {} for k in BREAKDOWNS}
     frames = 0
     seconds = 0.0
     with load_tracker(spec, timeout=timeout) as session:
         declared = getattr(session, "announced", getattr(session, "name", spec))
         for cond, ctx in _contexts(suite, Path(cache)):
             per_order: dict = {}
-            by_vis: dict = {}
+            by_bins: dict = {k: {} for k in BREAKDOWNS}
             for order in suite.orders:
-                subsets, vis_subsets = [], []
+                subsets: list = []
+                bin_subsets: dict = {k: [] for k in BREAKDOWNS}
                 for s in range(suite.subsets):
-                    pairs, lengths, vis = [], [], []
+                    pairs, lengths = [], []
+                    values: dict = {k: [] for k in BREAKDOWNS}
                     for p, d in enumerate(ctx.plant_dirs("test")):
                         inp = ctx.plant_inputs(d, "paper")
                         dets = select_detections(inp.detections, inp.detections["score"] >= suite.threshold)
@@ -212,23 +235,34 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
                         pairs.append((gt.reshape(-1, 12) if gt.size else np.zeros((0, 12)),
                                       rows.reshape(-1, 13) if rows.size else np.zeros((0, 13))))
                         lengths.append(len(proc))
-                        vis.append(gt_visibility(inp.visibility, gt, proc))
+                        values["hota_by_visibility"].append(gt_visibility(inp.visibility, gt, proc))
+                        values["assa_by_views_since_seen"].append(views_since_seen(pairs[-1][0]))
+                        values["hota_by_range"].append(gt_range(pairs[-1][0], proc, reader.pose))
                     m = evaluate_sequences(pairs, seq_lengths=lengths)["COMBINED"]
                     subsets.append({k: float(m[k]) for k in CARD_METRICS})
-                    vis_subsets.append(metrics_by_visibility(pairs, lengths, vis, VISIBILITY_BINS))
+                    for key, (_, edges, _) in BREAKDOWNS.items():
+                        by_key = (metrics_by_visibility if key == "hota_by_visibility" else metrics_by_bins)(
+                            pairs, lengths, values[key], edges)
+                        rows_in = np.concatenate(values[key]) if values[key] else np.zeros(0)
+                        for (b, got), lo, hi in zip(by_key.items(), edges[:-1], edges[1:]):
+                            got["gt_rows"] = int(np.sum((rows_in >= lo) & (rows_in < hi)))
+                        bin_subsets[key].append(by_key)
                 per_order[order] = {k: {"subsets": [x[k] for x in subsets],
                                         "mean": float(np.mean([x[k] for x in subsets])),
                                         "interval95": _interval([x[k] for x in subsets])} for k in CARD_METRICS}
-                by_vis[order] = {b: {"HOTA": [float(v[b]["HOTA"]) for v in vis_subsets],
-                                     "mean": float(np.mean([v[b]["HOTA"] for v in vis_subsets]))}
-                                 for b in vis_subsets[0]}
+                for key, (metric, _, _) in BREAKDOWNS.items():
+                    got = bin_subsets[key]
+                    # a subset without GT rows in a bin has no value there (null), not 0
+                    by_bins[key][order] = {b: _bin_entry(metric, [v[b] for v in got]) for b in got[0]}
             conditions[cond.name] = per_order
-            visibility[cond.name] = by_vis
+            for key in BREAKDOWNS:
+                breakdowns[key][cond.name] = by_bins[key]
             log(f"[{spec}] {cond.name}: " + ", ".join(f"{o} HOTA {v['HOTA']['mean']:.2f}" for o, v in per_order.items()))
     card = {"schema": CARD_SCHEMA, "suite": {"name": suite.name, "version": suite.version, "fingerprint": fingerprint},
             "protocol": PROTOCOL, "minksort": __version__, "tracker": {"spec": spec, "name": declared},
             "orders": list(suite.orders), "subsets": suite.subsets, "threshold": suite.threshold,
-            "conditions": conditions, "hota_by_visibility": visibility,
+            "conditions": conditions, **breakdowns,
+            "leaf_density": {c.name: c.leaf_density() for c in suite.conditions},
             "ms_per_frame": 1000.0 * seconds / max(frames, 1), "frames": frames}
     out.mkdir(parents=True, exist_ok=True)
     plot_card(card, out)
@@ -305,7 +339,8 @@ def leaderboard_markdown(cards: Sequence[dict], metric: str = "HOTA") -> str:
 
 def plot_card(card: dict, out: Path) -> list[Path]:
     """The card's figures: HOTA per condition and order with the 95 % intervals
-    (``hota.png``), and HOTA per ground-truth visible-fraction bin (``hota_by_visibility.png``)."""
+    (``hota.png``), and one per breakdown of :data:`BREAKDOWNS` (``<key>.png``: HOTA by
+    ground-truth visible fraction and by range, AssA by steps since the object was last seen)."""
     from ..experiments.report import pyplot, save_figure
 
     plt = pyplot()
@@ -322,16 +357,35 @@ def plot_card(card: dict, out: Path) -> list[Path]:
     ax.set(ylabel="HOTA", title=f"{card['tracker']['spec']} on {card['suite']['name']} v{card['suite']['version']}")
     ax.legend(fontsize=8)
     paths = [save_figure(plt, fig, out / "hota.png")]
-    fig, axes = plt.subplots(1, len(conds), figsize=(3.2 * len(conds), 3.0), squeeze=False)
-    for ax, c in zip(axes[0], conds):
+    for key, (metric, _, xlabel) in BREAKDOWNS.items():
+        if key not in card:  # a card written before the breakdown existed
+            continue
+        fig, axes = plt.subplots(1, len(conds), figsize=(3.2 * len(conds), 3.0), squeeze=False)
+        for ax, c in zip(axes[0], conds):
+            for o in orders:
+                bins = card[key][c][o]
+                ax.plot(list(bins), [np.nan if b["mean"] is None else b["mean"] for b in bins.values()], marker="o",
+                        label=f"{o} order")
+            ax.set(title=c, xlabel=xlabel, ylabel=metric)
+            ax.tick_params(axis="x", labelsize=7)
+        axes[0][0].legend(fontsize=8)
+        paths.append(save_figure(plt, fig, out / f"{key}.png"))
+    if card.get("leaf_density"):
+        fig, ax = plt.subplots(figsize=(4.2, 3.2))
+        dens = [card["leaf_density"][c] for c in conds]
         for o in orders:
-            bins = card["hota_by_visibility"][c][o]
-            ax.plot(list(bins), [b["mean"] for b in bins.values()], marker="o", label=f"{o} order")
-        ax.set(title=c, xlabel="GT visible fraction", ylabel="HOTA")
-        ax.tick_params(axis="x", labelsize=7)
-    axes[0][0].legend(fontsize=8)
-    paths.append(save_figure(plt, fig, out / "hota_by_visibility.png"))
+            ax.plot(dens, [card["conditions"][c][o]["HOTA"]["mean"] for c in conds], "o", label=f"{o} order")
+        for c, x in zip(conds, dens):
+            ax.annotate(c, (x, card["conditions"][c][orders[0]]["HOTA"]["mean"]), fontsize=6)
+        ax.set(xlabel="leaf density (plant.leaf_density)", ylabel="HOTA", title="HOTA by the condition's leaf density")
+        ax.legend(fontsize=8)
+        paths.append(save_figure(plt, fig, out / "hota_by_leaf_density.png"))
     return paths
+
+
+def _bin_cell(b: dict) -> str:
+    value = "-" if b["mean"] is None else f"{b['mean']:.2f}"
+    return f"{value} ({b['gt_rows'][0]})" if "gt_rows" in b else value
 
 
 def card_markdown(card: dict) -> str:
@@ -346,14 +400,29 @@ def card_markdown(card: dict) -> str:
             cells = [f"{m[k]['mean']:.2f} [{m[k]['interval95'][0]:.1f}, {m[k]['interval95'][1]:.1f}]"
                      for k in CARD_METRICS]
             lines.append(f"| {cond} | {order} | " + " | ".join(cells) + " |")
-    if card.get("hota_by_visibility"):
-        first = next(iter(card["hota_by_visibility"].values()))
+    titles = {"hota_by_visibility": "HOTA by ground-truth visible fraction",
+              "assa_by_views_since_seen": "AssA by processing steps since the object was last in the ground truth "
+                                          "(0: first sight; what random order changes)",
+              "hota_by_range": "HOTA by camera-to-fruit distance (m)"}
+    present = [k for k in BREAKDOWNS if card.get(k)]
+    for key in present:
+        first = next(iter(card[key].values()))
         bins = list(next(iter(first.values())))
-        lines += ["", "HOTA by ground-truth visible fraction (a GT row outside the bin is ignored):", "",
+        lines += ["", f"{titles[key]}; a GT row outside the bin is ignored; in parentheses the "
+                      "GT rows in the bin (first subset); - where no subset has any:", "",
                   "| condition | order | " + " | ".join(bins) + " |", "|---|---|" + "---|" * len(bins)]
-        for cond, per_order in card["hota_by_visibility"].items():
+        for cond, per_order in card[key].items():
             for order, b in per_order.items():
-                lines.append(f"| {cond} | {order} | " + " | ".join(f"{b[k]['mean']:.2f}" for k in bins) + " |")
-    lines += ["", "![HOTA per condition and order](hota.png)", "",
-              "![HOTA by visible fraction](hota_by_visibility.png)"]
+                lines.append(f"| {cond} | {order} | " + " | ".join(_bin_cell(b[k]) for k in bins) + " |")
+    if card.get("leaf_density"):
+        lines += ["", "HOTA by the condition's leaf density (`plant.leaf_density` of its scene):", "",
+                  "| leaf density | condition | " + " | ".join(card["orders"]) + " |",
+                  "|---|---|" + "---|" * len(card["orders"])]
+        for cond in sorted(card["conditions"], key=lambda c: (card["leaf_density"][c], c)):
+            lines.append(f"| {card['leaf_density'][cond]:g} | {cond} | " + " | ".join(
+                f"{card['conditions'][cond][o]['HOTA']['mean']:.2f}" for o in card["orders"]) + " |")
+    lines += ["", "![HOTA per condition and order](hota.png)"]
+    lines += [x for k in present for x in ("", f"![{BREAKDOWNS[k][0]} by {BREAKDOWNS[k][2]}]({k}.png)")]
+    if card.get("leaf_density"):
+        lines += ["", "![HOTA by leaf density](hota_by_leaf_density.png)"]
     return "\n".join(lines) + "\n"

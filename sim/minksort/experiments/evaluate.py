@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from ..trackers import TrackerSetup
 from .context import RunContext, context_key, worker_context
 
 __all__ = ["Cell", "evaluate_trackers", "evaluate_cell", "cell_sequences", "combined_scalars", "selected_detections", "metrics_by_visibility",
-           "gt_visibility", "MIN_PARALLEL_JOBS"]
+           "metrics_by_bins", "views_since_seen", "gt_range", "gt_visibility", "MIN_PARALLEL_JOBS"]
 
 #: fewer jobs than this run in this process: starting workers (a fresh interpreter each, then
 #: loading the plants) costs more than ~40 jobs of 30-60 ms (benches/bench_protocol.py)
@@ -138,16 +138,65 @@ def _job(args: tuple) -> dict:
     return evaluate_cell(worker_context(key), cell, order, subset)
 
 
-def metrics_by_visibility(pairs: list, seq_lengths: list, visibility: list, edges: Sequence[float]) -> dict:
-    """Combined scalar metrics per ground-truth visibility bin ``[lo, hi)`` of ``edges``: a GT
-    row outside the bin is ignored (as MOTChallenge ignores a zero-marked row). ``visibility``:
-    per sequence, the visible fraction of each of its renumbered GT rows (:func:`gt_visibility`)."""
+def metrics_by_bins(pairs: list, seq_lengths: list, values: list, edges: Sequence[float],
+                    labels: Optional[Sequence[str]] = None) -> dict:
+    """Combined scalar metrics per bin ``[lo, hi)`` of ``edges`` over a per-GT-row quantity: a GT
+    row outside the bin is ignored (as MOTChallenge ignores a zero-marked row, so a tracker box
+    matched to it is neither a false positive nor counted), a row whose value is NaN is in no bin.
+    ``values``: per sequence, one value per GT row of that sequence's (renumbered) GT.
+    ``labels``: one name per bin (default ``"lo-hi"``)."""
+    if len(edges) < 2 or any(b <= a for a, b in zip(edges[:-1], edges[1:])):
+        raise ValueError(f"bin edges must be at least two and increasing, got {list(edges)}")
+    if labels is not None and len(labels) != len(edges) - 1:
+        raise ValueError(f"{len(edges) - 1} bins need as many labels, got {len(labels)}")
+    if len(values) != len(pairs) or any(len(v) != len(g) for v, (g, _) in zip(values, pairs)):
+        raise ValueError("values must hold one value per GT row of every sequence")
+    names = labels if labels is not None else [f"{lo:g}-{hi:g}" for lo, hi in zip(edges[:-1], edges[1:])]
     bins = {}
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        masks = [~((v >= lo) & (v < hi)) for v in visibility]
+    for name, lo, hi in zip(names, edges[:-1], edges[1:]):
+        masks = [~((np.asarray(v) >= lo) & (np.asarray(v) < hi)) for v in values]
         res = evaluate_sequences(pairs, seq_lengths=seq_lengths, gt_ignore=masks)
-        bins[f"{lo:.2f}-{min(hi, 1.0):.2f}"] = _scalars(res["COMBINED"])
+        bins[name] = _scalars(res["COMBINED"])
     return bins
+
+
+def metrics_by_visibility(pairs: list, seq_lengths: list, visibility: list, edges: Sequence[float]) -> dict:
+    """Combined scalar metrics per ground-truth visibility bin ``[lo, hi)`` of ``edges``
+    (:func:`metrics_by_bins`). ``visibility``: per sequence, the visible fraction of each of its
+    renumbered GT rows (:func:`gt_visibility`)."""
+    labels = [f"{lo:.2f}-{min(hi, 1.0):.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
+    return metrics_by_bins(pairs, seq_lengths, visibility, edges, labels)
+
+
+def views_since_seen(gt_rows_renumbered: np.ndarray) -> np.ndarray:
+    """Per renumbered GT row (frames 1..K in processing order): the processing steps since the
+    same object was last in the ground truth, 0 at its first sight. Sequential order on a
+    path gives mostly 1; random order spreads it: the gap a tracker has to bridge."""
+    g = np.asarray(gt_rows_renumbered)
+    out = np.zeros(len(g))
+    last: dict = {}
+    if not len(g):
+        return out
+    for i in np.lexsort((g[:, 1], g[:, 0])):
+        f, obj = int(g[i, 0]), int(g[i, 1])
+        out[i] = f - last[obj] if obj in last else 0.0
+        last[obj] = f
+    return out
+
+
+def gt_range(gt_rows_renumbered: np.ndarray, order: Sequence[int], pose: Callable[[int], np.ndarray]) -> np.ndarray:
+    """Per renumbered GT row: the distance (m) from the camera of its frame to the object's true
+    centre (GT columns x, y, z; NaN when the file has none). ``pose``: the sequence's frame
+    number -> ``T_world_camera``."""
+    g = np.asarray(gt_rows_renumbered)
+    out = np.full(len(g), np.nan)
+    if not len(g) or g.ndim != 2 or g.shape[1] < 12:
+        return out
+    for f in np.unique(g[:, 0]).astype(int):
+        sel = g[:, 0] == f
+        t = np.asarray(pose(int(order[f - 1])))[:3, 3]
+        out[sel] = np.linalg.norm(g[sel, 9:12] - t, axis=1)
+    return out
 
 
 def gt_visibility(lookup: dict, gt_rows_renumbered: np.ndarray, order: list[int]) -> np.ndarray:
