@@ -5,7 +5,6 @@ the prediction's bootstrap point equal to the run's own table."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -22,9 +21,7 @@ from minksort.experiments.calibrate import (
     design,
     load_spec,
     load_targets,
-    share_inputs,
 )
-from minksort.experiments.config import get_preset
 
 ROOT = Path(__file__).resolve().parent.parent
 CAL = ROOT / "sim" / "minksort" / "experiments" / "calibration"
@@ -157,33 +154,6 @@ def test_the_fit_and_loss_by_hand():
     assert not candidate_fit(_targets(), results, {**stats, "min_reached": 0.8}, 3)["eligible"]
 
 
-def test_inputs_are_shared_only_between_equal_configurations(tmp_path):
-    cfg = get_preset("tiny")
-    donor = tmp_path / "donor"
-    for sub, name in (("data/test/plant-0000", "gt.txt"), ("models", "ce.safetensors"),
-                      ("models", "detection_covariance.json"), ("detections/test", "plant-0000.paper.npz")):
-        (donor / sub).mkdir(parents=True, exist_ok=True)
-        (donor / sub / name).write_text(name)
-    donors = [(donor, cfg, 0)]
-    assert share_inputs(tmp_path / "a", cfg, 0, donors) == {}  # the donor has not finished
-    (donor / "results.json").write_text("{}")
-    shared = share_inputs(tmp_path / "b", cfg, 0, donors)
-    assert set(shared) == {"data:data", "models:models", "detections:detections", "detections:models"}
-    assert os.path.samefile(donor / "data/test/plant-0000/gt.txt", tmp_path / "b/data/test/plant-0000/gt.txt")
-    # another detector: plants and networks, not detections nor R
-    import dataclasses
-
-    other = dataclasses.replace(cfg, detector_overrides={"bias": 1.0})
-    share_inputs(tmp_path / "c", other, 0, donors)
-    assert (tmp_path / "c/models/ce.safetensors").exists()
-    assert not (tmp_path / "c/models/detection_covariance.json").exists()
-    assert not (tmp_path / "c/detections").exists()
-    # another seed or scene: nothing
-    assert share_inputs(tmp_path / "d", cfg, 1, donors) == {}
-    scene = dataclasses.replace(cfg, sim_overrides={"views.radius": 0.3})
-    assert share_inputs(tmp_path / "e", scene, 0, donors) == {}
-
-
 def test_calibrate_end_to_end_on_tiny(tmp_path, monkeypatch):
     """Search and prediction on the tiny scene: the search never opens the held-out file, the
     chosen bench of each set is its least-loss candidate, and the prediction's bootstrap point
@@ -256,3 +226,21 @@ def test_search_record_without_predict_is_refused(tmp_path, capsys):
                      "--no-progress"]) != 0
     assert "only read by --predict" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_prediction_starts_from_the_values_the_search_saw():
+    """Each chosen bench on the prediction protocol is the searched candidate on more plants
+    and epochs: the same scene, detector, detection options, R and tracker, whatever the
+    presets took on after the search (the calibrated detector of `paper` must not leak into
+    set A, which never sets its correlation across views)."""
+    spec = load_spec(CAL / "bench-v1.toml")
+    record = json.loads((CAL / "bench-v1.result.json").read_text())
+    for name, s in record["sets"].items():
+        knobs = s["chosen"]["knobs"]
+        search = candidate_config(spec, knobs, "search", name=name)
+        predict = candidate_config(spec, knobs, "predict", name=name)
+        for f in ("sim_preset", "sim_overrides", "detector_overrides", "detect_options", "detection_covariance",
+                  "tracker_options", "width", "height", "min_pixels", "views", "net_options"):
+            assert getattr(predict, f) == getattr(search, f), (name, f)
+        assert predict.detector_overrides == {k.split(".", 1)[1]: v for k, v in knobs.items()
+                                              if k.startswith("detector.")}, name

@@ -92,6 +92,11 @@ class ExperimentConfig:
             kw[k] = v
         return cls(**kw)
 
+    def detection_floor(self) -> float:
+        """The score below which the `paper` detector's detections are not kept in the run's
+        detection files (the lowest of :attr:`thresholds`; each threshold is applied later)."""
+        return float(min(self.thresholds)) if self.thresholds else 0.5
+
     def tracker_names(self) -> tuple[str, ...]:
         """The main tables' tracker configurations (:attr:`trackers`, or the paper's table)."""
         return tuple(self.trackers) if self.trackers is not None else default_trackers(self.losses)
@@ -135,6 +140,10 @@ EXPERIMENT_PRESETS: dict[str, ExperimentConfig] = {
     # statistics on selection plants; random order held out: docs/calibration.md).
     "paper": ExperimentConfig(name="paper", sim_preset="realistic", height=360,
                               detector_overrides=dict(CALIBRATED_DETECTOR), detection_covariance="training"),
+    # `paper` as it was when the calibration's search ran (before it took the calibrated
+    # detector and R): the base of the pre-registered prediction (calibration/bench-v1.toml),
+    # whose frozen benches must start from the values the search saw.
+    "paper-v0": ExperimentConfig(name="paper-v0", sim_preset="realistic-v0"),
     # The same protocol on the clean bench (ideal depth, 2 mm hand-eye error, per-view sway):
     # what the bench gave before it was made realistic, kept for comparison.
     "paper-ideal": ExperimentConfig(name="paper-ideal", sim_preset="default"),
