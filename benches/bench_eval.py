@@ -24,6 +24,7 @@ mode checks ``minksort eval --json``'s output).
     .venv/bin/python benches/bench_eval.py                    # 1000 frames x 200 objects, both modes
     .venv/bin/python benches/bench_eval.py --mode process     # whole processes only
     .venv/bin/python benches/bench_eval.py --frames 100       # quicker
+    .venv/bin/python benches/bench_eval.py --mode process --style mot   # MOT17-style files (~6 MB each)
     .venv/bin/python benches/bench_eval.py --mode process --baseline /tmp/old/sim   # before/after
 """
 
@@ -168,11 +169,24 @@ def bench_library(tmp: Path, te_seconds: float, frames: int, repeat: int, te_res
     print(f"  speed-up: {te_seconds / t_ours:.1f}x")
 
 
+def mot_text(rows, gt: bool) -> str:
+    """MOTChallenge text as MOT17 files are written: frame, id, box with 2 decimals, then the
+    GT's consider/class/visibility flags (1, 1, 1) or the tracker's confidence and -1, -1, -1."""
+    if gt:
+        return "".join(f"{int(r[0])},{int(r[1])},{r[2]:.2f},{r[3]:.2f},{r[4]:.2f},{r[5]:.2f},1,1,1\n" for r in rows)
+    return "".join(f"{int(r[0])},{int(r[1])},{r[2]:.2f},{r[3]:.2f},{r[4]:.2f},{r[5]:.2f},{r[6]:.2f},-1,-1,-1\n"
+                   for r in rows)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--objects", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--style", choices=["minksort", "mot"], default="minksort",
+                    help="minksort: our 12/13-column files, numbers in full (~100 bytes a row); mot: "
+                         "MOTChallenge 9/10-column files with 2 decimals as MOT17 results are written "
+                         "(~40 bytes a row: 1000 x 200 gives ~6 MB per file)")
     ap.add_argument("--mode", choices=["library", "process", "both"], default="both")
     ap.add_argument("--repeat", type=int, default=5, help="library: minksort runs (best is reported)")
     ap.add_argument("--repeat-trackeval", type=int, default=5, help="process: TrackEval runs")
@@ -190,6 +204,8 @@ def main() -> int:
         tmp = Path(args.keep) if args.keep else Path(d)
         tmp.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
+        if args.style == "mot":
+            gt, tr = mot_text(gt, gt=True), mot_text(tr, gt=False)
         te_per, _ = trackeval_run(tmp, {"seq": (gt, tr, args.frames)})
         t_te = time.perf_counter() - t0
         (tmp / "te_gt" / "seq" / "seqinfo.ini").write_text(f"[Sequence]\nname=seq\nseqLength={args.frames}\n")

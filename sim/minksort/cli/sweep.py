@@ -20,6 +20,9 @@ def register_cli(subparsers) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--only", action="append", metavar="CELL", help="run only this cell (repeatable)")
     p.add_argument("--workers", type=int, default=0, help="processes for track+eval (0: one per core)")
+    p.add_argument("--no-share", action="store_true",
+                   help="every cell renders, trains and detects itself (default: a cell takes the plants, "
+                        "networks and detections of a finished cell whose configuration determines them alike)")
     add_engine_arguments(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cli)
@@ -31,7 +34,7 @@ def _cli(args) -> int:
 
     try:
         rows = run_sweep(args.spec, args.out, workers=args.workers, progress=not args.no_progress,
-                         only=args.only, engine=args.engine, ray_address=args.ray_address)
+                         only=args.only, engine=args.engine, ray_address=args.ray_address, share=not args.no_share)
     except RayMissing as exc:  # the ray extra is missing: one clear line, as for bad input
         raise ValueError(str(exc)) from None
     print((Path(args.out) / "sweep.md").read_text() if rows else "no cells run")

@@ -10,7 +10,7 @@ The search is a Latin hypercube per set (scipy's ``qmc``), the sets nested: a se
 ``extends`` another starts from that set's chosen values, and its candidates include that
 point. Each candidate is one experiment (:class:`~.runner.Experiment`) in
 ``DIR/search/<set>/<candidate>/``; candidates whose plants, networks or detections are
-determined by the same configuration share those files (hard links, :func:`share_inputs`), so
+determined by the same configuration share those files (hard links, :func:`.shared_inputs.share_inputs`), so
 a candidate that changes only a detector or tracker knob re-renders and re-trains nothing.
 """
 
@@ -20,8 +20,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
@@ -33,10 +31,11 @@ from ..io.dataset import SequenceReader
 from ..io.toml import load_toml
 from .config import ExperimentConfig, get_preset
 from .layout import RunLayout
+from .shared_inputs import share_inputs
 from .sweep import check_config, knob_changes, merge_changes
 
 __all__ = ["Param", "MechanismSet", "Targets", "CalibrationSpec", "load_spec", "load_targets", "design",
-           "candidate_config", "candidate_fit", "share_inputs", "run_calibration", "run_prediction",
+           "candidate_config", "candidate_fit", "run_calibration", "run_prediction",
            "bootstrap_over_plants", "calibration_markdown", "prediction_markdown"]
 
 _METRICS = ("HOTA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW")
@@ -311,67 +310,6 @@ def candidate_config(spec: CalibrationSpec, knobs: dict, protocol: str, where: s
     cfg.name = f"{spec.name}:{name}"
     check_config(cfg, where)
     return cfg
-
-
-# -- shared inputs ---------------------------------------------------------------------------------
-def _key(cfg: ExperimentConfig, seed: int, level: str) -> str:
-    """What determines a level of a run's inputs: ``data`` (the plants), ``models`` (the
-    networks: + training), ``detections`` (+ detector, detection options and R)."""
-    d = {"seed": seed, "sim_preset": cfg.sim_preset, "sim_overrides": cfg.sim_overrides, "views": cfg.views,
-         "width": cfg.width, "height": cfg.height, "min_pixels": cfg.min_pixels,
-         "train_plants": cfg.train_plants, "test_plants": cfg.test_plants,
-         "leaf_densities": cfg.leaf_densities, "leaf_density_key": cfg.leaf_density_key}
-    if level in ("models", "detections"):
-        d |= {"epochs": cfg.epochs, "net_options": cfg.net_options, "detect_options": cfg.detect_options}
-    if level == "detections":
-        d |= {"detector_overrides": cfg.detector_overrides, "detection_covariance": cfg.detection_covariance,
-              "losses": cfg.losses}
-    return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()
-
-
-def _link_tree(src: Path, dst: Path, pick: Callable[[Path], bool] = lambda p: True) -> int:
-    """Hard-link (or copy, across devices) every file of ``src`` that ``pick`` accepts into
-    ``dst``; files already there stay. The runs write atomically (a new file renamed over the
-    old), so a linked file is never changed under the run that shares it."""
-    n = 0
-    for f in sorted(src.rglob("*")):
-        if not f.is_file() or not pick(f) or ".tmp" in f.name:
-            continue
-        target = dst / f.relative_to(src)
-        if target.exists():
-            continue
-        target.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            os.link(f, target)
-        except OSError:
-            shutil.copy2(f, target)
-        n += 1
-    return n
-
-
-def share_inputs(out: Path, cfg: ExperimentConfig, seed: int, donors: Sequence[tuple]) -> dict:
-    """Link into the new run ``out`` what a finished run of ``donors`` ((dir, cfg, seed) each)
-    made from the same configuration: its plants (same scene and plants), networks (and
-    training), detections and features (and detector). Returns what was shared per level."""
-    out = Path(out)
-    if (out / "config.json").exists():
-        return {}  # a started run resumes with what it has
-    shared: dict = {}
-    for level, sub, pick in (("data", "data", lambda p: True),
-                             ("models", "models", lambda p: p.name != "detection_covariance.json"),
-                             ("detections", "detections", lambda p: True),
-                             ("detections", "models", lambda p: p.name == "detection_covariance.json")):
-        mine = _key(cfg, seed, level)
-        for d, dcfg, dseed in donors:
-            if not (Path(d) / "results.json").exists() or _key(dcfg, dseed, level) != mine:
-                continue
-            src = Path(d) / sub
-            if src.is_dir():
-                n = _link_tree(src, out / sub, pick)
-                if n:
-                    shared[f"{level}:{sub}"] = str(d)
-            break
-    return shared
 
 
 # -- fit -------------------------------------------------------------------------------------------

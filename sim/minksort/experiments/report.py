@@ -109,12 +109,11 @@ def write_report(out: "str | Path", results: dict | None = None) -> None:
                   "of the nearest same-tomato distance, share of those above the gate:\n")
         lines = ["| loss | nearest same (all) | nearest same (10 cm) | median | q95 | tau | "
                  "over gate |", "|---|---|---|---|---|---|---|"]
+        keys = ("nearest_is_same_tomato", "nearest_within_radius_is_same_tomato", "same_tomato_min_distance_median",
+                "same_tomato_min_distance_q95", "feature_gate", "true_matches_over_gate")
         for loss, d in results["feature_diagnostics"].items():
-            lines.append(f"| {loss} | {d['nearest_is_same_tomato']:.3f} | "
-                         f"{d['nearest_within_radius_is_same_tomato']:.3f} | "
-                         f"{d['same_tomato_min_distance_median']:.3f} | "
-                         f"{d['same_tomato_min_distance_q95']:.3f} | {d['feature_gate']:.3f} | "
-                         f"{d['true_matches_over_gate']:.3f} |")
+            # a share or distance over no detection (none above a high threshold) is None: "-"
+            lines.append(f"| {loss} | " + " | ".join("-" if d[k] is None else f"{d[k]:.3f}" for k in keys) + " |")
         md.append("\n".join(lines) + "\n")
     dd = results.get("detection_diagnostics")
     if dd:

@@ -451,13 +451,18 @@ def cell_dir(out: Path, name: str) -> Path:
 
 def run_sweep(path: "str | Path", out: "str | Path", workers: int = 0, progress: bool = True,
               log: Callable[[str], None] = print, only: list[str] | None = None,
-              engine: Any = "local", ray_address: str | None = None) -> list[dict]:
+              engine: Any = "local", ray_address: str | None = None, share: bool = True) -> list[dict]:
     """Run every cell (or the cells named in ``only``; the others' finished results stay in the
     tables) of the sweep file into ``out``, on ``engine`` (a name of :data:`.engines.ENGINES` or
-    an Engine, shared by every cell)."""
+    an Engine, shared by every cell).
+
+    With ``share``, a cell starts with the plants, networks and detections of a finished cell
+    whose configuration determines them alike (:func:`.shared_inputs.share_inputs`, hard links):
+    cells that differ only in a detector threshold or a tracker option track and evaluate only."""
     from ..progress import progress_bar
     from .engines import make_engine
     from .runner import Experiment
+    from .shared_inputs import share_inputs
 
     spec = load_sweep(path)  # every cell checked before any runs
     cells = sweep_cells(spec)
@@ -470,6 +475,8 @@ def run_sweep(path: "str | Path", out: "str | Path", workers: int = 0, progress:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
+    # finished cells (of this run or an earlier one) whose inputs a later cell may take
+    donors = [(cell_dir(out, c.name), c.cfg, c.seed) for c in cells]
     bar = progress_bar(total=len(cells), desc="sweep", unit="cell", enabled=progress, leave=True,
                        position=0)
     try:
@@ -483,6 +490,10 @@ def run_sweep(path: "str | Path", out: "str | Path", workers: int = 0, progress:
                 continue
             bar.set_postfix_str(cell.name)
             log(f"== cell {cell.name}")
+            if share:
+                shared = share_inputs(where, cell.cfg, cell.seed, [d for d in donors if d[0] != where])
+                if shared:
+                    log(f"   shared: {', '.join(f'{k} of {Path(v).name}' for k, v in sorted(shared.items()))}")
             exp = Experiment(cell.cfg, where, seed=cell.seed, workers=workers, progress=progress, log=log,
                              engine=eng)
             rows += sweep_rows(cell.labels, exp.run())

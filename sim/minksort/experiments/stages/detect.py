@@ -38,7 +38,7 @@ def run(ctx: RunContext, plant_dirs: list[Path], detectors: Iterable[str]) -> No
 def detect_one(ctx: RunContext, d: Path, det: str) -> None:
     """Detections of one plant with one detector, written to their file."""
     cfg = ctx.cfg
-    threshold = min(cfg.thresholds) if cfg.thresholds else 0.5
+    threshold = cfg.detection_floor()
     # On test plants, ground-truth masks get the same pixel floor as gt.txt, so that a tomato
     # the ground truth leaves out is not scored as a false positive; the training set keeps
     # every masked tomato (exact labels, more views).
