@@ -33,8 +33,9 @@ def register_cli(subparsers) -> None:
 
 
 def _cli(args) -> int:
-    from ..experiments.calibrate import run_calibration, run_prediction
+    from ..experiments.calibrate import run_calibration
     from ..experiments.engines import RayMissing
+    from ..experiments.prediction import run_prediction
 
     if args.search_record and not args.predict:
         raise ValueError("--search-record is only read by --predict")

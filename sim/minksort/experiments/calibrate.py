@@ -4,7 +4,8 @@
 a calibration file (``experiments/calibration/bench-v1.toml``) within its parameters' ranges,
 on selection plants only, against the paper's sequential-order and detection statistics (the
 targets file); ``--predict`` then runs every chosen bench, frozen, once on the prediction
-protocol, both orders, and holds its random-order results against the held-out values.
+protocol, both orders, and holds its random-order results against the held-out values
+(:mod:`.prediction`).
 
 The search is a Latin hypercube per set (scipy's ``qmc``), the sets nested: a set that
 ``extends`` another starts from that set's chosen values, and its candidates include that
@@ -35,10 +36,11 @@ from .shared_inputs import share_inputs
 from .sweep import check_config, knob_changes, merge_changes
 
 __all__ = ["Param", "MechanismSet", "Targets", "CalibrationSpec", "load_spec", "load_targets", "design",
-           "candidate_config", "candidate_fit", "run_calibration", "run_prediction",
-           "bootstrap_over_plants", "calibration_markdown", "prediction_markdown"]
+           "candidate_config", "candidate_fit", "predicted_benches", "run_candidate", "run_calibration",
+           "calibration_markdown", "json_default", "METRICS"]
 
-_METRICS = ("HOTA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW")
+#: the tracker metrics a targets file may name
+METRICS = ("HOTA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW")
 _STATISTICS = ("boxes_per_image", "views_per_tomato", "tomatoes_per_plant")
 #: the weight of a fitted bench statistic in the loss against a tracker metric's 1
 #: (docs/calibration.md, "Loss": three statistics carry a quarter of the 36 metrics' loss)
@@ -151,7 +153,7 @@ def load_targets(path: "str | Path", orders: Sequence[str] = ("sequential",)) ->
     trackers = []
     for k, t in enumerate(raw.get("tracker") or []):
         where = f"{path}: tracker {k}"
-        _unknown(t, {"model", "threshold", "order", "fit", *_METRICS}, where)
+        _unknown(t, {"model", "threshold", "order", "fit", *METRICS}, where)
         order = t.get("order", "sequential")
         if order not in orders:
             raise ValueError(f"{where}: order {order!r} may not be a target here (allowed: {list(orders)})")
@@ -159,7 +161,7 @@ def load_targets(path: "str | Path", orders: Sequence[str] = ("sequential",)) ->
             raise ValueError(f"{where}: needs 'model' and 'threshold'")
         trackers.append({"model": t["model"], "threshold": float(t["threshold"]), "order": order,
                          "fit": bool(t.get("fit", True)),
-                         "metrics": {m: float(t[m]) for m in _METRICS if m in t}})
+                         "metrics": {m: float(t[m]) for m in METRICS if m in t}})
     stats = []
     for k, s in enumerate(raw.get("statistic") or []):
         where = f"{path}: statistic {k}"
@@ -358,8 +360,10 @@ def candidate_fit(targets: Targets, results: dict, stats: dict, test_plants: int
 
 
 # -- the search ------------------------------------------------------------------------------------
-def _experiment(cfg: ExperimentConfig, out: Path, seed: int, donors: list, engine, workers: int,
-                progress: bool, log: Callable[[str], None]) -> dict:
+def run_candidate(cfg: ExperimentConfig, out: Path, seed: int, donors: list, engine, workers: int,
+                  progress: bool, log: Callable[[str], None]) -> dict:
+    """One experiment of the search or the prediction in ``out``, starting with the inputs a
+    finished run of ``donors`` made from the same configuration; appends it to ``donors``."""
     from .runner import Experiment
 
     shared = share_inputs(out, cfg, seed, donors)
@@ -398,7 +402,7 @@ def run_calibration(path: "str | Path", out: "str | Path", engine: Any = "local"
                 cfg = candidate_config(spec, knobs, "search", f"{spec.path}: set {mset.name}", name)
                 log(f"== calibrate {name}: " + ", ".join(f"{kn}={_show(v)}" for kn, v in knobs.items()))
                 where = out / "search" / mset.name / name
-                results = _experiment(cfg, where, spec.search_seed, donors, eng, workers, progress, log)
+                results = run_candidate(cfg, where, spec.search_seed, donors, eng, workers, progress, log)
                 fit = candidate_fit(spec.targets, results, bench_statistics(where, cfg), cfg.test_plants)
                 rows.append({"name": name, "knobs": knobs, **fit})
             eligible = [r for r in rows if r["eligible"]]
@@ -410,10 +414,10 @@ def run_calibration(path: "str | Path", out: "str | Path", engine: Any = "local"
                                          "params": [dataclasses.asdict(p) for p in mset.params],
                                          "unidentified": mset.unidentified, "candidates": rows,
                                          "chosen": chosen[mset.name]}
-            for label, knobs in _predicted_benches(mset, best["knobs"]):
+            for label, knobs in predicted_benches(mset, best["knobs"]):
                 atomic_write_text(out / "chosen" / f"{label}.json", json.dumps(
                     {"set": mset.name, "label": label, "knobs": knobs,
-                     "experiment_changes": _changes(spec, knobs, label)}, indent=1, default=_json))
+                     "experiment_changes": _changes(spec, knobs, label)}, indent=1, default=json_default))
             _write_record(out, record)
     finally:
         if owned:
@@ -421,7 +425,7 @@ def run_calibration(path: "str | Path", out: "str | Path", engine: Any = "local"
     return record
 
 
-def _predicted_benches(mset: MechanismSet, knobs: dict) -> list[tuple[str, dict]]:
+def predicted_benches(mset: MechanismSet, knobs: dict) -> list[tuple[str, dict]]:
     """(label, knobs) of each bench the prediction runs for a set: the chosen values, once per
     combination of the values sequential order could not choose between."""
     if not mset.unidentified:
@@ -440,7 +444,8 @@ def _show(v: Any) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
-def _json(v: Any) -> Any:
+def json_default(v: Any) -> Any:
+    """``json.dumps``'s ``default`` for the records: NumPy scalars and tuples."""
     if isinstance(v, (np.floating, np.integer)):
         return v.item()
     if isinstance(v, tuple):
@@ -449,7 +454,7 @@ def _json(v: Any) -> Any:
 
 
 def _write_record(out: Path, record: dict) -> None:
-    atomic_write_text(out / "calibration.json", json.dumps(record, indent=1, default=_json))
+    atomic_write_text(out / "calibration.json", json.dumps(record, indent=1, default=json_default))
     atomic_write_text(out / "calibration.md", calibration_markdown(record))
 
 
@@ -476,152 +481,3 @@ def calibration_markdown(record: dict) -> str:
         met = sum(f["met"] for f in best["fits"] if f["fit"])
         lines += ["", f"{met} of {sum(f['fit'] for f in best['fits'])} fitted targets met.", ""]
     return "\n".join(lines)
-
-
-# -- the prediction --------------------------------------------------------------------------------
-def bootstrap_over_plants(run: Path, draws: int, seed: int, threshold: float = 0.5,
-                          progress: bool = False) -> dict:
-    """Per tracker of a finished run (its main configurations and each network at lambda = 1)
-    and order: the metrics over the run's test plants, and ``draws`` bootstrap draws of the test
-    plants (with replacement; the same draws for every tracker and order), each evaluated
-    combined over the drawn plants on every subset of the run, then averaged over the subsets.
-    Every plant is tracked once per tracker, order and subset (in its own processing order) and
-    only the evaluation is repeated per draw. Returns ``{label: {order: {"point": {metric: v},
-    "draws": {metric: [...]}}}}``."""
-    from ..progress import progress_bar
-    from .choices import resolve_tracker
-    from .context import RunContext
-    from .evaluate import Cell, cell_sequences, combined_scalars
-
-    ctx = RunContext.open(run, progress=progress)
-    res = ctx.results()
-    setups = {}
-    for t in ctx.cfg.named_trackers():
-        setup, _ = resolve_tracker(ctx, t, res["chosen_lambda"], res["feature_gates"])
-        setups[t.label] = setup
-        if t.network is not None:
-            setups[f"{t.label}, lambda = 1"] = dataclasses.replace(setup, appearance_weight=1.0)
-    test = tuple(ctx.plant_dirs("test"))
-    rng = np.random.default_rng([seed, 8128])
-    picks = [list(range(len(test)))] + [list(rng.integers(0, len(test), len(test))) for _ in range(draws)]
-    subsets = list(range(ctx.cfg.subsets))
-    out: dict = {}
-    jobs = [(lab, order) for lab in setups for order in ctx.cfg.orders]
-    for lab, order in progress_bar(jobs, desc="bootstrap", enabled=progress):
-        cell = Cell(setups[lab], test, "paper", threshold=threshold)
-        ctx.prepare(cell.setup, [Path(p) for p in test], "paper")
-        per_subset = [cell_sequences(ctx, cell, order, s)[:2] for s in subsets]
-        means = []
-        for pick in picks:
-            vals = [combined_scalars([pairs[i] for i in pick], [lengths[i] for i in pick])
-                    for pairs, lengths in per_subset]
-            means.append({m: float(np.mean([v[m] for v in vals])) for m in _METRICS})
-        out.setdefault(lab, {})[order] = {"point": means[0], "draws": {m: [d[m] for d in means[1:]] for m in _METRICS}}
-    return out
-
-
-def _interval(values: Sequence[float]) -> list:
-    return [float(np.percentile(values, 2.5)), float(np.percentile(values, 97.5))] if len(values) else [math.nan] * 2
-
-
-def run_prediction(path: "str | Path", out: "str | Path", engine: Any = "local", workers: int = 0,
-                   progress: bool = True, log: Callable[[str], None] = print, draws: int = 200,
-                   ray_address: Optional[str] = None, search_record: "str | Path | None" = None) -> dict:
-    """Every chosen bench of a finished search, frozen, on the prediction protocol at the
-    prediction seed (both orders), in ``out/predict/<bench>/``; then the bootstrap over plants and
-    the held-out comparison: ``out/prediction.{json,md}``.
-
-    The search is ``out/calibration.json``, or ``search_record`` (a search record such as the
-    checked-in ``calibration/bench-v1.result.json``), so that the prediction can be rerun from
-    the committed choice without repeating the search."""
-    from .engines import make_engine
-
-    spec = load_spec(path)
-    out = Path(out)
-    source = Path(search_record) if search_record is not None else out / "calibration.json"
-    if not source.exists():
-        raise ValueError(f"{source}: no finished search record; run minksort calibrate without --predict "
-                         "first, or pass --search-record")
-    try:
-        record = json.loads(source.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{source}: not a search record ({exc})") from None
-    if not isinstance(record, dict) or not isinstance(record.get("sets"), dict):
-        raise ValueError(f"{source}: not a search record (no 'sets' table)")
-    if record.get("spec") != spec.path.name:
-        raise ValueError(f"{source}: is the search of {record.get('spec')!r}, not of {spec.path.name!r}")
-    missing = [s.name for s in spec.sets if s.name not in record["sets"]]
-    if missing:
-        raise ValueError(f"{out}: the search has not finished set(s) {missing}")
-    if spec.held_out_path is None:
-        raise ValueError(f"{spec.path}: names no held_out file")
-    held = load_targets(spec.held_out_path, orders=("random",))
-    benches = []
-    for mset in spec.sets:
-        benches += [(mset.name, label, knobs)
-                    for label, knobs in _predicted_benches(mset, record["sets"][mset.name]["chosen"]["knobs"])]
-    owned = isinstance(engine, str)
-    eng = make_engine(engine, workers, ray_address) if owned else engine
-    donors: list = []
-    pred: dict = {"spec": spec.path.name, "predict_preset": spec.predict_preset, "predict_seed": spec.predict_seed,
-                  "search": {s: record["sets"][s]["chosen"]["candidate"] for s in record["sets"]},
-                  "draws": draws, "held_out": held.name, "benches": {}}
-    try:
-        for set_name, label, knobs in benches:
-            cfg = candidate_config(spec, knobs, "predict", f"{spec.path}: {label}", label)
-            where = out / "predict" / label
-            log(f"== predict {label}")
-            _experiment(cfg, where, spec.predict_seed, donors, eng, workers, progress, log)
-            boot = bootstrap_over_plants(where, draws, spec.predict_seed, progress=progress)
-            pred["benches"][label] = {"set": set_name, "knobs": knobs, "trackers": _summarise_boot(boot)}
-            atomic_write_text(out / "prediction.json", json.dumps(pred, indent=1, default=_json))
-    finally:
-        if owned:
-            eng.close()
-    pred["comparisons"] = sum(len(b["trackers"]) for b in pred["benches"].values())
-    atomic_write_text(out / "prediction.json", json.dumps(pred, indent=1, default=_json))
-    atomic_write_text(out / "prediction.md", prediction_markdown(pred, held))
-    return pred
-
-
-def _summarise_boot(boot: dict) -> dict:
-    out = {}
-    for lab, orders in boot.items():
-        e: dict = {}
-        for order, v in orders.items():
-            e[order] = {m: {"value": v["point"][m], "ci95": _interval(v["draws"][m])} for m in _METRICS}
-        if "sequential" in orders and "random" in orders:
-            d = np.asarray(orders["sequential"]["draws"]["HOTA"]) - np.asarray(orders["random"]["draws"]["HOTA"])
-            e["drop"] = {"value": orders["sequential"]["point"]["HOTA"] - orders["random"]["point"]["HOTA"],
-                         "ci95": _interval(d)}
-        out[lab] = e
-    return out
-
-
-def prediction_markdown(pred: dict, held: Targets) -> str:
-    paper = {t["model"]: t["metrics"] for t in held.trackers}
-    tol = float(held.statement.get("hota_tolerance", 4.0))
-    n = pred.get("comparisons") or sum(len(b["trackers"]) for b in pred["benches"].values())
-    lines = [f"# Held-out prediction: random order on the frozen benches (`{pred['predict_preset']}` at seed "
-             f"{pred['predict_seed']}, 95 % intervals from {pred['draws']} bootstrap draws of the test plants)", "",
-             f"{n} held-out comparisons: a test quoted from this table is read at 0.05 / {n} "
-             f"(Bonferroni) = {0.05 / max(n, 1):.4f}.", "",
-             "| bench | tracker | seq HOTA | random HOTA [95 %] | paper random | within "
-             f"{tol:g} | drop [95 %] | random AssA | random IDSW |", "|---|---|---|---|---|---|---|---|---|"]
-    for label, b in pred["benches"].items():
-        for lab, e in b["trackers"].items():
-            seq, rnd = e.get("sequential"), e.get("random")
-            if rnd is None:
-                continue
-            p = paper.get(lab)
-            hv, (lo, hi) = rnd["HOTA"]["value"], rnd["HOTA"]["ci95"]
-            within = "" if p is None else ("yes" if abs(hv - p["HOTA"]) <= tol else "no")
-            drop = e.get("drop")
-            lines.append(f"| {label} | {lab} | {seq['HOTA']['value']:.2f} | {hv:.2f} [{lo:.1f}, {hi:.1f}] | "
-                         f"{'' if p is None else format(p['HOTA'], 'g')} | {within} | "
-                         + ("" if drop is None else f"{drop['value']:.2f} [{drop['ci95'][0]:.1f}, {drop['ci95'][1]:.1f}]")
-                         + f" | {rnd['AssA']['value']:.2f} | {rnd['IDSW']['value']:.1f} |")
-    stmt = held.statement.get("lambda_one_orders_alike")
-    if stmt:
-        lines += ["", f"Paper (Fig. 6): {stmt}. The `lambda = 1` rows' drop is the bench's answer."]
-    return "\n".join(lines) + "\n"
