@@ -180,3 +180,40 @@ def test_the_card_places_each_condition_at_its_leaf_density(cards):
     assert Condition("x", "default", (("plant.leaf_density", 4.0),)).leaf_density() == 4.0
     assert (base / "sort" / "hota_by_leaf_density.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "HOTA by the condition's leaf density" in (base / "sort" / "card.md").read_text()
+
+
+def test_a_tracker_that_asks_for_clouds_gets_them_as_a_class_and_as_a_process(cards, tmp_path):
+    base, cache, c = cards
+    got = {}
+    for name, spec in (("class", "plugins.centroid:Centroid"),
+                       ("cmd", f"cmd:{sys.executable} {HERE / 'plugins' / 'centroid.py'}")):
+        assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", spec, "--out", str(tmp_path / name),
+                         "--cache", str(cache)]) == 0
+        got[name] = load_card(tmp_path / name)
+    # both fail (no card) when a frame comes without one cloud per detection
+    assert got["class"]["conditions"] == got["cmd"]["conditions"]
+    assert got["cmd"]["tracker"]["name"] == "centroid (process)"
+
+
+def test_a_tracker_asking_for_what_the_bench_does_not_give_is_refused(tmp_path, capsys):
+    from minksort.trackers.plugins import load_tracker
+
+    class Greedy:
+        wants = ("rgbd_crops",)
+
+        def reset(self, sequence):
+            pass
+
+        def step(self, frame):
+            return []
+
+    import types
+
+    mod = types.ModuleType("greedy_plugin")
+    mod.Greedy = Greedy
+    sys.modules["greedy_plugin"] = mod
+    try:
+        with pytest.raises(ValueError, match=r"asks for \['rgbd_crops'\], which the bench does not give"):
+            load_tracker("greedy_plugin:Greedy")
+    finally:
+        del sys.modules["greedy_plugin"]

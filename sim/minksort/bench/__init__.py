@@ -228,7 +228,8 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
 
                         info = SequenceInfo(f"{cond.name}/{Path(d).name}/{order}/{s}", len(proc), dict(reader.intrinsics))
                         t0 = time.perf_counter()
-                        rows = track_frames(session.sequence(info), dets, proc, cameras=camera)
+                        rows = track_frames(session.sequence(info), dets, proc, cameras=camera,
+                                            clouds="clouds" in session.wants)
                         seconds += time.perf_counter() - t0
                         frames += len(proc)
                         gt = renumber_gt(inp.gt_rows, proc)

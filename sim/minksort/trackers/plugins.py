@@ -14,6 +14,12 @@ A tracker spec names where a tracker comes from (:func:`load_tracker`):
   {"means", "covs", "boxes", "scores", "radii"}}``, each answered by ``{"ids": [...]}``; at the
   end ``{"type": "end"}``.
 
+A tracker may ask for more of each detection than the default fields: a class by a ``wants``
+attribute, a process by ``"wants"`` in its ready answer, naming inputs of :data:`EXTRA_INPUTS`
+(``"clouds"``: each detection's (P, 6) world XYZRGB points; in a ``frame`` message
+``detections.clouds``, one list of ``[x, y, z, r, g, b]`` per detection). An unknown name is an
+error before the first frame.
+
 Either way a tracker sees one frame at a time and never the ground truth: frame k is handed
 over only once the answer for frame k - 1 is in. ``ids`` has one integer per detection; an id
 <= 0 means "not reported" (no output row). A tracker that crashes, hangs past the per-frame
@@ -39,7 +45,8 @@ import numpy as np
 from ..pipeline.frames import Frame
 from ..workers import child_environment
 
-__all__ = ["PROTOCOL", "TrackerError", "TrackerSession", "load_tracker", "frame_message", "DEFAULT_TIMEOUT"]
+__all__ = ["PROTOCOL", "TrackerError", "TrackerSession", "load_tracker", "frame_message", "DEFAULT_TIMEOUT",
+           "EXTRA_INPUTS"]
 
 #: the name and version of the JSON-lines protocol of ``cmd:`` trackers
 PROTOCOL = "minksort-bench/1"
@@ -47,6 +54,8 @@ PROTOCOL = "minksort-bench/1"
 DEFAULT_TIMEOUT = 30.0
 #: ``importlib.metadata`` entry-point group of installed trackers
 ENTRY_POINT_GROUP = "minksort.trackers"
+#: what a tracker may ask for beyond means, covariances, boxes, scores, radii and the camera
+EXTRA_INPUTS = ("clouds",)
 
 
 class TrackerError(ValueError):
@@ -72,6 +81,8 @@ class TrackerSession(abc.ABC):
     feeds; ``close()`` ends it (for a process: ``end``, then waits for it to exit)."""
 
     name: str = "tracker"
+    #: the :data:`EXTRA_INPUTS` this tracker asked for
+    wants: frozenset = frozenset()
 
     @abc.abstractmethod
     def sequence(self, info: SequenceInfo):
@@ -118,6 +129,19 @@ def load_tracker(spec: str, timeout: float = DEFAULT_TIMEOUT, options: Optional[
         raise ValueError(f"tracker {spec!r} needs a run's networks or choices on its training plants: run it "
                          "with `minksort experiment --trackers`")
     return BuiltinSession(named.setup(), spec, options or {})
+
+
+def _wants(asked: Any, name: str) -> frozenset:
+    """The extra inputs a tracker asked for, checked against :data:`EXTRA_INPUTS`."""
+    if asked is None:
+        return frozenset()
+    if isinstance(asked, str) or not all(isinstance(w, str) for w in asked):
+        raise ValueError(f"tracker {name}: 'wants' must be a list of names, got {asked!r}")
+    unknown = sorted(set(asked) - set(EXTRA_INPUTS))
+    if unknown:
+        raise ValueError(f"tracker {name}: asks for {unknown}, which the bench does not give "
+                         f"(it can give {list(EXTRA_INPUTS)})")
+    return frozenset(asked)
 
 
 def _entry_point(name: str):
@@ -172,6 +196,7 @@ class ClassSession(TrackerSession):
             if not callable(getattr(self.obj, method, None)):
                 raise ValueError(f"tracker {name}: {type(self.obj).__name__} has no {method}() method")
         self.name = name
+        self.wants = _wants(getattr(self.obj, "wants", None), name)
 
     def sequence(self, info: SequenceInfo):
         try:
@@ -205,7 +230,9 @@ def frame_message(frame: Frame) -> dict:
             "intrinsics": None if cam is None else dict(cam.intrinsics),
             "detections": {"means": frame.means.tolist(), "covs": frame.covs.tolist(),
                            "boxes": frame.boxes.tolist(), "scores": frame.scores.tolist(),
-                           "radii": None if frame.radii is None else frame.radii.tolist()}}
+                           "radii": None if frame.radii is None else frame.radii.tolist(),
+                           **({} if frame.clouds is None else
+                              {"clouds": [np.asarray(c, dtype=np.float64).tolist() for c in frame.clouds]})}}
 
 
 class CommandSession(TrackerSession):
@@ -227,6 +254,11 @@ class CommandSession(TrackerSession):
         if answer.get("type") != "ready":
             self._fail("the hello", f"expected {{\"type\": \"ready\"}}, got {str(answer)[:120]}")
         self.announced = str(answer.get("name", name))
+        try:
+            self.wants = _wants(answer.get("wants"), name)
+        except ValueError:
+            self.close()
+            raise
 
     def sequence(self, info: SequenceInfo):
         self._send({"type": "sequence", **info.as_dict()}, f"sequence {info.name}")
