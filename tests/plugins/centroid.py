@@ -5,12 +5,11 @@ tests/plugins/centroid.py``) that must give the same card."""
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from nearest import Nearest  # noqa: E402
+from nearest import Nearest, serve  # noqa: E402
 
 
 def centroid(cloud) -> list:
@@ -31,24 +30,8 @@ class Centroid(Nearest):
 
 def main() -> int:
     t = Centroid()
-    for line in sys.stdin:
-        msg = json.loads(line)
-        kind = msg.get("type")
-        if kind == "hello":
-            reply = {"type": "ready", "name": "centroid (process)", "wants": ["clouds"]}
-        elif kind == "sequence":
-            t.reset(msg)
-            continue
-        elif kind == "frame":
-            d = msg["detections"]
-            reply = {"ids": t.assign([centroid(c) for c in d["clouds"]], d["scores"])}
-        elif kind == "end":
-            return 0
-        else:
-            continue
-        sys.stdout.write(json.dumps(reply) + "\n")
-        sys.stdout.flush()
-    return 0
+    return serve({"type": "ready", "name": "centroid (process)", "wants": ["clouds"]}, t.reset,
+                 lambda d: t.assign([centroid(c) for c in d["clouds"]], d["scores"]))
 
 
 if __name__ == "__main__":

@@ -45,20 +45,19 @@ class Nearest:
         return out
 
 
-def main() -> int:
-    """The JSON-lines client: answer every message of minksort-bench/1 on stdin."""
-    t = Nearest()
+def serve(ready: dict, reset, frame_ids) -> int:
+    """Answer every message of minksort-bench/1 on stdin: ``ready`` to the hello, ``reset(msg)``
+    per sequence, ``frame_ids(msg["detections"])`` per frame."""
     for line in sys.stdin:
         msg = json.loads(line)
         kind = msg.get("type")
         if kind == "hello":
-            reply = {"type": "ready", "name": "nearest (process)"}
+            reply = ready
         elif kind == "sequence":
-            t.reset(msg)
+            reset(msg)
             continue
         elif kind == "frame":
-            d = msg["detections"]
-            reply = {"ids": t.assign(d["means"], d["scores"])}
+            reply = {"ids": frame_ids(msg["detections"])}
         elif kind == "end":
             return 0
         else:
@@ -66,6 +65,12 @@ def main() -> int:
         sys.stdout.write(json.dumps(reply) + "\n")
         sys.stdout.flush()
     return 0
+
+
+def main() -> int:
+    """The JSON-lines client of the nearest-object tracker."""
+    t = Nearest()
+    return serve({"type": "ready", "name": "nearest (process)"}, t.reset, lambda d: t.assign(d["means"], d["scores"]))
 
 
 if __name__ == "__main__":
