@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import __version__
 from ..evaluation import evaluate_sequences
-from ..experiments.evaluate import gt_range, gt_visibility, metrics_by_bins, metrics_by_visibility, views_since_seen
+from ..experiments.evaluate import gt_range, gt_visibility, metrics_by_bins, views_since_seen, visibility_bin_labels
 from ..io.atomic import atomic_write_json, atomic_write_text, file_digest
 from ..io.detections import select_detections
 from ..io.toml import load_toml
@@ -59,10 +59,13 @@ VISIBILITY_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 VIEWS_SINCE_SEEN_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, math.inf)
 #: camera-to-fruit distance (m) bins: the paths' radii lie between 0.3 and 0.4 m
 RANGE_BINS = (0.0, 0.25, 0.35, 0.5, math.inf)
-#: the card's breakdowns by a per-GT-row quantity: key -> (metric, bin edges, axis label)
-BREAKDOWNS = {"hota_by_visibility": ("HOTA", VISIBILITY_BINS, "GT visible fraction"),
-              "assa_by_views_since_seen": ("AssA", VIEWS_SINCE_SEEN_BINS, "steps since last seen (0: first sight)"),
-              "hota_by_range": ("HOTA", RANGE_BINS, "camera-to-fruit distance (m)")}
+#: the card's breakdowns by a per-GT-row quantity: key -> (metric, bin edges, axis label, bin
+#: names; None: "lo-hi"). The visible-fraction bins are named as the experiment's occlusion stage names them
+BREAKDOWNS = {"hota_by_visibility": ("HOTA", VISIBILITY_BINS, "GT visible fraction",
+                                     visibility_bin_labels(VISIBILITY_BINS)),
+              "assa_by_views_since_seen": ("AssA", VIEWS_SINCE_SEEN_BINS, "steps since last seen (0: first sight)",
+                                           None),
+              "hota_by_range": ("HOTA", RANGE_BINS, "camera-to-fruit distance (m)", None)}
 
 
 @dataclass(frozen=True)
@@ -241,9 +244,8 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
                         values["hota_by_range"].append(gt_range(pairs[-1][0], proc, reader.pose))
                     m = evaluate_sequences(pairs, seq_lengths=lengths)["COMBINED"]
                     subsets.append({k: float(m[k]) for k in CARD_METRICS})
-                    for key, (_, edges, _) in BREAKDOWNS.items():
-                        by_key = (metrics_by_visibility if key == "hota_by_visibility" else metrics_by_bins)(
-                            pairs, lengths, values[key], edges)
+                    for key, (_, edges, _, labels) in BREAKDOWNS.items():
+                        by_key = metrics_by_bins(pairs, lengths, values[key], edges, labels)
                         rows_in = np.concatenate(values[key]) if values[key] else np.zeros(0)
                         for (b, got), lo, hi in zip(by_key.items(), edges[:-1], edges[1:]):
                             got["gt_rows"] = int(np.sum((rows_in >= lo) & (rows_in < hi)))
@@ -251,7 +253,7 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
                 per_order[order] = {k: {"subsets": [x[k] for x in subsets],
                                         "mean": float(np.mean([x[k] for x in subsets])),
                                         "interval95": _interval([x[k] for x in subsets])} for k in CARD_METRICS}
-                for key, (metric, _, _) in BREAKDOWNS.items():
+                for key, (metric, *_) in BREAKDOWNS.items():
                     got = bin_subsets[key]
                     # a subset without GT rows in a bin has no value there (null), not 0
                     by_bins[key][order] = {b: _bin_entry(metric, [v[b] for v in got]) for b in got[0]}
@@ -358,7 +360,7 @@ def plot_card(card: dict, out: Path) -> list[Path]:
     ax.set(ylabel="HOTA", title=f"{card['tracker']['spec']} on {card['suite']['name']} v{card['suite']['version']}")
     ax.legend(fontsize=8)
     paths = [save_figure(plt, fig, out / "hota.png")]
-    for key, (metric, _, xlabel) in BREAKDOWNS.items():
+    for key, (metric, _, xlabel, _) in BREAKDOWNS.items():
         if key not in card:  # a card written before the breakdown existed
             continue
         fig, axes = plt.subplots(1, len(conds), figsize=(3.2 * len(conds), 3.0), squeeze=False)

@@ -30,7 +30,7 @@ from ..trackers import TrackerSetup
 from .context import RunContext, context_key, worker_context
 
 __all__ = ["Cell", "evaluate_trackers", "evaluate_cell", "cell_sequences", "combined_scalars", "selected_detections", "metrics_by_visibility",
-           "metrics_by_bins", "views_since_seen", "gt_range", "gt_visibility", "MIN_PARALLEL_JOBS"]
+           "metrics_by_bins", "visibility_bin_labels", "views_since_seen", "gt_range", "gt_visibility", "MIN_PARALLEL_JOBS"]
 
 #: fewer jobs than this run in this process: starting workers (a fresh interpreter each, then
 #: loading the plants) costs more than ~40 jobs of 30-60 ms (benches/bench_protocol.py)
@@ -164,8 +164,13 @@ def metrics_by_visibility(pairs: list, seq_lengths: list, visibility: list, edge
     """Combined scalar metrics per ground-truth visibility bin ``[lo, hi)`` of ``edges``
     (:func:`metrics_by_bins`). ``visibility``: per sequence, the visible fraction of each of its
     renumbered GT rows (:func:`gt_visibility`)."""
-    labels = [f"{lo:.2f}-{min(hi, 1.0):.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
-    return metrics_by_bins(pairs, seq_lengths, visibility, edges, labels)
+    return metrics_by_bins(pairs, seq_lengths, visibility, edges, visibility_bin_labels(edges))
+
+
+def visibility_bin_labels(edges: Sequence[float]) -> list[str]:
+    """``"0.75-1.00"``-style names of visible-fraction bins (the top edge, above 1 so that 1.0
+    falls in the last bin, shown as 1.00)."""
+    return [f"{lo:.2f}-{min(hi, 1.0):.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
 
 
 def views_since_seen(gt_rows_renumbered: np.ndarray) -> np.ndarray:
