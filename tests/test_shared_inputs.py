@@ -107,3 +107,91 @@ def test_sweep_cells_share_inputs_and_get_the_results_they_get_alone(tmp_path):
     for name in ("base", "gate-9", "floor-0.3", "l515"):
         assert _tables(cells / name) == _tables(alone / "cells" / name), name
     assert _tables(cells / "base") != _tables(cells / "gate-9")  # the option did change the tracks
+
+
+def _fake_run(root, cfg, files: dict, finished: bool = True):
+    """A run folder holding ``files`` (relative path -> text), finished or not."""
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    if finished:
+        (root / "results.json").write_text("{}")
+    return root
+
+
+def test_the_input_cache_keeps_each_level_by_key_and_gives_it_to_a_new_run(tmp_path):
+    from minksort.experiments.shared_inputs import InputCache
+
+    cfg = get_preset("tiny")
+    run = _fake_run(tmp_path / "run", cfg, {"data/test/plant-0000/gt.txt": "gt", "models/ce.safetensors": "net",
+                                            "models/detection_covariance.json": "R",
+                                            "detections/test/plant-0000.paper.npz": "dets"})
+    cache = InputCache(tmp_path / "cache")
+    assert cache.fetch(tmp_path / "new0", cfg, 0) == {}  # nothing yet
+    added = cache.store(run, cfg, 0)
+    assert set(added) == {"data", "models", "detections"}
+    assert cache.store(run, cfg, 0) == {}  # already held
+    det = cache.entry("detections", input_key(cfg, 0, "detections"))
+    assert (det / "models" / "detection_covariance.json").exists() and not (det / "models" / "ce.safetensors").exists()
+    # another detector: plants and networks from the cache, no detections
+    other = dataclasses.replace(cfg, detector_overrides={"bias": 1.0})
+    assert set(cache.fetch(tmp_path / "new", other, 0)) == {"data", "models"}
+    assert os.path.samefile(run / "data/test/plant-0000/gt.txt", tmp_path / "new/data/test/plant-0000/gt.txt")
+    assert not (tmp_path / "new" / "detections").exists()
+    assert not (tmp_path / "new" / "models" / "detection_covariance.json").exists()
+    # a run already started takes nothing; an unfinished run is not stored
+    (tmp_path / "started").mkdir()
+    (tmp_path / "started" / "config.json").write_text("{}")
+    assert cache.fetch(tmp_path / "started", cfg, 0) == {}
+    with pytest.raises(ValueError, match="not a finished run"):
+        cache.store(_fake_run(tmp_path / "half", cfg, {"data/x": "x"}, finished=False), cfg, 0)
+
+
+def test_the_input_cache_trims_the_least_recently_used_first(tmp_path):
+    from minksort.experiments.shared_inputs import InputCache
+
+    cache = InputCache(tmp_path / "cache")
+    cfgs = [dataclasses.replace(get_preset("tiny"), sim_overrides={"views.radius": r}) for r in (0.30, 0.31, 0.32)]
+    for i, cfg in enumerate(cfgs):
+        cache.store(_fake_run(tmp_path / f"run{i}", cfg, {"data/test/a.bin": "x" * 1000}), cfg, 0)
+    keys = [input_key(c, 0, "data") for c in cfgs]
+    for k, t in zip(keys, (1002, 1000, 1001)):  # last used: 1, then 2, then 0
+        os.utime(cache.entry("data", k) / "entry.json", (t, t))
+    assert [e["key"] for e in cache.entries()] == [keys[0], keys[2], keys[1]]  # most recent first
+    sizes = {e["key"]: e["bytes"] for e in cache.entries()}
+    removed = cache.trim(sizes[keys[0]] + sizes[keys[2]])
+    assert [e["key"] for e in removed] == [keys[1]]
+    assert not cache.entry("data", keys[1]).exists() and cache.entry("data", keys[0]).exists()
+    # a limit on the cache trims as it stores
+    limited = InputCache(tmp_path / "cache", max_bytes=0)
+    limited.store(tmp_path / "run1", cfgs[1], 0)
+    assert limited.entries() == []
+    with pytest.raises(ValueError, match="size limit"):
+        InputCache(tmp_path / "c2", max_bytes=-1)
+
+
+def test_experiments_through_the_input_cache_get_the_results_they_get_alone(tmp_path, capsys):
+    from minksort.cli import main as cli_main
+
+    cache = tmp_path / "cache"
+    base = ["experiment", "--preset", "tiny", "--no-progress", "--input-cache", str(cache)]
+    assert cli_main(base + ["--out", str(tmp_path / "a")]) == 0
+    assert cli_main(base + ["--out", str(tmp_path / "b"), "--trackers", "3d-sort+tentative"]) == 0
+    assert cli_main(["experiment", "--preset", "tiny", "--no-progress", "--out", str(tmp_path / "alone"),
+                     "--trackers", "3d-sort+tentative"]) == 0
+    plant = "data/test/plant-0000/gt.txt"
+    assert os.path.samefile(tmp_path / "a" / plant, tmp_path / "b" / plant)
+    assert not os.path.samefile(tmp_path / "a" / plant, tmp_path / "alone" / plant)
+    assert _tables(tmp_path / "b") == _tables(tmp_path / "alone")
+    capsys.readouterr()
+    assert cli_main(["cache", "list", "--cache", str(cache)]) == 0
+    listed = capsys.readouterr().out
+    assert "data" in listed and "detections" in listed and "3 entries" in listed
+    assert cli_main(["cache", "clear", "--cache", str(cache)]) == 0
+    assert "removed 3 entries" in capsys.readouterr().out
+    # the runs keep their files: the cache only held links
+    assert (tmp_path / "b" / plant).exists()
+    assert cli_main(["cache", "list", "--cache", str(tmp_path / "none")]) == 1
+    assert "no such cache folder" in capsys.readouterr().err
+    assert cli_main(["experiment", "--preset", "tiny", "--out", str(tmp_path / "c"), "--input-cache-max-gb", "1"]) == 1
+    assert "needs --input-cache" in capsys.readouterr().err

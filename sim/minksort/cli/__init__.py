@@ -29,6 +29,7 @@ COMMAND_MODULES = [
     "minksort.cli.train",       # train
     "minksort.cli.experiment",  # experiment
     "minksort.cli.sweep",       # sweep
+    "minksort.cli.cache",       # cache list / trim / clear (the input cache of experiment and sweep)
     "minksort.cli.calibrate",   # calibrate (the bench fitted to sequential statistics; --predict)
     "minksort.cli.analyse",     # analyse NAME RUN (studies of a finished run)
     "minksort.cli.bench",       # bench list / run / compare (a tracker of your own through a suite)

@@ -7,6 +7,34 @@ from pathlib import Path
 from ..experiments.config import EXPERIMENT_PRESETS, get_preset
 
 
+def add_input_cache_arguments(p) -> None:
+    """``--input-cache`` and ``--input-cache-max-gb`` (shared with ``minksort sweep``)."""
+    p.add_argument("--input-cache", metavar="DIR", default=None,
+                   help="a folder of finished runs' plants, networks and detections by the configuration "
+                        "that determines them: the run takes what matches and adds its own when finished "
+                        "(default $MINKSORT_INPUT_CACHE; unset: none). minksort cache list/trim/clear")
+    p.add_argument("--input-cache-max-gb", type=float, default=None, metavar="GB",
+                   help="with --input-cache: after adding, remove the least recently used entries "
+                        "beyond this size")
+
+
+def input_cache_of(args):
+    """The :class:`~minksort.experiments.shared_inputs.InputCache` the arguments name, or None."""
+    import os
+
+    from ..experiments.shared_inputs import INPUT_CACHE_ENV, InputCache
+
+    root = args.input_cache or os.environ.get(INPUT_CACHE_ENV) or None
+    if args.input_cache_max_gb is not None and args.input_cache_max_gb < 0:
+        raise ValueError(f"--input-cache-max-gb must be >= 0, got {args.input_cache_max_gb:g}")
+    if root is None:
+        if args.input_cache_max_gb is not None:
+            raise ValueError("--input-cache-max-gb needs --input-cache (or $MINKSORT_INPUT_CACHE)")
+        return None
+    limit = None if args.input_cache_max_gb is None else int(args.input_cache_max_gb * 1e9)
+    return InputCache(root, max_bytes=limit)
+
+
 def add_engine_arguments(p) -> None:
     """``--engine`` and ``--ray-address`` (shared with ``minksort sweep``)."""
     p.add_argument("--engine", choices=("local", "ray"), default="local",
@@ -44,6 +72,7 @@ def register_cli(subparsers) -> None:
                         "+frustum or +occlusion, then +tentative, +soft-gate or +public-code "
                         "(minksort.trackers)")
     add_engine_arguments(p)
+    add_input_cache_arguments(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cli)
 
@@ -63,9 +92,11 @@ def _cli(args) -> int:
         overrides["trackers"] = names
     cfg = get_preset(args.preset, **overrides)
     cfg.named_trackers()  # an unknown name is an error before the run folder is touched
+    cache = input_cache_of(args)
     try:
         exp = Experiment(cfg, args.out, seed=args.seed, workers=args.workers,
-                         progress=not args.no_progress, engine=args.engine, ray_address=args.ray_address)
+                         progress=not args.no_progress, engine=args.engine, ray_address=args.ray_address,
+                         input_cache=cache)
     except RayMissing as exc:  # the ray extra is missing: one clear line, as for bad input
         raise ValueError(str(exc)) from None
     results = exp.run()

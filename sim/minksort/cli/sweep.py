@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .experiment import add_engine_arguments
+from .experiment import add_engine_arguments, add_input_cache_arguments, input_cache_of
 
 
 def register_cli(subparsers) -> None:
@@ -24,6 +24,7 @@ def register_cli(subparsers) -> None:
                    help="every cell renders, trains and detects itself (default: a cell takes the plants, "
                         "networks and detections of a finished cell whose configuration determines them alike)")
     add_engine_arguments(p)
+    add_input_cache_arguments(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cli)
 
@@ -32,9 +33,11 @@ def _cli(args) -> int:
     from ..experiments.engines import RayMissing
     from ..experiments.sweep import run_sweep
 
+    cache = input_cache_of(args)
     try:
         rows = run_sweep(args.spec, args.out, workers=args.workers, progress=not args.no_progress,
-                         only=args.only, engine=args.engine, ray_address=args.ray_address, share=not args.no_share)
+                         only=args.only, engine=args.engine, ray_address=args.ray_address, share=not args.no_share,
+                         input_cache=cache)
     except RayMissing as exc:  # the ray extra is missing: one clear line, as for bad input
         raise ValueError(str(exc)) from None
     print((Path(args.out) / "sweep.md").read_text() if rows else "no cells run")

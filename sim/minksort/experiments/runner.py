@@ -42,6 +42,7 @@ from . import report
 from .config import ExperimentConfig
 from .context import Cancelled, RunContext
 from .engines import Engine, make_engine
+from .shared_inputs import InputCache
 from .stages import PROTOCOL, RunState, jsonable
 from .stages.occlusion import mean_visible_fraction
 from .stats import summarise
@@ -54,12 +55,17 @@ class Experiment:
 
     ``workers``: 0 = one process per core (the jobs are independent, so results do not depend
     on it). ``engine``: a name (``local``, ``ray``: the run's own, closed when it ends) or an
-    :class:`~.engines.Engine` of the caller's (a sweep shares one over its cells)."""
+    :class:`~.engines.Engine` of the caller's (a sweep shares one over its cells).
+    ``input_cache``: an :class:`~.shared_inputs.InputCache` the run takes its plants, networks
+    and detections from where it holds them, and gives its own to once finished."""
 
     def __init__(self, cfg: ExperimentConfig, out: "str | os.PathLike", seed: int = 0,
                  workers: int = 0, progress: bool = True, log: Callable[[str], None] = print,
-                 engine: "str | Engine" = "local", ray_address: "str | None" = None):
+                 engine: "str | Engine" = "local", ray_address: "str | None" = None,
+                 input_cache: "InputCache | None" = None):
         self.cfg = cfg
+        # plants, networks and detections of earlier runs with the same determining configuration
+        self.input_cache = input_cache
         self.seed = int(seed)
         self.workers = int(workers) if int(workers) > 0 else (os.cpu_count() or 1)
         self._owns_engine = isinstance(engine, str)
@@ -111,7 +117,13 @@ class Experiment:
             remove_temporaries(self.out)
             self.ctx.cancel.clear()
             try:
+                if self.input_cache is not None:
+                    used = self.input_cache.fetch(self.out, self.cfg, self.seed)
+                    if used:
+                        self.log(f"[input cache] {', '.join(used)} from {self.input_cache.root}")
                 results = self._run()
+                if self.input_cache is not None:
+                    self.input_cache.store(self.out, self.cfg, self.seed)
                 if self.cfg.baselines:
                     from ..studies import run_study
 

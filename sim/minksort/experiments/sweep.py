@@ -451,14 +451,16 @@ def cell_dir(out: Path, name: str) -> Path:
 
 def run_sweep(path: "str | Path", out: "str | Path", workers: int = 0, progress: bool = True,
               log: Callable[[str], None] = print, only: list[str] | None = None,
-              engine: Any = "local", ray_address: str | None = None, share: bool = True) -> list[dict]:
+              engine: Any = "local", ray_address: str | None = None, share: bool = True,
+              input_cache: Any = None) -> list[dict]:
     """Run every cell (or the cells named in ``only``; the others' finished results stay in the
     tables) of the sweep file into ``out``, on ``engine`` (a name of :data:`.engines.ENGINES` or
     an Engine, shared by every cell).
 
     With ``share``, a cell starts with the plants, networks and detections of a finished cell
     whose configuration determines them alike (:func:`.shared_inputs.share_inputs`, hard links):
-    cells that differ only in a detector threshold or a tracker option track and evaluate only."""
+    cells that differ only in a detector threshold or a tracker option track and evaluate only.
+    ``input_cache`` (an :class:`.shared_inputs.InputCache`) is given to every cell's experiment."""
     from ..progress import progress_bar
     from .engines import make_engine
     from .runner import Experiment
@@ -495,7 +497,7 @@ def run_sweep(path: "str | Path", out: "str | Path", workers: int = 0, progress:
                 if shared:
                     log(f"   shared: {', '.join(f'{k} of {Path(v).name}' for k, v in sorted(shared.items()))}")
             exp = Experiment(cell.cfg, where, seed=cell.seed, workers=workers, progress=progress, log=log,
-                             engine=eng)
+                             engine=eng, input_cache=input_cache)
             rows += sweep_rows(cell.labels, exp.run())
             _write(out, spec, cells, rows)
             bar.update(1)

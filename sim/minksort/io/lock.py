@@ -54,7 +54,7 @@ try:
 except ImportError:  # not POSIX: the exclusive create alone, no guard
     fcntl = None
 
-__all__ = ["LOCK_NAME", "LockedError", "OutputLock", "output_lock", "lock_path", "read_lock", "pid_alive",
+__all__ = ["folder_flock", "LOCK_NAME", "LockedError", "OutputLock", "output_lock", "lock_path", "read_lock", "pid_alive",
            "process_start_ticks", "OWNER_ENV", "owned_processes", "reap_orphans"]
 
 LOCK_NAME = ".minksort.lock"
@@ -267,8 +267,11 @@ def _create_exclusive(path: str, data: bytes) -> None:
 
 
 @contextlib.contextmanager
-def _guard(folder: str) -> Iterator[None]:
-    """``flock`` on ``folder`` for the few system calls of an acquire or release."""
+def folder_flock(folder: str) -> Iterator[None]:
+    """``flock`` on ``folder`` (waiting for it): for the few system calls of an acquire or
+    release here, and for short critical sections of other modules (the input cache). The
+    kernel drops it when the holder dies, so it never goes stale. Without ``fcntl`` (Windows) a
+    no-op."""
     if fcntl is None:
         yield
         return
@@ -303,7 +306,7 @@ class OutputLock:
         os.makedirs(folder, exist_ok=True)
         rec = _record(self.command)
         data = (json.dumps(rec, indent=1, sort_keys=True) + "\n").encode()
-        with _guard(folder):
+        with folder_flock(folder):
             # every lock operation runs under the guard, so a temporary record file seen now
             # belongs to a process that died creating its lock
             for name in os.listdir(folder) if fcntl is not None else []:
@@ -335,7 +338,7 @@ class OutputLock:
     def release(self) -> None:
         if self.record is None:
             return
-        with contextlib.suppress(FileNotFoundError), _guard(os.path.dirname(self.path)):
+        with contextlib.suppress(FileNotFoundError), folder_flock(os.path.dirname(self.path)):
             now = read_lock(self.path)
             if now and now.get("token") == self.record["token"]:
                 os.unlink(self.path)
