@@ -14,25 +14,40 @@ import pytest
 from minksort.sim.config import resolve_config
 from minksort.sim.plants import FRUIT_DEFAULTS, PLANT_DEFAULTS, generate_plant
 
-#: sha256 of the fruit list of seeds 3 and 11 at the defaults, recorded with the generator of
-#: before the [fruit] table existed: the defaults must keep every draw
-FIRST_FRUIT = {3: "31de4393f0d193e17041d15b04d1900e4d44febba911acf9f8a43ac045764aa3",
-               11: "2e7b8fe0d06e3352b83e4c7dfebe17d0a6f840dfcdbccb8b708c5a4ce313a8df"}
+#: sha256 of the fruit list of seeds 3 and 11 at the defaults (floats to 12 digits, _rounded),
+#: the same as the generator of before the [fruit] table existed: the defaults must keep every
+#: draw. (Recomputed rounded where the unrounded digests of that generator still matched, on
+#: numpy's AVX2 path; the AVX-512 path gives the same rounded digests.)
+FIRST_FRUIT = {3: "cd293a9ef2d693bf3b7f5998b2cd8928a61c8f3e123ee86fb97772b752076a37",
+               11: "404af1eba5a0e407c90c7e04c0931d135a81bb51636c7030c6d5442a5aaf2f9f"}
 
 
 #: ... and of the whole plant of those seeds (stem, leaves, trusses, fruits; not the params):
 #: the canopy knobs at their defaults keep every leaf
-FIRST_PLANT = {3: "c46ed46b92356789b90cb79afbb43a38f460a2a1d57a92bc0ce01b44dc4bc305",
-               11: "cec95a16bd6d92af15ddfeb7a278ef49d139ebec1cd6f2d39c369f479b467822"}
+FIRST_PLANT = {3: "29c77697ac3cd57e82931589206a9307381025c46b1ef23b9a239f2a9f69c68f",
+               11: "e67844233d91681722793e5ef1d5eb7783992a1c7f7a0ad6562d5e263c8730f7"}
+
+
+def _rounded(v):
+    """Floats to 12 significant digits: numpy's transcendental functions differ in the last bits
+    between its AVX-512 and AVX2 paths (the leaves' angles; seen on machines of both kinds), and
+    a digest of the draws must not depend on the machine."""
+    if isinstance(v, float):
+        return float(f"{v:.12g}")
+    if isinstance(v, dict):
+        return {k: _rounded(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_rounded(x) for x in v]
+    return v
 
 
 def _digest(p: dict) -> str:
-    return hashlib.sha256(json.dumps(p["fruits"], sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(_rounded(p["fruits"]), sort_keys=True).encode()).hexdigest()
 
 
 def _plant_digest(p: dict) -> str:
     body = {k: v for k, v in p.items() if k not in ("params", "fruit_params")}
-    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(_rounded(body), sort_keys=True).encode()).hexdigest()
 
 
 @pytest.mark.parametrize("seed", sorted(FIRST_FRUIT))
