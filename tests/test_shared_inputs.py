@@ -53,9 +53,12 @@ def test_the_levels_nest_and_an_unknown_level_is_refused():
     floor = dataclasses.replace(cfg, thresholds=(0.3,), main_threshold=0.3)
     assert input_key(cfg, 0, "models") == input_key(floor, 0, "models")
     assert input_key(cfg, 0, "detections") != input_key(floor, 0, "detections")
-    # a run's own R is estimated at its main threshold
+    # a run's own R is estimated at its main threshold: other detections (their covariances), the
+    # same networks (training reads no covariance)
     own = dataclasses.replace(cfg, detection_covariance="training")
-    assert input_key(own, 0, "models") != input_key(dataclasses.replace(own, main_threshold=0.9), 0, "models")
+    higher = dataclasses.replace(own, main_threshold=0.9)
+    assert input_key(own, 0, "detections") != input_key(higher, 0, "detections")
+    assert input_key(own, 0, "models") == input_key(higher, 0, "models") == input_key(cfg, 0, "models")
     with pytest.raises(ValueError, match="unknown input level"):
         input_key(cfg, 0, "tracks")
 
@@ -195,3 +198,20 @@ def test_experiments_through_the_input_cache_get_the_results_they_get_alone(tmp_
     assert "no such cache folder" in capsys.readouterr().err
     assert cli_main(["experiment", "--preset", "tiny", "--out", str(tmp_path / "c"), "--input-cache-max-gb", "1"]) == 1
     assert "needs --input-cache" in capsys.readouterr().err
+
+
+def test_training_reads_no_covariance_so_networks_do_not_depend_on_r():
+    """What lets networks be shared across R (input_key's models level): the training set of
+    detections is the same whatever their covariances."""
+    import numpy as np
+
+    from minksort.perception.training import training_set
+
+    rng = np.random.default_rng(0)
+    dets = {"gt_id": np.array([1, 0, 2]), "mean": rng.normal(size=(3, 3)),
+            "clouds": [rng.normal(size=(5, 6)).astype(np.float32) for _ in range(3)],
+            "cov": np.stack([np.eye(3) * 1e-4] * 3)}
+    other = dict(dets, cov=np.stack([np.eye(3) * 4e-4] * 3))
+    a, b = training_set([(0, dets)]), training_set([(0, other)])
+    assert all(np.array_equal(x, y) for x, y in zip(a[0], b[0])) and len(a[0]) == 2
+    assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])

@@ -31,8 +31,8 @@ INPUT_CACHE_ENV = "MINKSORT_INPUT_CACHE"
 
 def input_key(cfg: ExperimentConfig, seed: int, level: str) -> str:
     """What determines a level of a run's inputs: ``data`` (the plants), ``models`` (the
-    networks: + training, detection options and R's source), ``detections`` (+ detector, the
-    score floor of the detection files, the networks whose features they hold). What is not
+    networks: + training and detection options), ``detections`` (+ detector, the score floor of
+    the detection files, R's source and threshold, the networks whose features they hold). What is not
     here (thresholds above the floor, tracker options, orders, subsets, lambdas) acts only
     downstream of the inputs."""
     if level not in LEVELS:
@@ -42,15 +42,16 @@ def input_key(cfg: ExperimentConfig, seed: int, level: str) -> str:
          "train_plants": cfg.train_plants, "test_plants": cfg.test_plants,
          "leaf_densities": cfg.leaf_densities, "leaf_density_key": cfg.leaf_density_key}
     if level in ("models", "detections"):
-        # the networks learn from the training plants' ground-truth detections, made with the
-        # detection options and R (a run's own R is estimated at its main threshold)
-        d |= {"epochs": cfg.epochs, "net_options": cfg.net_options, "detect_options": cfg.detect_options,
-              "detection_covariance": cfg.detection_covariance,
-              "covariance_threshold": cfg.main_threshold if cfg.detection_covariance == "training" else None}
+        # the networks learn from the clouds, centres and labels of the training plants'
+        # ground-truth detections (made with the detection options; R sets only their covariances,
+        # which training does not read)
+        d |= {"epochs": cfg.epochs, "net_options": cfg.net_options, "detect_options": cfg.detect_options}
     if level == "detections":
-        # the detection files keep the `paper` detections down to the lowest threshold
+        # the detection files keep the `paper` detections down to the lowest threshold, and carry
+        # R's covariances (a run's own R is estimated at its main threshold)
         d |= {"detector_overrides": cfg.detector_overrides, "detection_floor": cfg.detection_floor(),
-              "losses": cfg.losses}
+              "losses": cfg.losses, "detection_covariance": cfg.detection_covariance,
+              "covariance_threshold": cfg.main_threshold if cfg.detection_covariance == "training" else None}
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()
 
 
