@@ -175,7 +175,8 @@ def test_the_card_places_each_condition_at_its_leaf_density(cards):
 
     base, _, c = cards
     suite = load_suite("tiny")
-    assert c["sort"]["leaf_density"] == {cond.name: cond.leaf_density() for cond in suite.conditions}
+    assert c["sort"]["leaf_density"] == {name: cond.leaf_density() for cond in suite.conditions
+                                         for name in (cond.name, cond.name + "+gt-masks")}
     assert Condition("x", "default").leaf_density() == 1.0
     assert Condition("x", "default", (("plant.leaf_density", 4.0),)).leaf_density() == 4.0
     assert (base / "sort" / "hota_by_leaf_density.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -217,3 +218,39 @@ def test_a_tracker_asking_for_what_the_bench_does_not_give_is_refused(tmp_path, 
             load_tracker("greedy_plugin:Greedy")
     finally:
         del sys.modules["greedy_plugin"]
+
+
+def test_the_gt_mask_track_is_the_experiments_evaluation_on_gt_masks(cards):
+    """Each condition is also tracked on ground-truth masks (every GT tomato, no threshold): the
+    card's values are the experiment's evaluation of the same tracker on its `gt` detections."""
+    from minksort.experiments.context import RunContext
+    from minksort.experiments.evaluate import Cell, evaluate_cell
+    from minksort.trackers import TrackerSetup
+
+    base, cache, c = cards
+    suite = load_suite("tiny")
+    assert suite.detections == ("paper", "gt")
+    cond = suite.conditions[0]
+    gt = c["sort"]["conditions"][cond.name + "+gt-masks"]
+    ctx = RunContext(suite.experiment_config(cond), cache / "tiny-v1" / cond.name, suite.seed, progress=False)
+    cell = Cell(TrackerSetup(), tuple(ctx.plant_dirs("test")), "gt", threshold=0.0)
+    for order in suite.orders:
+        theirs = [evaluate_cell(ctx, cell, order, s)["combined"]["HOTA"] for s in range(suite.subsets)]
+        assert gt[order]["HOTA"]["subsets"] == theirs
+    # perfect masks find more of the tomatoes than the simulated detector
+    paper = c["sort"]["conditions"][cond.name]
+    assert gt["sequential"]["DetRe"]["mean"] > paper["sequential"]["DetRe"]["mean"]
+    assert "tiny+gt-masks" in (base / "sort" / "card.md").read_text()
+
+
+@pytest.mark.parametrize("tracks, message", [('["paper", "masks"]', "detections must name distinct tracks"),
+                                             ("[]", "detections must name distinct tracks"),
+                                             ('["gt", "gt"]', "detections must name distinct tracks")])
+def test_a_suite_with_unknown_detection_tracks_is_refused(tmp_path, tracks, message):
+    from minksort.bench import SUITE_DIR
+
+    src = (SUITE_DIR / "tiny.toml").read_text().replace('detections = ["paper", "gt"]', f"detections = {tracks}")
+    path = tmp_path / "s.toml"
+    path.write_text(src)
+    with pytest.raises(ValueError, match=message):
+        load_suite(str(path))

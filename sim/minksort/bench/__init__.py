@@ -52,6 +52,10 @@ SUITE_DIR = resources.files("minksort.sim") / "presets" / "suites"
 CARD_SCHEMA = "minksort-card/1"
 #: what a card holds per condition, order and subset
 CARD_METRICS = ("HOTA", "DetA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW", "IDF1")
+#: a suite's detection tracks: detector -> the suffix of its card conditions. ``paper``: the
+#: simulated Mask R-CNN-like detector at the suite's threshold; ``gt``: ground-truth masks (every
+#: tomato the GT lists, fitted as the detector's masks are), what a tracker does with perfect masks
+DETECTION_TRACKS = {"paper": "", "gt": "+gt-masks"}
 #: ground-truth visible-fraction bins of the card's HOTA breakdown (the experiment's bins)
 VISIBILITY_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 #: processing steps since the object was last in the ground truth (0: first sight): what random
@@ -96,6 +100,8 @@ class Suite:
     subsets: int = 5
     subset_fraction: float = SUBSET_FRACTION
     threshold: float = 0.5
+    #: detection tracks (:data:`DETECTION_TRACKS`): each condition is tracked on each
+    detections: tuple = ("paper",)
     description: str = ""
     #: the definition as read (what the fingerprint hashes)
     definition: dict = field(default_factory=dict, compare=False)
@@ -127,7 +133,7 @@ def load_suite(name_or_path: str) -> Suite:
         path = str(res)
     d = load_toml(path, "suite file")
     known = {"name", "version", "description", "seed", "plants", "views", "width", "height", "min_pixels", "orders",
-             "subsets", "subset_fraction", "threshold", "condition"}
+             "subsets", "subset_fraction", "threshold", "detections", "condition"}
     unknown = sorted(set(d) - known)
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {unknown}")
@@ -139,12 +145,18 @@ def load_suite(name_or_path: str) -> Suite:
                       width=int(d.get("width", 640)), height=int(d.get("height", 480)),
                       min_pixels=int(d.get("min_pixels", 50)), orders=tuple(d.get("orders", ("sequential", "random"))),
                       subsets=int(d.get("subsets", 5)), subset_fraction=float(d.get("subset_fraction", SUBSET_FRACTION)),
-                      threshold=float(d.get("threshold", 0.5)), description=str(d.get("description", "")),
+                      threshold=float(d.get("threshold", 0.5)),
+                      detections=tuple(str(x) for x in d.get("detections", ("paper",))),
+                      description=str(d.get("description", "")),
                       definition=json.loads(json.dumps(d, sort_keys=True)))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: not a suite ({type(exc).__name__}: {exc})") from None
     if not conds or len({c.name for c in conds}) != len(conds):
         raise ValueError(f"{path}: a suite needs conditions with distinct names")
+    unknown = [x for x in suite.detections if x not in DETECTION_TRACKS]
+    if not suite.detections or unknown or len(set(suite.detections)) != len(suite.detections):
+        raise ValueError(f"{path}: detections must name distinct tracks of {sorted(DETECTION_TRACKS)}, "
+                         f"got {list(suite.detections)}")
     return suite
 
 
@@ -169,11 +181,13 @@ def prepare_suite(suite: Suite, cache: "str | os.PathLike", workers: int = 1,
         ctx.out.mkdir(parents=True, exist_ok=True)
         ctx.engine = make_engine("local", workers)
         try:
-            inputs.prepare(ctx, ["test"], [], ["paper"])
+            inputs.prepare(ctx, ["test"], [], list(suite.detections))
         finally:
             ctx.engine.close()
         for d in ctx.plant_dirs("test"):
-            for f in (Path(d) / "sequence.json", Path(d) / "gt.txt", ctx.layout.detections_path(d, "paper")):
+            files = [Path(d) / "sequence.json", Path(d) / "gt.txt"] + [ctx.layout.detections_path(d, det)
+                                                                      for det in suite.detections]
+            for f in files:
                 digest.update(f"{cond.name}/{Path(d).name}/{f.name}:{file_digest(f)}".encode())
         log(f"[suite {suite.name}] condition {cond.name}: {len(ctx.plant_dirs('test'))} plants ready")
     return digest.hexdigest()
@@ -198,6 +212,60 @@ def _bin_entry(metric: str, per_subset: list) -> dict:
             "mean": float(np.mean(have)) if have else None}
 
 
+def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: dict) -> tuple[dict, dict]:
+    """One condition on one detection track: per order the card's metrics over the subsets and
+    the breakdowns; ``clock`` adds up the tracker's time and frames."""
+    per_order: dict = {}
+    by_bins: dict = {k: {} for k in BREAKDOWNS}
+    for order in suite.orders:
+        subsets: list = []
+        bin_subsets: dict = {k: [] for k in BREAKDOWNS}
+        for s in range(suite.subsets):
+            pairs, lengths = [], []
+            values: dict = {k: [] for k in BREAKDOWNS}
+            for p, d in enumerate(ctx.plant_dirs("test")):
+                inp = ctx.plant_inputs(d, det)
+                # ground-truth masks are every GT tomato: no threshold
+                keep = inp.detections["score"] >= (suite.threshold if det == "paper" else -np.inf)
+                dets = select_detections(inp.detections, keep)
+                proc = frame_order(inp.num_frames, order, suite.seed, subset=s, fraction=suite.subset_fraction,
+                                   plant=p)
+                reader = inp.reader
+
+                def camera(n: int, reader=reader):
+                    return Camera(reader.intrinsics, reader.pose(n))
+
+                info = SequenceInfo(f"{label}/{Path(d).name}/{order}/{s}", len(proc), dict(reader.intrinsics))
+                t0 = time.perf_counter()
+                rows = track_frames(session.sequence(info), dets, proc, cameras=camera,
+                                    clouds="clouds" in session.wants)
+                clock["seconds"] += time.perf_counter() - t0
+                clock["frames"] += len(proc)
+                gt = renumber_gt(inp.gt_rows, proc)
+                pairs.append((gt.reshape(-1, 12) if gt.size else np.zeros((0, 12)),
+                              rows.reshape(-1, 13) if rows.size else np.zeros((0, 13))))
+                lengths.append(len(proc))
+                values["hota_by_visibility"].append(gt_visibility(inp.visibility, gt, proc))
+                values["assa_by_views_since_seen"].append(views_since_seen(pairs[-1][0]))
+                values["hota_by_range"].append(gt_range(pairs[-1][0], proc, reader.pose))
+            m = evaluate_sequences(pairs, seq_lengths=lengths)["COMBINED"]
+            subsets.append({k: float(m[k]) for k in CARD_METRICS})
+            for key, (_, edges, _, labels) in BREAKDOWNS.items():
+                by_key = metrics_by_bins(pairs, lengths, values[key], edges, labels)
+                rows_in = np.concatenate(values[key]) if values[key] else np.zeros(0)
+                for (b, got), lo, hi in zip(by_key.items(), edges[:-1], edges[1:]):
+                    got["gt_rows"] = int(np.sum((rows_in >= lo) & (rows_in < hi)))
+                bin_subsets[key].append(by_key)
+        per_order[order] = {k: {"subsets": [x[k] for x in subsets],
+                                "mean": float(np.mean([x[k] for x in subsets])),
+                                "interval95": _interval([x[k] for x in subsets])} for k in CARD_METRICS}
+        for key, (metric, *_) in BREAKDOWNS.items():
+            got = bin_subsets[key]
+            # a subset without GT rows in a bin has no value there (null), not 0
+            by_bins[key][order] = {b: _bin_entry(metric, [v[b] for v in got]) for b in got[0]}
+    return per_order, by_bins
+
+
 def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | os.PathLike",
               timeout: float = 30.0, log: Callable[[str], None] = print, workers: int = 1) -> dict:
     """Track the suite with the tracker ``spec`` (:func:`minksort.trackers.plugins.load_tracker`)
@@ -206,67 +274,24 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
     out = Path(out)
     conditions: dict = {}
     breakdowns: dict = {k: {} for k in BREAKDOWNS}
-    frames = 0
-    seconds = 0.0
+    clock = {"seconds": 0.0, "frames": 0}
     with load_tracker(spec, timeout=timeout) as session:
         declared = getattr(session, "announced", getattr(session, "name", spec))
         for cond, ctx in _contexts(suite, Path(cache)):
-            per_order: dict = {}
-            by_bins: dict = {k: {} for k in BREAKDOWNS}
-            for order in suite.orders:
-                subsets: list = []
-                bin_subsets: dict = {k: [] for k in BREAKDOWNS}
-                for s in range(suite.subsets):
-                    pairs, lengths = [], []
-                    values: dict = {k: [] for k in BREAKDOWNS}
-                    for p, d in enumerate(ctx.plant_dirs("test")):
-                        inp = ctx.plant_inputs(d, "paper")
-                        dets = select_detections(inp.detections, inp.detections["score"] >= suite.threshold)
-                        proc = frame_order(inp.num_frames, order, suite.seed, subset=s, fraction=suite.subset_fraction,
-                                           plant=p)
-                        reader = inp.reader
-
-                        def camera(n: int, reader=reader):
-                            return Camera(reader.intrinsics, reader.pose(n))
-
-                        info = SequenceInfo(f"{cond.name}/{Path(d).name}/{order}/{s}", len(proc), dict(reader.intrinsics))
-                        t0 = time.perf_counter()
-                        rows = track_frames(session.sequence(info), dets, proc, cameras=camera,
-                                            clouds="clouds" in session.wants)
-                        seconds += time.perf_counter() - t0
-                        frames += len(proc)
-                        gt = renumber_gt(inp.gt_rows, proc)
-                        pairs.append((gt.reshape(-1, 12) if gt.size else np.zeros((0, 12)),
-                                      rows.reshape(-1, 13) if rows.size else np.zeros((0, 13))))
-                        lengths.append(len(proc))
-                        values["hota_by_visibility"].append(gt_visibility(inp.visibility, gt, proc))
-                        values["assa_by_views_since_seen"].append(views_since_seen(pairs[-1][0]))
-                        values["hota_by_range"].append(gt_range(pairs[-1][0], proc, reader.pose))
-                    m = evaluate_sequences(pairs, seq_lengths=lengths)["COMBINED"]
-                    subsets.append({k: float(m[k]) for k in CARD_METRICS})
-                    for key, (_, edges, _, labels) in BREAKDOWNS.items():
-                        by_key = metrics_by_bins(pairs, lengths, values[key], edges, labels)
-                        rows_in = np.concatenate(values[key]) if values[key] else np.zeros(0)
-                        for (b, got), lo, hi in zip(by_key.items(), edges[:-1], edges[1:]):
-                            got["gt_rows"] = int(np.sum((rows_in >= lo) & (rows_in < hi)))
-                        bin_subsets[key].append(by_key)
-                per_order[order] = {k: {"subsets": [x[k] for x in subsets],
-                                        "mean": float(np.mean([x[k] for x in subsets])),
-                                        "interval95": _interval([x[k] for x in subsets])} for k in CARD_METRICS}
-                for key, (metric, *_) in BREAKDOWNS.items():
-                    got = bin_subsets[key]
-                    # a subset without GT rows in a bin has no value there (null), not 0
-                    by_bins[key][order] = {b: _bin_entry(metric, [v[b] for v in got]) for b in got[0]}
-            conditions[cond.name] = per_order
-            for key in BREAKDOWNS:
-                breakdowns[key][cond.name] = by_bins[key]
-            log(f"[{spec}] {cond.name}: " + ", ".join(f"{o} HOTA {v['HOTA']['mean']:.2f}" for o, v in per_order.items()))
+            for det in suite.detections:
+                label = cond.name + DETECTION_TRACKS[det]
+                per_order, by_bins = _track_condition(session, suite, ctx, det, label, clock)
+                conditions[label] = per_order
+                for key in BREAKDOWNS:
+                    breakdowns[key][label] = by_bins[key]
+                log(f"[{spec}] {label}: " + ", ".join(f"{o} HOTA {v['HOTA']['mean']:.2f}" for o, v in per_order.items()))
     card = {"schema": CARD_SCHEMA, "suite": {"name": suite.name, "version": suite.version, "fingerprint": fingerprint},
             "protocol": PROTOCOL, "minksort": __version__, "tracker": {"spec": spec, "name": declared},
             "orders": list(suite.orders), "subsets": suite.subsets, "threshold": suite.threshold,
             "conditions": conditions, **breakdowns,
-            "leaf_density": {c.name: c.leaf_density() for c in suite.conditions},
-            "ms_per_frame": 1000.0 * seconds / max(frames, 1), "frames": frames}
+            "leaf_density": {c.name + DETECTION_TRACKS[det]: c.leaf_density() for c in suite.conditions
+                             for det in suite.detections},
+            "ms_per_frame": 1000.0 * clock["seconds"] / max(clock["frames"], 1), "frames": clock["frames"]}
     out.mkdir(parents=True, exist_ok=True)
     plot_card(card, out)
     atomic_write_text(out / "card.md", card_markdown(card))
