@@ -93,3 +93,19 @@ def test_no_module_imports_another_modules_private_names(tmp_path):
     root = _package(tmp_path, {"__init__.py": "", "a.py": "def _helper(): pass\n",
                                "b.py": "from .a import _helper\nfrom . import _native\n"})
     assert _private_imports(root) == ["pkg/b.py:1: _helper"]
+
+
+def test_a_module_over_600_lines_says_in_its_docstring_why_it_is_one():
+    import ast
+    import re
+
+    long = []
+    for path in sorted((ROOT / "sim" / "minksort").rglob("*.py")):
+        text = path.read_text()
+        if text.count("\n") <= 600:
+            continue
+        doc = ast.get_docstring(ast.parse(text)) or ""
+        # the reason follows its length in the docstring: "(~650 lines: ...)" or "(~650 lines): ..."
+        if not re.search(r"~\d+ lines\)?:", doc):
+            long.append(f"{path.relative_to(ROOT)} ({text.count(chr(10))} lines)")
+    assert not long, "modules over ~600 lines without a reason in their docstring: " + ", ".join(long)

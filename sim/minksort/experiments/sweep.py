@@ -45,6 +45,9 @@ costs) with a paired t-test over the shared subsets, AssA, IDSW, DetRe and DetPr
 cell; ``OUT/sweep-drop.png`` the drop per cell, and ``OUT/figures/knob-<knob>.png`` one figure
 per swept knob (HOTA in both orders and the drop against the knob's value, averaged over the
 cells that share it).
+
+(~600 lines: the sweep file's format, its checks, the cells' run and the sweep's tables and
+figures are one file format end to end, each part a few functions; the figures would go first.)
 """
 
 from __future__ import annotations
