@@ -35,3 +35,49 @@ def test_calibration_md_holds_what_its_script_prints_from_the_checked_in_records
     assert {w for w, _ in blocks} >= {"search", "fit"}
     for which, body in blocks:
         assert body == render(which), f"docs/calibration.md's {which} table is not what docs/tables/calibration.py prints"
+
+
+def test_results_md_quotes_each_run_as_its_script_prints_it_and_no_run_is_stale():
+    import json
+    import re
+
+    from minksort.experiments.config import ExperimentConfig, get_preset
+
+    experiment = _load("experiment")
+    text = (ROOT / "docs" / "results.md").read_text()
+    blocks = re.findall(r"<!-- experiment\.py ([\w-]+) -->\n(.*?)\n<!-- end -->", text, re.S)
+    names = [n for n, _ in blocks]
+    assert {"paper", "paper-ideal", "quick", "occlusion"} <= set(names), names
+    kept = {p.stem for p in experiment.DATA.glob("*.json")}
+    assert kept == set(names), f"digests without a block in results.md, or blocks without a digest: {kept ^ set(names)}"
+    for name, body in blocks:
+        assert body == experiment.render(name), f"docs/results.md's {name} block is not what docs/tables/experiment.py prints"
+        # a preset changed since its run was quoted: the quoted numbers are no longer its numbers
+        # (an option added since counts as its default, as a resumed run's configuration does)
+        defaults = json.loads(json.dumps(ExperimentConfig(name=name).to_json()))
+        theirs = {**defaults, **experiment.load(name)["results"]["config"]}
+        ours = json.loads(json.dumps(get_preset(name).to_json()))
+        assert theirs == ours, f"{name}: the quoted run's configuration is not the preset's today; run it again"
+
+
+def test_experiment_render_demotes_the_report_under_results_md(tmp_path, monkeypatch):
+    import json
+
+    experiment = _load("experiment")
+    monkeypatch.setattr(experiment, "DATA", tmp_path)
+    run = tmp_path / "run"
+    run.mkdir()
+    results = {"config": {"name": "x", "train_plants": 1, "test_plants": 1, "views": [2, 2], "width": 8, "height": 6,
+                          "subsets": 1, "subset_fraction": 0.8, "thresholds": [0.5], "main_threshold": 0.5,
+                          "orders": ["sequential"], "losses": []},
+               "seed": 0, "seconds": 1.0, "chosen_lambda": {}, "feature_gates": {}, "runs": [1, 2, 3],
+               "summary": {"main": [{"model": "3D-SORT", "order": "sequential", "threshold": 0.5,
+                                     **{m: 1.0 for m in ("HOTA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW")},
+                                     "HOTA_subsets": [1.0]}]}}
+    (run / "results.json").write_text(json.dumps(results))
+    experiment.write_digest(run, "x", command="minksort experiment --preset x", commit="abc")
+    kept = json.loads((tmp_path / "x.json").read_text())
+    assert "runs" not in kept["results"] and "HOTA_subsets" not in kept["results"]["summary"]["main"][0]
+    out = experiment.render("x")
+    assert out.startswith("Run: `minksort experiment --preset x` (commit abc).\n\n#### MinkSORT on synthetic plants")
+    assert "\n##### Main table\n" in out and "\n###### sequential order" in out and "| 3D-SORT | 1.00 |" in out

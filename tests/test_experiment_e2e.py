@@ -88,6 +88,21 @@ def test_outputs_exist(tiny_run):
     assert 0.0 < saved["feature_gates"]["ce"] <= 2.0
 
 
+def test_the_report_digest_prints_the_same_tables_and_drops_the_per_subset_values(tiny_run):
+    from minksort.experiments import report
+
+    out, _ = tiny_run
+    saved = json.loads((out / "results.json").read_text())
+    small = report.digest(saved)
+    md = report.report_markdown(saved)
+    assert report.report_markdown(small) == md
+    # the run's own results.md is that text and its figures
+    assert (out / "results.md").read_text().startswith(md + "## Figures")
+    entry = small["summary"]["main"][0]
+    assert "HOTA" in entry and "HOTA_stars" in entry and "HOTA_subsets" not in entry
+    assert "runs" not in small and len(json.dumps(small)) < len(json.dumps(saved)) / 3
+
+
 def test_resume_skips_finished_stages(tiny_run):
     out, results = tiny_run
     again = _run("tiny", out)

@@ -22,7 +22,7 @@ from .config import ExperimentConfig
 from .layout import RunLayout
 from .paper import BASELINE, PAPER_DETECTOR, PAPER_TABLE, TABLE_METRICS
 
-__all__ = ["main_table_markdown", "write_report", "plot_training_curves", "write_curves_csv"]
+__all__ = ["main_table_markdown", "write_report", "report_markdown", "digest", "DIGEST_KEYS", "plot_training_curves", "write_curves_csv"]
 
 
 def _fmt(entry: dict, m: str) -> str:
@@ -65,6 +65,25 @@ def main_table_markdown(results: dict, cfg: ExperimentConfig | None = None) -> s
     return "\n".join(out)
 
 
+#: what of results.json the report's text reads (:func:`report_markdown`); :func:`digest` keeps these
+DIGEST_KEYS = ("config", "seed", "seconds", "chosen_lambda", "feature_gates", "feature_diagnostics",
+               "detection_diagnostics", "test_mean_visible_fraction", "summary")
+
+
+def digest(results: dict) -> dict:
+    """The part of a run's results the report's tables are made from: :data:`DIGEST_KEYS`, and of
+    each summary entry its keys and means with their stars (not the per-subset values, standard
+    deviations and p-values). ``report_markdown(digest(r)) == report_markdown(r)``; a digest is
+    small enough to keep beside the docs that quote a run (docs/tables/experiment.py)."""
+    def entry(e: dict) -> dict:
+        return {k: v for k, v in e.items() if not k.endswith(("_subsets", "_std", "_p"))}
+
+    out = {k: results[k] for k in DIGEST_KEYS if k in results}
+    out["summary"] = {k: [entry(e) for e in v] if isinstance(v, list) else v
+                      for k, v in results["summary"].items()}
+    return out
+
+
 def write_report(out: "str | Path", results: dict | None = None) -> None:
     """Write DIR/results.md and DIR/figures/ for a finished experiment in ``out``
     (``results`` defaults to DIR/results.json)."""
@@ -74,10 +93,8 @@ def write_report(out: "str | Path", results: dict | None = None) -> None:
     layout = RunLayout(out, results["config"])
     fig_dir = out / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    cfg = results["config"]
-    summary = results["summary"]
     hists = {}
-    for loss in cfg["losses"]:
+    for loss in results["config"]["losses"]:
         p = layout.history_path(loss)
         if p.exists():
             hists[loss] = json.loads(p.read_text())
@@ -87,7 +104,18 @@ def write_report(out: "str | Path", results: dict | None = None) -> None:
     figures += plot_lambda_sweep(results, fig_dir)
     figures += plot_occlusion(results, fig_dir)
     figures += draw_test_frame(layout, results, fig_dir)
+    md = report_markdown(results)
+    if figures:
+        md += "## Figures\n\n" + "\n".join(f"![{f.stem}](figures/{f.name})" for f in figures) + "\n"
+    atomic_write_text(out / "results.md", md)
 
+
+def report_markdown(results: dict, lambda_sweeps: bool = True) -> str:
+    """The report's text (title, settings, tables) of a run's results (or their :func:`digest`);
+    :func:`write_report` adds the figures. ``lambda_sweeps=False`` leaves out the per-lambda
+    tables (a hundred rows and more; the docs quote the rest)."""
+    cfg = results["config"]
+    summary = results["summary"]
     md = [f"# MinkSORT on synthetic plants: preset `{cfg['name']}`, seed {results['seed']}\n"]
     md.append(
         f"{cfg['train_plants']} training plants, {cfg['test_plants']} test plants, "
@@ -174,7 +202,7 @@ def write_report(out: "str | Path", results: dict | None = None) -> None:
     for key, title in (("lambda_sweep_train", "Appearance-weight sweep, training plants "
                         "(selection)"),
                        ("lambda_sweep_test", "Appearance-weight sweep, test plants (Figure 6)")):
-        if key in summary:
+        if key in summary and lambda_sweeps:
             md.append(f"## {title}\n")
             lines = ["| model | lambda | order | HOTA | AssA | IDSW |", "|---|---|---|---|---|---|"]
             for e in sorted(summary[key], key=lambda e: (e["model"], e["order"], e["lambda"])):
@@ -183,10 +211,7 @@ def write_report(out: "str | Path", results: dict | None = None) -> None:
             md.append("\n".join(lines))
             md.append("")
 
-    if figures:
-        md.append("## Figures\n")
-        md += [f"![{f.stem}](figures/{f.name})" for f in figures]
-    atomic_write_text(out / "results.md", "\n".join(md) + "\n")
+    return "\n".join(md) + "\n"
 
 
 # --------------------------------------------------------------------------------------------
