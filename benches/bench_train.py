@@ -1,13 +1,16 @@
-"""Training the experiment's three feature networks: one after the other, or at once.
+"""Training the experiment's three feature networks: one after the other, at once, or grouped.
 
-The experiment's train stage fits one network per loss on the same clouds. This times the
-three fits one after the other and the three on concurrent threads (the GIL is released while
-training, so their parallel regions share the one Rust thread pool), on synthetic clouds of a
-tomato's size, and checks that the weights do not depend on it (final loss and embeddings)::
+The experiment's train stage fits one network per loss on the same clouds. This times, in one
+loop side by side, the three fits one after the other; the three on concurrent threads (the GIL
+is released while training, so their parallel regions share the one Rust thread pool); and the
+train stage's way, the groups of ``stages.train.batch_groups`` on concurrent threads, CE and
+CE+centre in one ``FeatureNet.fit_many`` (each batch augmented and voxelised once for both) beside
+the triplet network. On synthetic clouds of a tomato's size; checks that the weights do not
+depend on the way (the saved bytes of every network)::
 
     .venv/bin/python benches/bench_train.py [--epochs 4] [--ids 40] [--per-id 15]
 
-Prints seconds for both and their ratio (medians of --repeat runs).
+Prints seconds for each (medians of --repeat rounds) and the ratios to one after the other.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import time
 import numpy as np
 
 from minksort import FeatureNet
+from minksort.experiments.stages.train import batch_groups
 
 LOSSES = ("ce", "ce+center", "ce+triplet")
 
@@ -51,32 +55,44 @@ def main() -> int:
     args = ap.parse_args()
     clouds, labels, centres = synthetic_clouds(args.ids, args.per_id)
 
-    def fit(loss, out):
-        net = FeatureNet(seed=0)
-        hist = net.fit(clouds, labels, loss=loss, epochs=args.epochs, centres=centres)
-        out[loss] = (hist["train_loss"][-1], net.embed(clouds[:20], centres=centres[:20]))
+    def fit(losses, out):
+        nets = [FeatureNet(seed=0) for _ in losses]
+        FeatureNet.fit_many(nets, losses, clouds, labels, epochs=args.epochs, centres=centres)
+        out.update({loss: net.to_bytes() for loss, net in zip(losses, nets)})
 
-    seq_t, par_t = [], []
-    for _ in range(args.repeat):
-        t = time.perf_counter()
-        seq = {}
-        for loss in LOSSES:
-            fit(loss, seq)
-        seq_t.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        par = {}
-        threads = [threading.Thread(target=fit, args=(loss, par)) for loss in LOSSES]
+    def at_once(groups):
+        out: dict = {}
+        threads = [threading.Thread(target=fit, args=(g, out)) for g in groups]
         for th in threads:
             th.start()
         for th in threads:
             th.join()
-        par_t.append(time.perf_counter() - t)
+        return out
+
+    def one_after_the_other():
+        out: dict = {}
         for loss in LOSSES:
-            if seq[loss][0] != par[loss][0] or not np.array_equal(seq[loss][1], par[loss][1]):
-                raise SystemExit(f"{loss}: concurrent training changed the network")
-    a, b = statistics.median(seq_t), statistics.median(par_t)
-    print(f"{len(clouds)} clouds, {args.epochs} epochs, 3 losses: one after the other {a:.2f} s, "
-          f"at once {b:.2f} s, ratio {a / b:.2f} (weights identical)")
+            fit([loss], out)
+        return out
+
+    ways = {"one after the other": one_after_the_other,
+            "at once (3 threads)": lambda: at_once([[loss] for loss in LOSSES]),
+            "grouped (train stage)": lambda: at_once(batch_groups(list(LOSSES)))}
+    times: dict = {w: [] for w in ways}
+    nets: dict = {}
+    for _ in range(args.repeat):
+        for way, go in ways.items():
+            t = time.perf_counter()
+            got = go()
+            times[way].append(time.perf_counter() - t)
+            if nets and got != nets:
+                raise SystemExit(f"{way}: changed a network")
+            nets = got
+    base = statistics.median(times["one after the other"])
+    print(f"{len(clouds)} clouds, {args.epochs} epochs, 3 losses (networks identical every way):")
+    for way, ts in times.items():
+        m = statistics.median(ts)
+        print(f"  {way:24s} {m:6.2f} s  (min {min(ts):.2f})  {base / m:.2f}x")
     return 0
 
 

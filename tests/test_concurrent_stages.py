@@ -138,3 +138,56 @@ def test_one_worker_runs_the_chains_one_after_the_other(tmp_path, monkeypatch):
     assert [e[:2] for e in log if e[2] == "start"] == [
         ("generate", ("train", None)), ("detect", ("gt", "paper")), ("train", "train"),
         ("generate", ("test", None)), ("detect", ("paper",))]
+
+
+def _clouds(n_ids: int = 4, per_id: int = 6):
+    rng = np.random.default_rng(0)
+    clouds = [np.column_stack([rng.normal(scale=0.02, size=(80, 3)) + [0.05 * (k // per_id), 0, 0.5],
+                               np.tile(rng.uniform(0, 1, 3), (80, 1))]).astype(np.float32)
+              for k in range(n_ids * per_id)]
+    labels = np.repeat(np.arange(n_ids), per_id)
+    centres = np.array([[0.05 * (k // per_id), 0.0, 0.5] for k in range(n_ids * per_id)], np.float32)
+    return clouds, labels, centres
+
+
+def test_the_losses_that_draw_the_same_batches_train_together():
+    assert train.batch_groups(["ce", "ce+center", "ce+triplet"]) == [["ce", "ce+center"], ["ce+triplet"]]
+    assert train.batch_groups(["ce+triplet"]) == [["ce+triplet"]]
+    assert train.batch_groups(["ce+center", "ce"]) == [["ce+center", "ce"]]
+    assert train.batch_groups([]) == []
+
+
+def test_a_group_writes_the_networks_each_loss_trains_alone(tmp_path):
+    import dataclasses
+
+    from minksort import FeatureNet
+
+    ctx = _experiment(tmp_path)
+    ctx.cfg = dataclasses.replace(ctx.cfg, epochs=2)
+    data = _clouds()
+    train.train_group(ctx, ["ce", "ce+center"], data)
+    for loss in ("ce", "ce+center"):
+        alone = FeatureNet(seed=ctx.seed, **ctx.cfg.net_options)
+        alone.fit(data[0], data[1], loss=loss, epochs=2, centres=data[2])
+        assert ctx.layout.model_path(loss).read_bytes() == alone.to_bytes()
+        assert ctx.layout.history_path(loss).exists()
+
+
+def test_the_run_s_patience_stops_its_networks_early(tmp_path):
+    import dataclasses
+    import json
+
+    ctx = _experiment(tmp_path)
+    ctx.cfg = dataclasses.replace(ctx.cfg, epochs=30, patience=1)
+    train.train_group(ctx, ["ce"], _clouds(per_id=8))
+    hist = json.loads(ctx.layout.history_path("ce").read_text())
+    assert len(hist["epoch"]) < 30 and hist["best_epoch"] == len(hist["epoch"]) - 1
+
+
+def test_a_bad_patience_is_refused_before_the_run_folder_is_touched(tmp_path, capsys):
+    from minksort.cli import main as cli_main
+
+    out = tmp_path / "run"
+    assert cli_main(["experiment", "--preset", "tiny", "--out", str(out), "--patience", "-1", "--no-progress"]) != 0
+    assert "patience must be an integer >= 0" in capsys.readouterr().err
+    assert not out.exists()

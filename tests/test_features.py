@@ -75,6 +75,8 @@ def test_checkpoint_round_trip(tmp_path, trained):
     path = tmp_path / "m.safetensors"
     net.save(path)
     back = FeatureNet.load(path)
+    # every number of the training record is read back exactly: a loaded network is its file
+    assert back.to_bytes() == path.read_bytes() == net.to_bytes()
     assert back.feature_gate == net.feature_gate
     assert back.architecture == net.architecture
     assert np.array_equal(back.embed(clouds, centres), net.embed(clouds, centres))
@@ -185,3 +187,64 @@ def test_embed_releases_the_gil():
     gaps = np.diff([start] + stamps)
     # with the GIL held during the native embedding this thread would stall for all of it
     assert total > 0.05 and gaps.max() < 0.5 * total, (gaps.max(), total)
+
+
+def test_fit_many_leaves_each_network_as_its_own_fit_would():
+    clouds, labels, centres = dataset(per_id=5, seed=7)
+    losses = ["ce", "ce+center", "ce+triplet"]
+    alone = []
+    for loss in losses:
+        net = FeatureNet(seed=2, **SMALL)
+        hist = net.fit(clouds, labels, loss=loss, epochs=3, centres=centres, batch_size=6)
+        alone.append((net.to_bytes(), hist))
+    nets = [FeatureNet(seed=2, **SMALL) for _ in losses]
+    seen = []
+    hists = FeatureNet.fit_many(nets, losses, clouds, labels, epochs=3, centres=centres, batch_size=6,
+                                callback=lambda k, s: seen.append((k, s["epoch"])))
+    for net, hist, (b, h) in zip(nets, hists, alone):
+        assert net.to_bytes() == b  # weights, tau, ids and the training record, to the byte
+        assert hist == h
+    assert sorted(seen) == [(k, e) for k in range(3) for e in (1, 2, 3)]
+    # the callback stops one network, not the others
+    nets = [FeatureNet(seed=2, **SMALL) for _ in losses[:2]]
+    hists = FeatureNet.fit_many(nets, losses[:2], clouds, labels, epochs=3, centres=centres, batch_size=6,
+                                callback=lambda k, s: not (k == 0 and s["epoch"] == 1))
+    assert hists[0]["epoch"] == [1] and hists[1]["epoch"] == [1, 2, 3]
+
+
+def test_fit_many_refuses_what_it_cannot_do_and_changes_nothing():
+    clouds, labels, centres = dataset(per_id=4)
+    a, b = FeatureNet(seed=0, **SMALL), FeatureNet(seed=1, **SMALL)
+    before = (a.to_bytes(), b.to_bytes())
+    with pytest.raises(ValueError, match="2 networks but 1 losses"):
+        FeatureNet.fit_many([a, b], ["ce"], clouds, labels, epochs=1)
+    with pytest.raises(ValueError, match="loss must be one of"):
+        FeatureNet.fit_many([a, b], ["ce", "ce+fancy"], clouds, labels, epochs=1)
+    with pytest.raises(ValueError, match="same network twice"):
+        FeatureNet.fit_many([a, a], ["ce", "ce+center"], clouds, labels, epochs=1)
+    with pytest.raises(ValueError, match="lr must be positive"):
+        FeatureNet.fit_many([a, b], ["ce", "ce+center"], clouds, labels, epochs=1, lr=-1.0)
+    def boom(k, _):
+        raise RuntimeError(f"stop {k}")
+    with pytest.raises(RuntimeError, match="stop 0"):
+        FeatureNet.fit_many([a, b], ["ce", "ce+center"], clouds, labels, epochs=2, batch_size=6, callback=boom)
+    assert (a.to_bytes(), b.to_bytes()) == before and a.feature_gate is None
+
+
+def test_early_stopping_keeps_the_best_epoch_and_is_off_by_default():
+    from minksort import _native
+
+    assert _native.TRAIN_DEFAULTS["patience"] == 0
+    clouds, labels, centres = dataset(per_id=8, seed=8)
+    net = FeatureNet(seed=0, **SMALL)
+    hist = net.fit(clouds, labels, epochs=30, centres=centres, batch_size=6, lr=0.05, patience=2)
+    losses = hist["val_loss"]
+    best = int(np.argmin(losses))
+    assert hist["best_epoch"] == best + 1
+    assert len(losses) == best + 1 + 2 < 30, losses
+    plain = FeatureNet(seed=0, **SMALL).fit(clouds, labels, epochs=2, centres=centres, batch_size=6)
+    assert "best_epoch" not in plain
+    with pytest.raises(ValueError, match="patience"):
+        FeatureNet(seed=0, **SMALL).fit(clouds, labels, epochs=2, val_fraction=0.0, patience=1)
+    with pytest.raises(ValueError, match="patience must be an integer >= 0"):
+        FeatureNet(seed=0, **SMALL).fit(clouds, labels, epochs=2, patience=-1)

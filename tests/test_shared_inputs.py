@@ -215,3 +215,22 @@ def test_training_reads_no_covariance_so_networks_do_not_depend_on_r():
     a, b = training_set([(0, dets)]), training_set([(0, other)])
     assert all(np.array_equal(x, y) for x, y in zip(a[0], b[0])) and len(a[0]) == 2
     assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+
+
+def test_early_stopping_keys_the_networks_and_leaves_the_keys_of_runs_without_it():
+    import hashlib
+    import json
+
+    cfg = get_preset("tiny")
+    stopped = dataclasses.replace(cfg, patience=3)
+    assert input_key(cfg, 0, "data") == input_key(stopped, 0, "data")
+    assert input_key(cfg, 0, "models") != input_key(stopped, 0, "models")
+    # without early stopping the key is the one runs had before the option existed (caches of
+    # earlier runs stay valid): the models key of those fields alone
+    d = {"seed": 0, "sim_preset": cfg.sim_preset, "sim_overrides": cfg.sim_overrides, "views": cfg.views,
+         "width": cfg.width, "height": cfg.height, "min_pixels": cfg.min_pixels,
+         "train_plants": cfg.train_plants, "test_plants": cfg.test_plants,
+         "leaf_densities": cfg.leaf_densities, "leaf_density_key": cfg.leaf_density_key,
+         "epochs": cfg.epochs, "net_options": cfg.net_options, "detect_options": cfg.detect_options}
+    assert input_key(cfg, 0, "models") == hashlib.sha256(
+        json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()

@@ -238,7 +238,31 @@ class FeatureNet:
         centre_weight: Optional[float] = ...,
         triplet_weight: Optional[float] = ...,
         triplet_margin: Optional[float] = ...,
+        patience: Optional[int] = ...,
     ) -> dict[str, Any]: ...
+    @staticmethod
+    def fit_many(
+        nets: Sequence[FeatureNet],
+        losses: Sequence[str],
+        clouds: Sequence[npt.NDArray[np.float32]],
+        labels: Sequence[int],
+        epochs: Optional[int] = ...,
+        val_clouds: Optional[Sequence[npt.NDArray[np.float32]]] = None,
+        val_labels: Optional[Sequence[int]] = None,
+        centres: Optional[npt.NDArray[np.float32]] = None,
+        val_centres: Optional[npt.NDArray[np.float32]] = None,
+        batch_size: Optional[int] = ...,
+        lr: Optional[float] = ...,
+        weight_decay: Optional[float] = ...,
+        augment: bool = True,
+        val_fraction: Optional[float] = ...,
+        train_seed: Optional[int] = None,
+        callback: Optional[Any] = None,
+        centre_weight: Optional[float] = ...,
+        triplet_weight: Optional[float] = ...,
+        triplet_margin: Optional[float] = ...,
+        patience: Optional[int] = ...,
+    ) -> list[dict[str, Any]]: ...
     def embed(
         self,
         clouds: Sequence[npt.NDArray[np.float32]],

@@ -62,6 +62,12 @@ SHAPE_MAX_DISTANCE = 0.08
 SHAPE_PAIRS = 2048
 
 
+def _check_patience(patience: Any) -> None:
+    if patience is not None and (isinstance(patience, bool) or not isinstance(patience, (int, np.integer))
+                                 or patience < 0):
+        raise ValueError(f"patience must be an integer >= 0 (0 = no early stopping), got {patience!r}")
+
+
 def _as_clouds(clouds: Sequence[Any], what: str = "cloud") -> list:
     """C-contiguous float32 ``(N, 6)`` arrays; raises ValueError naming the bad cloud."""
     if isinstance(clouds, np.ndarray) and clouds.ndim == 2:
@@ -266,6 +272,7 @@ class FeatureNet:
         centre_weight: Optional[float] = None,
         triplet_weight: Optional[float] = None,
         triplet_margin: Optional[float] = None,
+        patience: Optional[int] = None,
     ) -> dict:
         """Trains the network as classification of ``labels`` (any integer ids).
 
@@ -277,38 +284,81 @@ class FeatureNet:
         ``triplet_weight`` and ``triplet_margin`` tune the extra loss terms (defaults:
         ``minksort._native.TRAIN_DEFAULTS``, defined once, in Rust).
 
+        ``patience`` (early stopping; default 0 = off): training ends once the validation loss has
+        not improved for that many epochs, and the network keeps the weights of its best epoch
+        (``best_epoch`` in the result); it needs validation clouds of trained ids.
+
         Returns a dict of per-epoch lists ``epoch, lr, train_loss, train_acc, val_loss,
         val_acc`` (val_* are None without validation clouds of trained ids) plus
         ``gate_source``, ``train_size`` and ``val_size``.
         """
         if loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+        _check_patience(patience)
+        return self._net.fit(**self._fit_data(clouds, labels, val_clouds, val_labels, centres, val_centres),
+                             loss=loss, epochs=int(epochs), batch_size=int(batch_size), lr=lr,
+                             weight_decay=weight_decay, augment=bool(augment), val_fraction=val_fraction,
+                             train_seed=train_seed, callback=callback, centre_weight=centre_weight,
+                             triplet_weight=triplet_weight, triplet_margin=triplet_margin, patience=patience)
+
+    @staticmethod
+    def fit_many(
+        nets: Sequence["FeatureNet"],
+        losses: Sequence[str],
+        clouds: Sequence[Any],
+        labels: Any,
+        epochs: int = _native.TRAIN_DEFAULTS["epochs"],
+        val_clouds: Optional[Sequence[Any]] = None,
+        val_labels: Any = None,
+        centres: Any = None,
+        val_centres: Any = None,
+        batch_size: int = _native.TRAIN_DEFAULTS["batch_size"],
+        lr: Optional[float] = None,
+        weight_decay: Optional[float] = None,
+        augment: bool = True,
+        val_fraction: Optional[float] = None,
+        train_seed: Optional[int] = None,
+        callback: Optional[Callable[[int, dict], Optional[bool]]] = None,
+        centre_weight: Optional[float] = None,
+        triplet_weight: Optional[float] = None,
+        triplet_margin: Optional[float] = None,
+        patience: Optional[int] = None,
+    ) -> list[dict]:
+        """Trains ``nets[k]`` with ``losses[k]`` on the same clouds and options: each network
+        ends as its own :meth:`fit` would leave it, bit for bit, but the networks' epochs run
+        in step and a batch that several draw alike (the CE and CE+centre losses do; the
+        triplet loss's P x K batches do not) is augmented and voxelised once for all of them.
+        ``callback(k, stats)`` runs after each epoch of network ``k`` (``False`` stops that
+        one). Returns one history dict per network, as :meth:`fit`'s. On an error no network
+        changes."""
+        nets, losses = list(nets), list(losses)
+        if len(nets) != len(losses):
+            raise ValueError(f"{len(nets)} networks but {len(losses)} losses")
+        for loss in losses:
+            if loss not in LOSSES:
+                raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+        if len({id(n) for n in nets}) != len(nets):
+            raise ValueError("fit_many got the same network twice")
+        _check_patience(patience)
+        data = FeatureNet._fit_data(clouds, labels, val_clouds, val_labels, centres, val_centres)
+        return _native.FeatureNet.fit_many(
+            [n._net for n in nets], losses, **data, epochs=int(epochs), batch_size=int(batch_size), lr=lr,
+            weight_decay=weight_decay, augment=bool(augment), val_fraction=val_fraction, train_seed=train_seed,
+            callback=callback, centre_weight=centre_weight, triplet_weight=triplet_weight,
+            triplet_margin=triplet_margin, patience=patience)
+
+    @staticmethod
+    def _fit_data(clouds, labels, val_clouds, val_labels, centres, val_centres) -> dict:
+        """The data arguments of the native ``fit`` / ``fit_many``, checked and converted."""
         cl = _as_clouds(clouds)
         lab = _as_labels(labels, len(cl))
         vc = _as_clouds(val_clouds, "validation cloud") if val_clouds is not None else None
         if (val_clouds is None) != (val_labels is None):
             raise ValueError("val_clouds and val_labels must be given together")
         vl = _as_labels(val_labels, len(vc), "val_labels") if vc is not None else None
-        return self._net.fit(
-            cl,
-            lab,
-            loss=loss,
-            epochs=int(epochs),
-            val_clouds=vc,
-            val_labels=vl,
-            centres=_as_centres(centres, len(cl)),
-            val_centres=_as_centres(val_centres, len(vc), "val_centres") if vc is not None else None,
-            batch_size=int(batch_size),
-            lr=lr,
-            weight_decay=weight_decay,
-            augment=bool(augment),
-            val_fraction=val_fraction,
-            train_seed=train_seed,
-            callback=callback,
-            centre_weight=centre_weight,
-            triplet_weight=triplet_weight,
-            triplet_margin=triplet_margin,
-        )
+        return {"clouds": cl, "labels": lab, "val_clouds": vc, "val_labels": vl,
+                "centres": _as_centres(centres, len(cl)),
+                "val_centres": _as_centres(val_centres, len(vc), "val_centres") if vc is not None else None}
 
     def embed(self, clouds: Sequence[Any], centres: Any = None) -> np.ndarray:
         """Unit-norm features ``(M, D)`` float32 of ``clouds``, batched and in parallel (GIL

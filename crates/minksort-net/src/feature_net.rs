@@ -72,6 +72,16 @@ pub struct TrainConfig {
     /// Share of each id's clouds held out for validation when no validation set is given.
     pub val_fraction: f64,
     pub seed: u64,
+    /// Early stopping: training ends once the validation loss has not improved for this many
+    /// epochs, and the network keeps the weights of its best epoch (0 = off: every epoch).
+    /// Needs validation clouds of trained ids. Left out of a checkpoint's config when 0, so
+    /// that a checkpoint trained without it is the file it always was.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub patience: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl Default for TrainConfig {
@@ -93,6 +103,7 @@ impl Default for TrainConfig {
             augment: Augmentation::default(),
             val_fraction: 0.2,
             seed: 0,
+            patience: 0,
         }
     }
 }
@@ -126,6 +137,9 @@ pub struct History {
     pub gate_source: String,
     pub train_size: usize,
     pub val_size: usize,
+    /// With early stopping: the epoch (1-based) whose weights the network keeps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_epoch: Option<usize>,
 }
 
 /// The MinkSORT appearance network.

@@ -14,6 +14,11 @@
 //! feature_gate      tau on the validation clouds (the training clouds if no id repeats)
 //! ```
 //!
+//! [`FeatureNet::fit_many`] runs several such loops in step, one network each, on the same
+//! clouds: where two networks draw the same batch (same rows, seed, augmentation and input
+//! geometry; the CE and CE+centre losses do, P x K triplet batches do not) the batch is
+//! augmented and voxelised once for both. Each network's numbers are those of its own `fit`.
+//!
 //! Every random draw comes from a stream derived from `cfg.seed` and the step's position
 //! (epoch, batch, sample), so a run does not depend on the thread count.
 
@@ -45,6 +50,11 @@ fn check_config(cfg: &TrainConfig) -> Result<()> {
             "lr must be positive and finite, got {}",
             cfg.lr
         )));
+    }
+    if cfg.patience > 0 && cfg.val_fraction == 0.0 {
+        return Err(invalid(
+            "patience (early stopping) needs validation clouds: val_fraction is 0",
+        ));
     }
     if !(0.0..1.0).contains(&cfg.val_fraction) {
         return Err(invalid(format!(
@@ -166,6 +176,32 @@ pub(crate) struct Trainer<'a> {
     warmup: usize,
     /// Optimisation steps taken.
     step: usize,
+    /// Early stopping: the best validation loss so far, its epoch and the weights then.
+    best: Option<(f64, usize, crate::model::Params<f32>)>,
+    /// Epochs since the validation loss last improved.
+    since_best: usize,
+}
+
+/// What identifies a batch's augmented, voxelised clouds: equal keys, equal `Prepared`s.
+#[derive(PartialEq)]
+struct BatchKey<'k> {
+    seed: u64,
+    epoch: usize,
+    batch: usize,
+    augment: &'k crate::augment::Augmentation,
+    arch: &'k Architecture,
+    /// Per sample: its row (part of the random stream's key), the cloud's address and length,
+    /// and its centre's bits.
+    rows: Vec<(usize, usize, usize, [u32; 3])>,
+}
+
+/// Running sums of one epoch's training steps.
+#[derive(Default)]
+struct EpochSums {
+    loss: f64,
+    correct: usize,
+    seen: usize,
+    lr: f64,
 }
 
 // `fit` lives beside the loop it runs, so that feature_net (the model) does not import the
@@ -188,6 +224,100 @@ impl FeatureNet {
             "history": hist,
         }));
         Ok(hist)
+    }
+
+    /// Trains `nets[k]` with `cfgs[k]` on the same clouds, every network's epochs in step
+    /// (module docs): the result of each is that of `nets[k].fit(train, val, &cfgs[k], ..)`,
+    /// bit for bit, but a batch that several networks draw alike is augmented and voxelised
+    /// once. `progress(k, stats)` follows each epoch of network `k`; false stops that one.
+    /// On an error no network is changed.
+    pub fn fit_many(
+        nets: &mut [FeatureNet],
+        train: LabelledClouds<'_>,
+        val: Option<LabelledClouds<'_>>,
+        cfgs: &[TrainConfig],
+        progress: &mut dyn FnMut(usize, &EpochStats) -> bool,
+    ) -> Result<Vec<History>> {
+        if nets.len() != cfgs.len() {
+            return Err(invalid(format!(
+                "{} networks but {} training configs",
+                nets.len(),
+                cfgs.len()
+            )));
+        }
+        // work on copies: a network is replaced only when every one has trained
+        let mut work: Vec<FeatureNet> = nets.to_vec();
+        let mut trainers = Vec::with_capacity(work.len());
+        for (net, cfg) in work.iter_mut().zip(cfgs) {
+            trainers.push(Trainer::new(net, train, val, cfg)?);
+        }
+        let mut history: Vec<Vec<EpochStats>> = vec![vec![]; trainers.len()];
+        let mut active: Vec<bool> = vec![true; trainers.len()];
+        let last = cfgs.iter().map(|c| c.epochs).max().unwrap_or(0);
+        for epoch in 0..last {
+            let live: Vec<usize> = (0..trainers.len())
+                .filter(|&k| active[k] && epoch < cfgs[k].epochs)
+                .collect();
+            if live.is_empty() {
+                break;
+            }
+            let batches: Vec<Vec<Vec<usize>>> =
+                live.iter().map(|&k| trainers[k].batches(epoch)).collect();
+            let mut sums: Vec<EpochSums> = live.iter().map(|_| EpochSums::default()).collect();
+            let steps = batches.iter().map(|b| b.len()).max().unwrap_or(0);
+            for bi in 0..steps {
+                // the prepared batches of this step, each with the key it was made for
+                let mut made: Vec<(Option<BatchKey>, Vec<Prepared>)> = vec![];
+                let mut which: Vec<Option<usize>> = vec![None; live.len()];
+                for (j, &k) in live.iter().enumerate() {
+                    let Some(batch) = batches[j].get(bi) else {
+                        continue;
+                    };
+                    let key = trainers[k].batch_key(epoch, bi, batch);
+                    let found = key
+                        .as_ref()
+                        .and_then(|key| made.iter().position(|(m, _)| m.as_ref() == Some(key)));
+                    which[j] = Some(match found {
+                        Some(m) => m,
+                        None => {
+                            made.push((key, trainers[k].prepare_batch(epoch, bi, batch)?));
+                            made.len() - 1
+                        }
+                    });
+                }
+                // (the keys borrow the trainers, which the steps change)
+                let made: Vec<Vec<Prepared>> = made.into_iter().map(|(_, p)| p).collect();
+                for (j, &k) in live.iter().enumerate() {
+                    if let Some(m) = which[j] {
+                        trainers[k].take_step(
+                            &mut work[k],
+                            &made[m],
+                            &batches[j][bi],
+                            &mut sums[j],
+                        );
+                    }
+                }
+            }
+            for (j, &k) in live.iter().enumerate() {
+                let stats = trainers[k].end_epoch(&mut work[k], epoch, &sums[j]);
+                history[k].push(stats.clone());
+                if !progress(k, &stats) || trainers[k].should_stop() {
+                    active[k] = false;
+                }
+            }
+        }
+        let mut out = Vec::with_capacity(trainers.len());
+        for ((t, net), (hist, cfg)) in trainers
+            .into_iter()
+            .zip(work.iter_mut())
+            .zip(history.into_iter().zip(cfgs))
+        {
+            let h = t.finish(net, hist)?;
+            net.training = Some(serde_json::json!({"config": cfg, "history": h}));
+            out.push(h);
+        }
+        nets.clone_from_slice(&work);
+        Ok(out)
     }
 }
 
@@ -261,6 +391,11 @@ impl<'a> Trainer<'a> {
             .map(|&(i, _)| val_prepared[i].clone())
             .collect();
         let val_known_cls: Vec<usize> = val_known.iter().map(|&(_, c)| c).collect();
+        if cfg.patience > 0 && val_known_prep.is_empty() {
+            return Err(invalid(
+                "patience (early stopping) needs validation clouds of trained ids; there are none",
+            ));
+        }
         let cached_train = if cfg.augment.is_none() {
             Some(prepare_train(&train_items, &arch)?)
         } else {
@@ -300,6 +435,8 @@ impl<'a> Trainer<'a> {
             total_steps: steps_per_epoch * cfg.epochs,
             warmup: (cfg.warmup_epochs * steps_per_epoch as f64).round() as usize,
             step: 0,
+            best: None,
+            since_best: 0,
         })
     }
 
@@ -313,10 +450,19 @@ impl<'a> Trainer<'a> {
         for epoch in 0..self.cfg.epochs {
             let stats = self.epoch(net, epoch)?;
             history.push(stats.clone());
-            if !progress(&stats) {
+            if !progress(&stats) || self.should_stop() {
                 break;
             }
         }
+        self.finish(net, history)
+    }
+
+    /// After the last epoch: the best epoch's weights (early stopping), the ids, tau.
+    fn finish(mut self, net: &mut FeatureNet, history: Vec<EpochStats>) -> Result<History> {
+        let best_epoch = self.best.take().map(|(_, epoch, params)| {
+            net.params = params;
+            epoch
+        });
         net.classes = self.classes.clone();
         let (tau, gate_source) = self.feature_gate(net)?;
         net.feature_gate = tau;
@@ -325,31 +471,87 @@ impl<'a> Trainer<'a> {
             gate_source: gate_source.into(),
             train_size: self.train_items.len(),
             val_size: self.val_items.len(),
+            best_epoch,
         })
     }
 
     /// One pass over the training clouds, then validation.
     fn epoch(&mut self, net: &mut FeatureNet, epoch: usize) -> Result<EpochStats> {
         let batches = self.batches(epoch);
-        let (mut loss_sum, mut correct, mut seen) = (0.0f64, 0usize, 0usize);
-        let mut lr = self.cfg.lr;
+        let mut sums = EpochSums {
+            lr: self.cfg.lr,
+            ..EpochSums::default()
+        };
         for (bi, batch) in batches.iter().enumerate() {
             let prepared = self.prepare_batch(epoch, bi, batch)?;
-            let labels: Vec<usize> = batch.iter().map(|&i| self.train_items[i].1).collect();
-            let (l, c);
-            (l, c, lr) = self.step(net, &prepared, &labels);
-            loss_sum += l * labels.len() as f64;
-            correct += c;
-            seen += labels.len();
+            self.take_step(net, &prepared, batch, &mut sums);
         }
+        Ok(self.end_epoch(net, epoch, &sums))
+    }
+
+    /// One optimisation step on a prepared batch, added to the epoch's sums.
+    fn take_step(
+        &mut self,
+        net: &mut FeatureNet,
+        prepared: &[Prepared],
+        batch: &[usize],
+        sums: &mut EpochSums,
+    ) {
+        let labels: Vec<usize> = batch.iter().map(|&i| self.train_items[i].1).collect();
+        let (l, c, lr) = self.step(net, prepared, &labels);
+        sums.loss += l * labels.len() as f64;
+        sums.correct += c;
+        sums.seen += labels.len();
+        sums.lr = lr;
+    }
+
+    /// Validation after an epoch's steps, the epoch's statistics, and early stopping's record.
+    fn end_epoch(&mut self, net: &FeatureNet, epoch: usize, sums: &EpochSums) -> EpochStats {
         let (val_loss, val_acc) = self.validate(net);
-        Ok(EpochStats {
+        if self.cfg.patience > 0 {
+            let loss = val_loss.unwrap_or(f64::INFINITY);
+            if self.best.as_ref().is_none_or(|(b, _, _)| loss < *b) {
+                self.best = Some((loss, epoch + 1, net.params.clone()));
+                self.since_best = 0;
+            } else {
+                self.since_best += 1;
+            }
+        }
+        EpochStats {
             epoch: epoch + 1,
-            lr,
-            train_loss: loss_sum / seen.max(1) as f64,
-            train_acc: correct as f64 / seen.max(1) as f64,
+            // (an epoch without steps keeps the configured rate, as before any step)
+            lr: if sums.seen == 0 { self.cfg.lr } else { sums.lr },
+            train_loss: sums.loss / sums.seen.max(1) as f64,
+            train_acc: sums.correct as f64 / sums.seen.max(1) as f64,
             val_loss,
             val_acc,
+        }
+    }
+
+    /// Early stopping: `patience` epochs without a better validation loss.
+    fn should_stop(&self) -> bool {
+        self.cfg.patience > 0 && self.since_best >= self.cfg.patience
+    }
+
+    /// What makes this batch's prepared clouds (None: the cached un-augmented clouds, which
+    /// cost nothing to share).
+    fn batch_key(&self, epoch: usize, bi: usize, batch: &[usize]) -> Option<BatchKey<'_>> {
+        if self.cached_train.is_some() {
+            return None;
+        }
+        Some(BatchKey {
+            seed: self.cfg.seed,
+            epoch,
+            batch: bi,
+            augment: &self.cfg.augment,
+            arch: &self.arch,
+            rows: batch
+                .iter()
+                .map(|&i| {
+                    let (c, _, ctr) = self.train_items[i];
+                    (i, c.as_ptr() as usize, c.len(), ctr.map(f32::to_bits))
+                })
+                .collect(),
         })
     }
 
@@ -371,6 +573,8 @@ impl<'a> Trainer<'a> {
         if let Some(c) = &self.cached_train {
             return Ok(batch.iter().map(|&i| c[i].clone()).collect());
         }
+        #[cfg(test)]
+        tests::AUGMENTED_BATCHES.with(|n| n.set(n.get() + 1));
         batch
             .par_iter()
             .map(|&i| {
@@ -452,6 +656,153 @@ impl<'a> Trainer<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::feature_net::LossKind;
+    use crate::synthetic::{tomato_cloud, TomatoLook};
+    use std::cell::Cell;
+
+    thread_local! {
+        /// Batches augmented and voxelised on this thread (by `prepare_batch`).
+        pub(super) static AUGMENTED_BATCHES: Cell<usize> = const { Cell::new(0) };
+    }
+
+    fn augmented_batches() -> usize {
+        AUGMENTED_BATCHES.with(|n| n.get())
+    }
+
+    fn clouds(ids: u64, per_id: u64) -> (Vec<Vec<f32>>, Vec<i64>, Vec<[f32; 3]>) {
+        let (mut clouds, mut labels, mut centres) = (vec![], vec![], vec![]);
+        for id in 0..ids {
+            for k in 0..per_id {
+                let c = [0.3 + 0.1 * id as f32, 0.5, 1.0 + 0.01 * k as f32];
+                clouds.push(tomato_cloud(TomatoLook::of_id(id), c, 200, id * 100 + k));
+                labels.push(id as i64 + 3);
+                centres.push(c);
+            }
+        }
+        (clouds, labels, centres)
+    }
+
+    fn small_net() -> FeatureNet {
+        let arch = Architecture {
+            widths: vec![8, 8, 16, 16, 16, 16],
+            hidden: 16,
+            voxel_size: 0.005,
+            ..Default::default()
+        };
+        FeatureNet::new(arch, 2).unwrap()
+    }
+
+    /// Three losses trained together equal each trained alone, bit for bit (weights,
+    /// curves, tau, the checkpoint's training record), and the CE and CE+centre networks,
+    /// which draw the same batches, have each batch augmented and voxelised once for both;
+    /// the triplet network's P x K batches are its own.
+    #[test]
+    fn fit_many_equals_separate_fits_and_prepares_a_shared_batch_once() {
+        let (c, labels, centres) = clouds(6, 6);
+        let r: Vec<&[f32]> = c.iter().map(|v| v.as_slice()).collect();
+        let set = LabelledClouds {
+            clouds: &r,
+            labels: &labels,
+            centres: Some(&centres),
+        };
+        let cfgs: Vec<TrainConfig> = [LossKind::Ce, LossKind::CeCentre, LossKind::CeTriplet]
+            .into_iter()
+            .map(|loss| TrainConfig {
+                loss,
+                epochs: 3,
+                batch_size: 8,
+                ..TrainConfig::default()
+            })
+            .collect();
+        let mut alone = vec![];
+        let mut each = vec![];
+        for cfg in &cfgs {
+            let before = augmented_batches();
+            let mut net = small_net();
+            let h = net.fit(set, None, cfg, &mut |_| true).unwrap();
+            each.push(augmented_batches() - before);
+            alone.push((net, h));
+        }
+        assert!(each.iter().all(|&n| n > 0), "{each:?}");
+        let before = augmented_batches();
+        let mut nets = vec![small_net(), small_net(), small_net()];
+        let mut seen = vec![0usize; 3];
+        let hists = FeatureNet::fit_many(&mut nets, set, None, &cfgs, &mut |k, s| {
+            seen[k] += 1;
+            assert_eq!(s.epoch, seen[k]);
+            true
+        })
+        .unwrap();
+        assert_eq!(
+            augmented_batches() - before,
+            each[0] + each[2],
+            "CE and CE+centre share"
+        );
+        assert_eq!(seen, vec![3, 3, 3]);
+        for ((net, h), ((a, ha), cfg)) in nets.iter().zip(&hists).zip(alone.iter().zip(&cfgs)) {
+            assert_eq!(net.params, a.params, "{:?}", cfg.loss);
+            assert_eq!(net.feature_gate, a.feature_gate);
+            assert_eq!(net.classes, a.classes);
+            assert_eq!(net.training, a.training);
+            assert_eq!(h.epochs, ha.epochs);
+            assert_eq!(
+                (h.train_size, h.val_size, &h.gate_source),
+                (ha.train_size, ha.val_size, &ha.gate_source)
+            );
+        }
+        // a refused config changes no network
+        let mut bad = cfgs.clone();
+        bad[2].lr = 0.0;
+        let mut nets2 = nets.clone();
+        assert!(FeatureNet::fit_many(&mut nets2, set, None, &bad, &mut |_, _| true).is_err());
+        assert!(nets2.iter().zip(&nets).all(|(a, b)| a.params == b.params));
+        assert!(FeatureNet::fit_many(&mut nets2, set, None, &cfgs[..2], &mut |_, _| true).is_err());
+    }
+
+    /// Early stopping ends `patience` epochs after the best validation loss and keeps that
+    /// epoch's weights: the kept network's validation loss is the best of the curve.
+    #[test]
+    fn early_stopping_keeps_the_best_epoch() {
+        let (c, labels, centres) = clouds(6, 8);
+        let r: Vec<&[f32]> = c.iter().map(|v| v.as_slice()).collect();
+        let set = LabelledClouds {
+            clouds: &r,
+            labels: &labels,
+            centres: Some(&centres),
+        };
+        // a learning rate that overshoots, so that the validation loss turns up again
+        let cfg = TrainConfig {
+            epochs: 30,
+            batch_size: 8,
+            lr: 0.05,
+            patience: 2,
+            ..TrainConfig::default()
+        };
+        let mut net = small_net();
+        let h = net.fit(set, None, &cfg, &mut |_| true).unwrap();
+        let losses: Vec<f64> = h.epochs.iter().map(|e| e.val_loss.unwrap()).collect();
+        let best = (0..losses.len())
+            .min_by(|&a, &b| losses[a].total_cmp(&losses[b]))
+            .unwrap();
+        assert_eq!(h.best_epoch, Some(best + 1), "{losses:?}");
+        assert!(losses.len() < cfg.epochs, "stopped early: {losses:?}");
+        assert_eq!(losses.len(), best + 1 + cfg.patience, "{losses:?}");
+        // the kept weights are the best epoch's: their validation loss is that epoch's
+        let t = Trainer::new(&mut net.clone(), set, None, &cfg).unwrap();
+        let (val_loss, _) = t.validate(&net);
+        assert_eq!(val_loss, Some(losses[best]));
+        // off by default; refused without validation clouds
+        assert_eq!(TrainConfig::default().patience, 0);
+        let no_val = TrainConfig {
+            val_fraction: 0.0,
+            ..cfg.clone()
+        };
+        let e = small_net()
+            .fit(set, None, &no_val, &mut |_| true)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("patience"), "{e}");
+    }
 
     /// The extent check leaves augmentation room: a point just inside half the coordinate
     /// range (in metres at the voxel size) is accepted, one just beyond refused naming its cloud.

@@ -96,10 +96,11 @@ impl PyFeatureNet {
     /// the crate's defaults (`TRAIN_DEFAULTS`).
     #[pyo3(signature = (clouds, labels, loss="ce", epochs=None, val_clouds=None, val_labels=None, centres=None,
         val_centres=None, batch_size=None, lr=None, weight_decay=None, augment=true, val_fraction=None,
-        train_seed=None, callback=None, centre_weight=None, triplet_weight=None, triplet_margin=None))]
+        train_seed=None, callback=None, centre_weight=None, triplet_weight=None, triplet_margin=None,
+        patience=None))]
     #[allow(clippy::too_many_arguments)]
     fn fit<'py>(
-        &mut self,
+        mut slf: PyRefMut<'py, Self>,
         py: Python<'py>,
         clouds: Vec<PyReadonlyArray2<'py, f32>>,
         labels: Vec<i64>,
@@ -119,111 +120,93 @@ impl PyFeatureNet {
         centre_weight: Option<f64>,
         triplet_weight: Option<f64>,
         triplet_margin: Option<f64>,
+        patience: Option<usize>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let d = TrainConfig::default();
-        let cfg = TrainConfig {
-            loss: LossKind::parse(loss).map_err(to_py)?,
-            epochs: epochs.unwrap_or(d.epochs),
-            batch_size: batch_size.unwrap_or(d.batch_size),
-            lr: lr.unwrap_or(d.lr),
-            weight_decay: weight_decay.unwrap_or(d.weight_decay),
-            augment: if augment {
-                Augmentation::default()
-            } else {
-                Augmentation::none()
-            },
-            val_fraction: val_fraction.unwrap_or(d.val_fraction),
-            seed: train_seed.unwrap_or(self.net.seed),
-            centre_weight: centre_weight.unwrap_or(d.centre_weight),
-            triplet_weight: triplet_weight.unwrap_or(d.triplet_weight),
-            triplet_margin: triplet_margin.unwrap_or(d.triplet_margin),
-            ..d
+        let opts = FitOptions {
+            epochs,
+            batch_size,
+            lr,
+            weight_decay,
+            augment,
+            val_fraction,
+            train_seed,
+            centre_weight,
+            triplet_weight,
+            triplet_margin,
+            patience,
         };
-        let train = slices(&clouds, "cloud")?;
-        let tc = centres_of(centres, train.len(), "centres")?;
-        let val_arrays = val_clouds.unwrap_or_default();
-        let val = slices(&val_arrays, "validation cloud")?;
-        let vc = centres_of(val_centres, val.len(), "val_centres")?;
-        let val_labels = val_labels.unwrap_or_default();
-        if val.len() != val_labels.len() {
+        let cfg = opts.config(loss, slf.net.seed)?;
+        let data = FitData::new(clouds, labels, val_clouds, val_labels, centres, val_centres)?;
+        let mut nets = vec![slf.net.clone()];
+        let mut hists = fit_nets(py, &mut nets, &[cfg], &data, callback, false)?;
+        slf.net = nets.pop().unwrap();
+        history_dict(py, &hists.pop().unwrap())
+    }
+
+    /// Trains `nets[k]` with `losses[k]` on the same clouds and options, in one pass over the
+    /// batches (`minksort_net::FeatureNet::fit_many`); returns one history dict per network.
+    /// `callback(k, stats)` follows each epoch of network `k`.
+    #[staticmethod]
+    #[pyo3(signature = (nets, losses, clouds, labels, epochs=None, val_clouds=None, val_labels=None, centres=None,
+        val_centres=None, batch_size=None, lr=None, weight_decay=None, augment=true, val_fraction=None,
+        train_seed=None, callback=None, centre_weight=None, triplet_weight=None, triplet_margin=None,
+        patience=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn fit_many<'py>(
+        py: Python<'py>,
+        nets: Vec<PyRefMut<'py, Self>>,
+        losses: Vec<String>,
+        clouds: Vec<PyReadonlyArray2<'py, f32>>,
+        labels: Vec<i64>,
+        epochs: Option<usize>,
+        val_clouds: Option<Vec<PyReadonlyArray2<'py, f32>>>,
+        val_labels: Option<Vec<i64>>,
+        centres: Option<PyReadonlyArray2<'py, f32>>,
+        val_centres: Option<PyReadonlyArray2<'py, f32>>,
+        batch_size: Option<usize>,
+        lr: Option<f64>,
+        weight_decay: Option<f64>,
+        augment: bool,
+        val_fraction: Option<f64>,
+        train_seed: Option<u64>,
+        callback: Option<Py<PyAny>>,
+        centre_weight: Option<f64>,
+        triplet_weight: Option<f64>,
+        triplet_margin: Option<f64>,
+        patience: Option<usize>,
+    ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        if nets.len() != losses.len() {
             return Err(PyValueError::new_err(format!(
-                "{} validation clouds but {} validation labels",
-                val.len(),
-                val_labels.len()
+                "{} networks but {} losses",
+                nets.len(),
+                losses.len()
             )));
         }
-        let mut work = self.net.clone();
-        let mut cb_err: Option<PyErr> = None;
-        let result = py.detach(|| {
-            let mut progress = |s: &EpochStats| -> bool {
-                Python::attach(|py| {
-                    if let Err(e) = py.check_signals() {
-                        cb_err = Some(e);
-                        return false;
-                    }
-                    if let Some(cb) = &callback {
-                        let d = PyDict::new(py);
-                        let r = (|| -> PyResult<bool> {
-                            d.set_item("epoch", s.epoch)?;
-                            d.set_item("lr", s.lr)?;
-                            d.set_item("train_loss", s.train_loss)?;
-                            d.set_item("train_acc", s.train_acc)?;
-                            d.set_item("val_loss", s.val_loss)?;
-                            d.set_item("val_acc", s.val_acc)?;
-                            let out = cb.call1(py, (d,))?;
-                            // returning False stops training; None or True continues
-                            Ok(!out.bind(py).is(pyo3::types::PyBool::new(py, false)))
-                        })();
-                        match r {
-                            Ok(go) => go,
-                            Err(e) => {
-                                cb_err = Some(e);
-                                false
-                            }
-                        }
-                    } else {
-                        true
-                    }
-                })
-            };
-            let train_set = LabelledClouds {
-                clouds: &train,
-                labels: &labels,
-                centres: tc.as_deref(),
-            };
-            let val_set = if val.is_empty() {
-                None
-            } else {
-                Some(LabelledClouds {
-                    clouds: &val,
-                    labels: &val_labels,
-                    centres: vc.as_deref(),
-                })
-            };
-            work.fit(train_set, val_set, &cfg, &mut progress)
-        });
-        if let Some(e) = cb_err {
-            return Err(e);
-        }
-        let hist = result.map_err(to_py)?;
-        self.net = work;
-        let out = PyDict::new(py);
-        let col = |f: &dyn Fn(&EpochStats) -> Option<f64>| {
-            hist.epochs.iter().map(f).collect::<Vec<Option<f64>>>()
+        let opts = FitOptions {
+            epochs,
+            batch_size,
+            lr,
+            weight_decay,
+            augment,
+            val_fraction,
+            train_seed,
+            centre_weight,
+            triplet_weight,
+            triplet_margin,
+            patience,
         };
-        out.set_item(
-            "epoch",
-            hist.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(),
-        )?;
-        out.set_item("lr", col(&|e| Some(e.lr)))?;
-        out.set_item("train_loss", col(&|e| Some(e.train_loss)))?;
-        out.set_item("train_acc", col(&|e| Some(e.train_acc)))?;
-        out.set_item("val_loss", col(&|e| e.val_loss))?;
-        out.set_item("val_acc", col(&|e| e.val_acc))?;
-        out.set_item("gate_source", &hist.gate_source)?;
-        out.set_item("train_size", hist.train_size)?;
-        out.set_item("val_size", hist.val_size)?;
-        Ok(out)
+        let cfgs = nets
+            .iter()
+            .zip(&losses)
+            .map(|(n, l)| opts.config(l, n.net.seed))
+            .collect::<PyResult<Vec<_>>>()?;
+        let data = FitData::new(clouds, labels, val_clouds, val_labels, centres, val_centres)?;
+        let mut work: Vec<FeatureNet> = nets.iter().map(|n| n.net.clone()).collect();
+        let hists = fit_nets(py, &mut work, &cfgs, &data, callback, true)?;
+        for (mut n, w) in nets.into_iter().zip(work) {
+            n.net = w;
+        }
+        hists.iter().map(|h| history_dict(py, h)).collect()
     }
 
     /// `(M, D)` float32 unit-norm features.
@@ -289,6 +272,191 @@ impl PyFeatureNet {
 }
 
 /// The defaults of `FeatureNet.fit`'s numeric keywords (`TrainConfig::default()`).
+/// The training options `fit` and `fit_many` take; None = the crate's default.
+struct FitOptions {
+    epochs: Option<usize>,
+    batch_size: Option<usize>,
+    lr: Option<f64>,
+    weight_decay: Option<f64>,
+    augment: bool,
+    val_fraction: Option<f64>,
+    train_seed: Option<u64>,
+    centre_weight: Option<f64>,
+    triplet_weight: Option<f64>,
+    triplet_margin: Option<f64>,
+    patience: Option<usize>,
+}
+
+impl FitOptions {
+    /// The config of a network of seed `net_seed` trained with `loss`.
+    fn config(&self, loss: &str, net_seed: u64) -> PyResult<TrainConfig> {
+        let d = TrainConfig::default();
+        Ok(TrainConfig {
+            loss: LossKind::parse(loss).map_err(to_py)?,
+            epochs: self.epochs.unwrap_or(d.epochs),
+            batch_size: self.batch_size.unwrap_or(d.batch_size),
+            lr: self.lr.unwrap_or(d.lr),
+            weight_decay: self.weight_decay.unwrap_or(d.weight_decay),
+            augment: if self.augment {
+                Augmentation::default()
+            } else {
+                Augmentation::none()
+            },
+            val_fraction: self.val_fraction.unwrap_or(d.val_fraction),
+            seed: self.train_seed.unwrap_or(net_seed),
+            centre_weight: self.centre_weight.unwrap_or(d.centre_weight),
+            triplet_weight: self.triplet_weight.unwrap_or(d.triplet_weight),
+            triplet_margin: self.triplet_margin.unwrap_or(d.triplet_margin),
+            patience: self.patience.unwrap_or(d.patience),
+            ..d
+        })
+    }
+}
+
+/// The clouds of a fit, checked, borrowed from the Python arrays.
+struct FitData<'py> {
+    clouds: Vec<PyReadonlyArray2<'py, f32>>,
+    labels: Vec<i64>,
+    centres: Option<Vec<[f32; 3]>>,
+    val_clouds: Vec<PyReadonlyArray2<'py, f32>>,
+    val_labels: Vec<i64>,
+    val_centres: Option<Vec<[f32; 3]>>,
+}
+
+impl<'py> FitData<'py> {
+    fn new(
+        clouds: Vec<PyReadonlyArray2<'py, f32>>,
+        labels: Vec<i64>,
+        val_clouds: Option<Vec<PyReadonlyArray2<'py, f32>>>,
+        val_labels: Option<Vec<i64>>,
+        centres: Option<PyReadonlyArray2<'py, f32>>,
+        val_centres: Option<PyReadonlyArray2<'py, f32>>,
+    ) -> PyResult<Self> {
+        let centres = centres_of(centres, clouds.len(), "centres")?;
+        let val_clouds = val_clouds.unwrap_or_default();
+        let val_centres = centres_of(val_centres, val_clouds.len(), "val_centres")?;
+        let val_labels = val_labels.unwrap_or_default();
+        if val_clouds.len() != val_labels.len() {
+            return Err(PyValueError::new_err(format!(
+                "{} validation clouds but {} validation labels",
+                val_clouds.len(),
+                val_labels.len()
+            )));
+        }
+        Ok(FitData {
+            clouds,
+            labels,
+            centres,
+            val_clouds,
+            val_labels,
+            val_centres,
+        })
+    }
+}
+
+/// Trains `nets` (one config each) with the GIL released; the callback gets `(stats)` or,
+/// with `indexed`, `(k, stats)`. Ctrl-C or a callback's exception stops training and is
+/// raised; the networks are changed only on success.
+fn fit_nets(
+    py: Python<'_>,
+    nets: &mut [FeatureNet],
+    cfgs: &[TrainConfig],
+    data: &FitData<'_>,
+    callback: Option<Py<PyAny>>,
+    indexed: bool,
+) -> PyResult<Vec<minksort_net::History>> {
+    let train = slices(&data.clouds, "cloud")?;
+    let val = slices(&data.val_clouds, "validation cloud")?;
+    // (the arrays stay behind: only the borrowed numbers go where the GIL is released)
+    let (labels, centres) = (&data.labels, data.centres.as_deref());
+    let (val_labels, val_centres) = (&data.val_labels, data.val_centres.as_deref());
+    let mut work: Vec<FeatureNet> = nets.to_vec();
+    let mut cb_err: Option<PyErr> = None;
+    let result = py.detach(|| {
+        let mut progress = |k: usize, s: &EpochStats| -> bool {
+            if cb_err.is_some() {
+                // an error ends every network's training (at its next epoch); the first is raised
+                return false;
+            }
+            Python::attach(|py| {
+                if let Err(e) = py.check_signals() {
+                    cb_err = Some(e);
+                    return false;
+                }
+                let Some(cb) = &callback else { return true };
+                let r = (|| -> PyResult<bool> {
+                    let d = PyDict::new(py);
+                    d.set_item("epoch", s.epoch)?;
+                    d.set_item("lr", s.lr)?;
+                    d.set_item("train_loss", s.train_loss)?;
+                    d.set_item("train_acc", s.train_acc)?;
+                    d.set_item("val_loss", s.val_loss)?;
+                    d.set_item("val_acc", s.val_acc)?;
+                    let out = if indexed {
+                        cb.call1(py, (k, d))?
+                    } else {
+                        cb.call1(py, (d,))?
+                    };
+                    // returning False stops training; None or True continues
+                    Ok(!out.bind(py).is(pyo3::types::PyBool::new(py, false)))
+                })();
+                r.unwrap_or_else(|e| {
+                    cb_err = Some(e);
+                    false
+                })
+            })
+        };
+        let train_set = LabelledClouds {
+            clouds: &train,
+            labels,
+            centres,
+        };
+        let val_set = if val.is_empty() {
+            None
+        } else {
+            Some(LabelledClouds {
+                clouds: &val,
+                labels: val_labels,
+                centres: val_centres,
+            })
+        };
+        FeatureNet::fit_many(&mut work, train_set, val_set, cfgs, &mut progress)
+    });
+    if let Some(e) = cb_err {
+        return Err(e);
+    }
+    let hists = result.map_err(to_py)?;
+    nets.clone_from_slice(&work);
+    Ok(hists)
+}
+
+/// A history as `fit` returns it: per-epoch lists and the run's facts.
+fn history_dict<'py>(
+    py: Python<'py>,
+    hist: &minksort_net::History,
+) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    let col = |f: &dyn Fn(&EpochStats) -> Option<f64>| {
+        hist.epochs.iter().map(f).collect::<Vec<Option<f64>>>()
+    };
+    out.set_item(
+        "epoch",
+        hist.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(),
+    )?;
+    out.set_item("lr", col(&|e| Some(e.lr)))?;
+    out.set_item("train_loss", col(&|e| Some(e.train_loss)))?;
+    out.set_item("train_acc", col(&|e| Some(e.train_acc)))?;
+    out.set_item("val_loss", col(&|e| e.val_loss))?;
+    out.set_item("val_acc", col(&|e| e.val_acc))?;
+    out.set_item("gate_source", &hist.gate_source)?;
+    out.set_item("train_size", hist.train_size)?;
+    out.set_item("val_size", hist.val_size)?;
+    if let Some(b) = hist.best_epoch {
+        out.set_item("best_epoch", b)?;
+    }
+    Ok(out)
+}
+
 fn train_defaults<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
     let d = TrainConfig::default();
     let out = PyDict::new(py);
@@ -300,6 +468,7 @@ fn train_defaults<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
     out.set_item("centre_weight", d.centre_weight)?;
     out.set_item("triplet_weight", d.triplet_weight)?;
     out.set_item("triplet_margin", d.triplet_margin)?;
+    out.set_item("patience", d.patience)?;
     Ok(out)
 }
 

@@ -60,6 +60,9 @@ def register_cli(subparsers) -> None:
                    help="parallel processes for the track+eval runs (default 0: one per core; "
                         "results do not depend on it)")
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    p.add_argument("--patience", type=int, default=None,
+                   help="early stopping of the networks: epochs without a better validation loss "
+                        "(default: the preset's, 0 = off)")
     p.add_argument("--baselines", action="store_true",
                    help="after the main tables, the fair baselines and visibility configurations "
                         "(tuned 3D-SORT, colour histogram, frustum/occlusion, their combination; "
@@ -83,6 +86,8 @@ def _cli(args) -> int:
     from ..experiments.runner import Experiment
 
     overrides: dict = {} if args.epochs is None else {"epochs": args.epochs}
+    if args.patience is not None:
+        overrides["patience"] = args.patience
     if args.baselines:
         overrides["baselines"] = True
     if args.trackers is not None:
@@ -91,7 +96,7 @@ def _cli(args) -> int:
             raise ValueError("--trackers: name at least one tracker configuration")
         overrides["trackers"] = names
     cfg = get_preset(args.preset, **overrides)
-    cfg.named_trackers()  # an unknown name is an error before the run folder is touched
+    cfg.check()  # an unknown tracker name, a bad option: an error before the run folder is touched
     cache = input_cache_of(args)
     try:
         exp = Experiment(cfg, args.out, seed=args.seed, workers=args.workers,

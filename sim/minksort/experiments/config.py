@@ -45,6 +45,10 @@ class ExperimentConfig:
     main_threshold: float = 0.5
     gt_recalls: tuple[float, ...] = (1.0, 0.8, 0.6)
     epochs: int = 40
+    # early stopping of the feature networks: training ends once the validation loss has not
+    # improved for this many epochs, keeping the best epoch's weights (0 = off: every epoch,
+    # as the paper trains; FeatureNet.fit's `patience`)
+    patience: int = 0
     net_options: dict = field(default_factory=dict)
     # occlusion stress test: leaf-density levels (empty = no occlusion sweep)
     leaf_densities: tuple[float, ...] = ()
@@ -111,6 +115,8 @@ class ExperimentConfig:
 
     def check(self) -> None:
         """ValueError naming an option whose value cannot be run (before anything is computed)."""
+        if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 0:
+            raise ValueError(f"patience must be an integer >= 0 (0 = no early stopping), got {self.patience!r}")
         if self.detection_covariance not in DETECTION_COVARIANCES:
             raise ValueError(f"detection_covariance must be one of {DETECTION_COVARIANCES}, "
                              f"got {self.detection_covariance!r}")

@@ -134,9 +134,9 @@ class Experiment:
 
     def _run(self) -> dict:
         t_start = time.perf_counter()
-        self.check_config()
-        # the options (tracker names, ...) are checked before anything is computed
+        # the options (tracker names, ...) are checked before anything is written or computed
         self.cfg.check()
+        self.check_config()
         state = RunState(results={"config": self.cfg.to_json(), "seed": self.seed})
         for stage in PROTOCOL:
             self.ctx.check_cancelled()

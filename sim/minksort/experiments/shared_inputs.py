@@ -46,6 +46,9 @@ def input_key(cfg: ExperimentConfig, seed: int, level: str) -> str:
         # ground-truth detections (made with the detection options; R sets only their covariances,
         # which training does not read)
         d |= {"epochs": cfg.epochs, "net_options": cfg.net_options, "detect_options": cfg.detect_options}
+        if cfg.patience:
+            # (only when on: the keys of runs without early stopping stay what they were)
+            d["patience"] = cfg.patience
     if level == "detections":
         # the detection files keep the `paper` detections down to the lowest threshold, and carry
         # R's covariances (a run's own R is estimated at its main threshold)

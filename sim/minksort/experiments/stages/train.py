@@ -15,7 +15,7 @@ from ...progress import progress_bar
 from ..context import RunContext, context_key, worker_context
 from ..record import jsonable
 
-__all__ = ["run", "training_set_of", "training_data", "train_one"]
+__all__ = ["run", "training_set_of", "training_data", "train_one", "train_group", "batch_groups"]
 
 
 def training_set_of(ctx: RunContext) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
@@ -45,48 +45,65 @@ def run(ctx: RunContext) -> None:
                        num_cpus=engine.train_cpus)
             return
         data = training_data(ctx)
-
-        def fit(k: int, loss: str) -> None:
-            train_one(ctx, loss, data, position=k)
-
-        # The networks train at once, one thread each (the GIL is released while training):
-        # each step's parallel regions share the one Rust thread pool, which fills the cores
-        # that a single training leaves idle between them (0.99-1.15x over one after the other
-        # on a loaded 2-core machine, benches/bench_train.py: within the noise there). Weights
-        # are bit-identical either way: a network's arithmetic does not depend on what else runs.
-        if len(todo) == 1:
-            fit(0, todo[0])
+        groups = batch_groups(todo)
+        # The groups train at once, one thread each (the GIL is released while training): each
+        # step's parallel regions share the one Rust thread pool, which fills the cores that a
+        # single training leaves idle between them. Within a group the networks draw the same
+        # batches, so FeatureNet.fit_many augments and voxelises each batch once for all of them.
+        # Weights are bit-identical either way: a network's arithmetic depends on nothing else.
+        fits = [functools.partial(train_group, ctx, group, data, first=todo.index(group[0]))
+                for group in groups]
+        if len(fits) == 1:
+            fits[0]()
         else:
-            ctx.concurrently([functools.partial(fit, k, loss) for k, loss in enumerate(todo)])
+            ctx.concurrently(fits)
 
     ctx.stages.run("train", not todo, go, detail=", ".join(todo) or "all models present")
 
 
-def train_one(ctx: RunContext, loss: str, data: tuple, position: int = 0) -> None:
-    """Train the network of ``loss`` on ``data`` (:func:`training_data`), write its files."""
+def batch_groups(losses: list[str]) -> list[list[str]]:
+    """``losses`` grouped by the batches their networks draw: the losses that take shuffled
+    passes over the clouds (CE, CE+centre: the same batches and augmentations for the same
+    seed) together, each triplet loss (P x K batches of its own) alone."""
+    shuffled = [loss for loss in losses if loss != "ce+triplet"]
+    return ([shuffled] if shuffled else []) + [[loss] for loss in losses if loss == "ce+triplet"]
+
+
+def train_group(ctx: RunContext, losses: list[str], data: tuple, first: int = 0) -> None:
+    """Train the networks of ``losses`` on ``data`` (:func:`training_data`) in one pass
+    (:meth:`FeatureNet.fit_many`), write each one's files."""
     clouds, labels, centres = data
     cfg = ctx.cfg
-    net = FeatureNet(seed=ctx.seed, **cfg.net_options)
-    bar = progress_bar(total=cfg.epochs, desc=f"train {loss}", unit="epoch", enabled=ctx.progress,
-                       position=position)
+    nets = [FeatureNet(seed=ctx.seed, **cfg.net_options) for _ in losses]
+    bars = [progress_bar(total=cfg.epochs, desc=f"train {loss}", unit="epoch", enabled=ctx.progress,
+                         position=first + k) for k, loss in enumerate(losses)]
 
-    def on_epoch(e: dict) -> None:
+    def on_epoch(k: int, e: dict) -> None:
         ctx.check_cancelled()  # raised out of fit: an interrupted network is not saved
         post = {"loss": f"{e['train_loss']:.3f}", "acc": f"{100 * e['train_acc']:.1f}"}
         if e.get("val_acc") is not None:
             post["val_acc"] = f"{100 * e['val_acc']:.1f}"
-        bar.set_postfix(post, refresh=False)
-        bar.update(1)
+        bars[k].set_postfix(post, refresh=False)
+        bars[k].update(1)
 
     try:
-        hist = net.fit(clouds, labels, loss=loss, epochs=cfg.epochs, centres=centres, callback=on_epoch)
+        options = {"patience": cfg.patience} if cfg.patience else {}
+        hists = FeatureNet.fit_many(nets, losses, clouds, labels, epochs=cfg.epochs, centres=centres,
+                                    callback=on_epoch, **options)
     finally:
-        bar.close()
-    path = ctx.layout.model_path(loss)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # history first: the model file's presence is what marks this loss as trained
-    atomic_write_text(ctx.layout.history_path(loss), json.dumps(jsonable(hist), indent=1))
-    net.save(str(path))
+        for bar in bars:
+            bar.close()
+    for loss, net, hist in zip(losses, nets, hists):
+        path = ctx.layout.model_path(loss)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # history first: the model file's presence is what marks this loss as trained
+        atomic_write_text(ctx.layout.history_path(loss), json.dumps(jsonable(hist), indent=1))
+        net.save(str(path))
+
+
+def train_one(ctx: RunContext, loss: str, data: tuple, position: int = 0) -> None:
+    """Train the network of ``loss`` on ``data`` (:func:`training_data`), write its files."""
+    train_group(ctx, [loss], data, first=position)
 
 
 def _job(args: tuple) -> None:
