@@ -196,6 +196,34 @@ def test_a_tracker_that_asks_for_clouds_gets_them_as_a_class_and_as_a_process(ca
     assert got["cmd"]["tracker"]["name"] == "centroid (process)"
 
 
+def test_a_tracker_that_asks_for_rgbd_crops_gets_the_frame_s_pixels_at_each_box(cards, tmp_path):
+    """`wants = ("crops",)`: each detection's RGB and depth cut from its frame at its box, the
+    same pixels as a class and as a process (identical cards), and they change what it reports."""
+    from minksort.io.dataset import SequenceReader
+    from minksort.pipeline.frames import box_crops
+
+    base, cache, c = cards
+    got = {}
+    for name, spec in (("class", "plugins.ripe:Ripe"), ("cmd", f"cmd:{sys.executable} {HERE / 'plugins' / 'ripe.py'}")):
+        assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", spec, "--out", str(tmp_path / name),
+                         "--cache", str(cache)]) == 0
+        got[name] = load_card(tmp_path / name)
+    assert got["class"]["conditions"] == got["cmd"]["conditions"]
+    assert got["cmd"]["tracker"]["name"] == "ripe (process)"
+    # the crops hide the green tomatoes: fewer detections reported than by the same rule on all
+    ripe, every = got["class"]["conditions"]["tiny"], c["class"]["conditions"]["tiny"]
+    assert ripe["sequential"]["DetRe"]["mean"] < every["sequential"]["DetRe"]["mean"]
+    # a crop is the frame's pixels at the box, clipped to the image
+    plant = next((cache / "tiny-v1" / "tiny" / "data" / "test").iterdir())
+    f = SequenceReader(plant).frame(1)
+    crops = box_crops(f["rgb"], f["depth"], np.array([[10.2, 5.7, 20.1, 9.0], [150.0, 110.0, 30.0, 30.0],
+                                                     [-5.0, -5.0, 3.0, 3.0]]))
+    assert crops[0]["origin"] == (10, 5) and np.array_equal(crops[0]["rgb"], f["rgb"][5:15, 10:31])
+    assert np.array_equal(crops[0]["depth"], f["depth"][5:15, 10:31]) and crops[0]["depth"].dtype == np.float32
+    assert crops[1]["rgb"].shape == (10, 10, 3)  # the image is 160 x 120
+    assert crops[2]["rgb"].shape == (0, 0, 3)
+
+
 def test_a_tracker_asking_for_what_the_bench_does_not_give_is_refused(tmp_path, capsys):
     from minksort.trackers.plugins import load_tracker
 
@@ -254,3 +282,103 @@ def test_a_suite_with_unknown_detection_tracks_is_refused(tmp_path, tracks, mess
     path.write_text(src)
     with pytest.raises(ValueError, match=message):
         load_suite(str(path))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A finished `tiny` experiment (one CE network) whose networks and choices a card can take."""
+    from minksort.experiments.config import get_preset
+
+    out = tmp_path_factory.mktemp("tiny-run")
+    Experiment(get_preset("tiny"), out, seed=0, workers=1, progress=False, log=lambda _: None).run()
+    return out
+
+
+def test_a_network_tracker_from_a_run_is_scored_with_that_run_s_network_lambda_and_gate(cards, tiny_run, tmp_path):
+    """`--from-run RUN`: minksort-ce on the suite with RUN's network, lambda and tau; the card's
+    numbers are those of the library's tracking of the suite's detections with that network's
+    features (an independent path: track_sequence), and the card says where they came from."""
+    from minksort.evaluation import evaluate_sequences
+    from minksort.experiments.context import RunContext
+    from minksort.io.detections import select_detections
+    from minksort.pipeline.orders import frame_order
+    from minksort.pipeline.tracking import embed_detections, renumber_gt, track_sequence
+
+    _, cache, _ = cards
+    assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", "minksort-ce", "--from-run", str(tiny_run),
+                     "--out", str(tmp_path / "ce"), "--cache", str(cache)]) == 0
+    card = load_card(tmp_path / "ce")
+    run = json.loads((tiny_run / "results.json").read_text())
+    prov = card["tracker"]["from_run"]
+    lam, tau = run["chosen_lambda"]["ce"], run["feature_gates"]["ce"]
+    assert prov["preset"] == "tiny" and prov["setup"]["lambda"] == lam and prov["setup"]["feature_gate"] == tau
+    assert len(prov["models"]["ce"]["sha256"]) == 64
+    suite = load_suite("tiny")
+    cond = suite.conditions[0]
+    ctx = RunContext(suite.experiment_config(cond), cache / "tiny-v1" / cond.name, suite.seed, progress=False)
+    for order in suite.orders:
+        theirs = []
+        for s in range(suite.subsets):
+            pairs, lengths = [], []
+            for p, d in enumerate(ctx.plant_dirs("test")):
+                inp = ctx.plant_inputs(d, "paper")
+                dets = select_detections(inp.detections, inp.detections["score"] >= suite.threshold)
+                feats, gate = embed_detections(dets, str(tiny_run / "models" / "ce.safetensors"))
+                assert gate == tau
+                proc = frame_order(inp.num_frames, order, suite.seed, subset=s, fraction=suite.subset_fraction,
+                                   plant=p)
+                rows = track_sequence(dets, proc, appearance_weight=lam, features=feats, feature_gate=gate)
+                gt = renumber_gt(inp.gt_rows, proc)
+                pairs.append((gt.reshape(-1, 12), rows.reshape(-1, 13)))
+                lengths.append(len(proc))
+            theirs.append(evaluate_sequences(pairs, seq_lengths=lengths)["COMBINED"]["HOTA"])
+        assert card["conditions"][cond.name][order]["HOTA"]["subsets"] == theirs
+    # without --from-run the same name is refused, saying how to run it
+    assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", "minksort-ce", "--out", str(tmp_path / "no"),
+                     "--cache", str(cache)]) == 1
+    assert not (tmp_path / "no").exists()
+
+
+def test_a_run_that_cannot_give_the_tracker_is_refused_before_anything_is_made(cards, tiny_run, tmp_path, capsys):
+    from minksort.bench.from_run import check_plants_apart, tracker_from_run
+
+    _, cache, _ = cards
+    for spec, words in (("minksort-ce+triplet", "no network of loss 'ce+triplet'"),
+                        ("3d-sort-tuned", "did not resolve '3d-sort-tuned'")):
+        assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", spec, "--from-run", str(tiny_run),
+                         "--out", str(tmp_path / spec), "--cache", str(tmp_path / "fresh-cache")]) == 1
+        assert words in capsys.readouterr().err
+        assert not (tmp_path / spec).exists() and not (tmp_path / "fresh-cache").exists()
+    assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", "minksort-ce", "--from-run", str(tmp_path),
+                     "--out", str(tmp_path / "x"), "--cache", str(cache)]) == 1
+    assert "not a finished experiment run" in capsys.readouterr().err
+    # a run trained on the suite's own test plant: refused (the same sequence.json is the same plant)
+    session = tracker_from_run("minksort-ce", tiny_run)
+    suite = load_suite("tiny")
+    plant = cache / "tiny-v1" / suite.conditions[0].name / "data" / "test"
+    check_plants_apart(session, sorted(plant.iterdir()))
+    twin = session.training_plants[0]
+    with pytest.raises(ValueError, match="is the suite's test plant"):
+        check_plants_apart(session, [twin])
+
+
+def test_a_hand_made_tracker_takes_the_run_s_recorded_setup_and_its_features(cards, tiny_run, tmp_path):
+    import shutil
+
+    from minksort import colour_histogram
+    from minksort.bench.from_run import tracker_from_run
+    from minksort.trackers import TrackerSetup
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    results = json.loads((run / "results.json").read_text())
+    chosen = TrackerSetup("histogram", 0.4, 0.2, "off", ())
+    results["tracker_choices"] = {"colour-histogram": {"setup": chosen.describe(), "choices": {"lambda": 0.4}}}
+    (run / "results.json").write_text(json.dumps(results))
+    session = tracker_from_run("colour-histogram", run)
+    assert session.setup == chosen and session.net is None and session.provenance["models"] == {}
+    dets = {"clouds": [np.random.default_rng(k).uniform(0, 1, (30, 6)).astype(np.float32) for k in range(3)],
+            "mean": np.zeros((3, 3))}
+    assert np.array_equal(session.features(dets), colour_histogram(dets["clouds"]))
+    # without features, none are computed
+    assert tracker_from_run("3d-sort", run).features(dets) is None

@@ -217,6 +217,10 @@ def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: di
     the breakdowns; ``clock`` adds up the tracker's time and frames."""
     per_order: dict = {}
     by_bins: dict = {k: {} for k in BREAKDOWNS}
+    # a configuration with features of its own (a run's network, a histogram): each plant's
+    # detections embedded once, the rows above the threshold taken for every order and subset
+    featurize = getattr(session, "features", None)
+    features: dict = {}
     for order in suite.orders:
         subsets: list = []
         bin_subsets: dict = {k: [] for k in BREAKDOWNS}
@@ -228,6 +232,11 @@ def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: di
                 # ground-truth masks are every GT tomato: no threshold
                 keep = inp.detections["score"] >= (suite.threshold if det == "paper" else -np.inf)
                 dets = select_detections(inp.detections, keep)
+                feats = None
+                if featurize is not None:
+                    if d not in features:
+                        features[d] = featurize(inp.detections)
+                    feats = None if features[d] is None else features[d][keep]
                 proc = frame_order(inp.num_frames, order, suite.seed, subset=s, fraction=suite.subset_fraction,
                                    plant=p)
                 reader = inp.reader
@@ -235,10 +244,15 @@ def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: di
                 def camera(n: int, reader=reader):
                     return Camera(reader.intrinsics, reader.pose(n))
 
+                def rgbd(n: int, reader=reader) -> tuple:
+                    f = reader.frame(n)  # (its instance masks, the ground truth, stay here)
+                    return f["rgb"], f["depth"]
+
                 info = SequenceInfo(f"{label}/{Path(d).name}/{order}/{s}", len(proc), dict(reader.intrinsics))
                 t0 = time.perf_counter()
-                rows = track_frames(session.sequence(info), dets, proc, cameras=camera,
-                                    clouds="clouds" in session.wants)
+                rows = track_frames(session.sequence(info), dets, proc, features=feats, cameras=camera,
+                                    clouds="clouds" in session.wants,
+                                    images=rgbd if "crops" in session.wants else None)
                 clock["seconds"] += time.perf_counter() - t0
                 clock["frames"] += len(proc)
                 gt = renumber_gt(inp.gt_rows, proc)
@@ -267,15 +281,25 @@ def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: di
 
 
 def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | os.PathLike",
-              timeout: float = 30.0, log: Callable[[str], None] = print, workers: int = 1) -> dict:
-    """Track the suite with the tracker ``spec`` (:func:`minksort.trackers.plugins.load_tracker`)
-    and write its card into ``out`` (card.json last: its presence marks the card complete)."""
+              timeout: float = 30.0, log: Callable[[str], None] = print, workers: int = 1,
+              from_run: "str | os.PathLike | None" = None) -> dict:
+    """Track the suite with the tracker ``spec`` (:func:`minksort.trackers.plugins.load_tracker`;
+    with ``from_run``, a built-in configuration as that finished experiment run resolved it,
+    :mod:`.from_run`) and write its card into ``out`` (card.json last: its presence marks the
+    card complete)."""
+    from .from_run import check_plants_apart, tracker_from_run
+
+    # a run that cannot give the tracker is refused before the suite's data are made
+    run_session = tracker_from_run(spec, from_run) if from_run is not None else None
     fingerprint = prepare_suite(suite, cache, workers=workers, log=log)
+    if run_session is not None:
+        for _, ctx in _contexts(suite, Path(cache)):
+            check_plants_apart(run_session, ctx.plant_dirs("test"))
     out = Path(out)
     conditions: dict = {}
     breakdowns: dict = {k: {} for k in BREAKDOWNS}
     clock = {"seconds": 0.0, "frames": 0}
-    with load_tracker(spec, timeout=timeout) as session:
+    with run_session or load_tracker(spec, timeout=timeout) as session:
         declared = getattr(session, "announced", getattr(session, "name", spec))
         for cond, ctx in _contexts(suite, Path(cache)):
             for det in suite.detections:
@@ -286,7 +310,9 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
                     breakdowns[key][label] = by_bins[key]
                 log(f"[{spec}] {label}: " + ", ".join(f"{o} HOTA {v['HOTA']['mean']:.2f}" for o, v in per_order.items()))
     card = {"schema": CARD_SCHEMA, "suite": {"name": suite.name, "version": suite.version, "fingerprint": fingerprint},
-            "protocol": PROTOCOL, "minksort": __version__, "tracker": {"spec": spec, "name": declared},
+            "protocol": PROTOCOL, "minksort": __version__,
+            "tracker": {"spec": spec, "name": declared,
+                        **({"from_run": session.provenance} if from_run is not None else {})},
             "orders": list(suite.orders), "subsets": suite.subsets, "threshold": suite.threshold,
             "conditions": conditions, **breakdowns,
             "leaf_density": {c.name + DETECTION_TRACKS[det]: c.leaf_density() for c in suite.conditions

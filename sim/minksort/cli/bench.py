@@ -26,6 +26,10 @@ def register_cli(subparsers) -> None:
     run.add_argument("--cache", default=None,
                      help="where the suite's data are generated once and kept (default $MINKSORT_SUITE_CACHE or "
                           "~/.cache/minksort/suites)")
+    run.add_argument("--from-run", default=None, metavar="RUN",
+                     help="a finished `minksort experiment` folder: a built-in tracker with trained features "
+                          "(minksort-ce, ...) or choices on training plants takes that run's networks, lambda, "
+                          "gate and choices (recorded in the card)")
     run.add_argument("--timeout", type=float, default=30.0, help="seconds a cmd: tracker may take per frame")
     run.add_argument("--workers", type=int, default=0,
                      help="processes generating and detecting the suite's data on first use (default 0: one per "
@@ -52,8 +56,8 @@ def _list(args) -> int:
         print(f"  {n} (v{s.version}): {s.description} [{', '.join(c.name for c in s.conditions)}]")
     print("built-in trackers (without trained features): " + ", ".join(
         ["3d-sort", "3d-sort+tentative", "3d-sort+soft-gate", "3d-sort+public-code"]))
-    print("with a run's networks (minksort experiment --trackers): " + ", ".join(default_trackers(("ce", "ce+center",
-                                                                                                     "ce+triplet"))[1:]))
+    print("with a finished experiment run's networks and choices (--from-run RUN): " + ", ".join(
+        default_trackers(("ce", "ce+center", "ce+triplet"))[1:] + ("3d-sort-tuned", "colour-histogram")))
     return 0
 
 
@@ -61,7 +65,7 @@ def _run(args) -> int:
     from ..bench import load_suite, run_suite
 
     card = run_suite(load_suite(args.suite), args.tracker, args.out, args.cache or _default_cache(),
-                     timeout=args.timeout, workers=args.workers)
+                     timeout=args.timeout, workers=args.workers, from_run=args.from_run)
     print(f"wrote {Path(args.out) / 'card.json'} and card.md ({card['ms_per_frame']:.2f} ms per frame)")
     return 0
 

@@ -26,7 +26,8 @@ import numpy as np
 
 from ..tracking import Camera, Tracker
 
-__all__ = ["Frame", "FrameTracker", "MinkSortFrameTracker", "track_frames", "iter_frames", "step_ids", "Cameras"]
+__all__ = ["Frame", "FrameTracker", "MinkSortFrameTracker", "track_frames", "iter_frames", "step_ids", "Cameras",
+           "box_crops"]
 
 #: Per-frame cameras: frame number (the sequence's own, 1-based) -> :class:`~minksort.Camera`.
 Cameras = Union[Callable[[int], Camera], Mapping[int, Camera]]
@@ -58,6 +59,9 @@ class Frame:
     time: Optional[float] = None
     #: the detections' (P, 6) XYZRGB clouds, when the caller has them
     clouds: Optional[Sequence[np.ndarray]] = None
+    #: each detection's RGB-D crop, when the caller has the images: ``{"rgb": (h, w, 3) uint8,
+    #: "depth": (h, w) float32 metres (0 = no depth), "origin": (left, top) pixels}`` (:func:`box_crops`)
+    crops: Optional[Sequence[dict]] = None
 
     def __len__(self) -> int:
         return len(self.means)
@@ -106,6 +110,19 @@ class MinkSortFrameTracker:
         return mean[[where[int(i)] for i in ids]].reshape(-1, 3)
 
 
+def box_crops(rgb: np.ndarray, depth: np.ndarray, boxes: np.ndarray) -> list[dict]:
+    """Each box's pixels of an RGB-D frame: the smallest whole-pixel rectangle covering the box
+    ``left, top, width, height`` (floor of the corner, ceiling of the far edge), clipped to the
+    image; ``origin`` is its top-left pixel. A box outside the image gives a 0 x 0 crop."""
+    H, W = depth.shape[:2]
+    out = []
+    for left, top, width, height in np.asarray(boxes, dtype=np.float64).reshape(-1, 4):
+        x0, y0 = min(max(int(np.floor(left)), 0), W), min(max(int(np.floor(top)), 0), H)
+        x1, y1 = min(max(int(np.ceil(left + width)), x0), W), min(max(int(np.ceil(top + height)), y0), H)
+        out.append({"rgb": rgb[y0:y1, x0:x1], "depth": depth[y0:y1, x0:x1], "origin": (x0, y0)})
+    return out
+
+
 def iter_frames(
     dets: dict,
     frame_order: Sequence[int],
@@ -113,6 +130,7 @@ def iter_frames(
     cameras: Optional[Cameras] = None,
     times: Optional[Sequence[float]] = None,
     clouds: bool = False,
+    images: Optional[Callable[[int], tuple]] = None,
 ) -> Iterator[tuple[np.ndarray, Frame]]:
     """The detections as :class:`Frame` objects in ``frame_order``, each with the indices of
     its detections in ``dets``. Arguments as :func:`track_frames`."""
@@ -148,12 +166,16 @@ def iter_frames(
         camera = None
         if cameras is not None:
             camera = cameras(int(f)) if callable(cameras) else cameras[int(f)]
+        crops = None
+        if images is not None:
+            rgb, depth = images(int(f))
+            crops = box_crops(rgb, depth, boxes[idx])
         yield idx, Frame(
             step=k, frame=int(f), means=means[idx], covs=covs[idx], boxes=boxes[idx], scores=scores[idx],
             features=None if features is None else features[idx], camera=camera,
             radii=None if radii is None else radii[idx],
             time=None if times is None else float(times[k - 1]),
-            clouds=None if all_clouds is None else [all_clouds[i] for i in idx])
+            clouds=None if all_clouds is None else [all_clouds[i] for i in idx], crops=crops)
 
 
 def step_ids(tracker: FrameTracker, frame: Frame) -> np.ndarray:
@@ -182,6 +204,7 @@ def track_frames(
     cameras: Optional[Cameras] = None,
     times: Optional[Sequence[float]] = None,
     clouds: bool = False,
+    images: Optional[Callable[[int], tuple]] = None,
 ) -> np.ndarray:
     """Feeds ``tracker`` the detections frame by frame in ``frame_order``; returns (M', 13)
     tracker rows ``frame,id,left,top,width,height,conf,-1,-1,-1,x,y,z`` with frames RENUMBERED
@@ -190,13 +213,14 @@ def track_frames(
 
     ``features``: optional (M, D) aligned with the detections. ``cameras``: frame number ->
     :class:`~minksort.Camera` (callable or mapping). ``times``: one per processed frame.
-    ``clouds``: pass each detection's cloud (``dets["clouds"]``). A tracker that returns the
+    ``clouds``: pass each detection's cloud (``dets["clouds"]``). ``images``: frame number ->
+    ``(rgb, depth)`` of that frame, to pass each detection's RGB-D crop (:func:`box_crops`). A tracker that returns the
     wrong number of ids, or non-integer ones, is an error naming the frame; a detection whose id
     is <= 0 is not reported (no row).
     """
     positions = getattr(tracker, "positions", None)
     rows = []
-    for idx, frame in iter_frames(dets, frame_order, features, cameras, times, clouds):
+    for idx, frame in iter_frames(dets, frame_order, features, cameras, times, clouds, images):
         ids = step_ids(tracker, frame)
         if len(ids) == 0:
             continue

@@ -15,10 +15,16 @@ A tracker spec names where a tracker comes from (:func:`load_tracker`):
   end ``{"type": "end"}``.
 
 A tracker may ask for more of each detection than the default fields: a class by a ``wants``
-attribute, a process by ``"wants"`` in its ready answer, naming inputs of :data:`EXTRA_INPUTS`
-(``"clouds"``: each detection's (P, 6) world XYZRGB points; in a ``frame`` message
-``detections.clouds``, one list of ``[x, y, z, r, g, b]`` per detection). An unknown name is an
-error before the first frame.
+attribute, a process by ``"wants"`` in its ready answer, naming inputs of :data:`EXTRA_INPUTS`:
+
+- ``"clouds"``: each detection's (P, 6) world XYZRGB points (``frame.clouds``; in a ``frame``
+  message ``detections.clouds``, one list of ``[x, y, z, r, g, b]`` per detection);
+- ``"crops"``: each detection's RGB-D crop of the frame at its box (``frame.crops``: dicts of
+  ``rgb`` (h, w, 3) uint8, ``depth`` (h, w) float32 metres, 0 = no depth, ``origin`` (left, top);
+  in a message ``detections.crops``: ``{"origin": [l, t], "shape": [h, w], "rgb": base64 of the
+  h*w*3 bytes row by row, "depth": base64 of h*w little-endian float32}``).
+
+An unknown name is an error before the first frame.
 
 Either way a tracker sees one frame at a time and never the ground truth: frame k is handed
 over only once the answer for frame k - 1 is in. ``ids`` has one integer per detection; an id
@@ -30,6 +36,7 @@ tracker, the sequence and the step.
 from __future__ import annotations
 
 import abc
+import base64
 import importlib
 import json
 import os
@@ -55,7 +62,7 @@ DEFAULT_TIMEOUT = 30.0
 #: ``importlib.metadata`` entry-point group of installed trackers
 ENTRY_POINT_GROUP = "minksort.trackers"
 #: what a tracker may ask for beyond means, covariances, boxes, scores, radii and the camera
-EXTRA_INPUTS = ("clouds",)
+EXTRA_INPUTS = ("clouds", "crops")
 
 
 class TrackerError(ValueError):
@@ -127,7 +134,8 @@ def load_tracker(spec: str, timeout: float = DEFAULT_TIMEOUT, options: Optional[
                          f"{ENTRY_POINT_GROUP!r} or a built-in tracker ({exc})") from None
     if named.features is not None or named.tuned:
         raise ValueError(f"tracker {spec!r} needs a run's networks or choices on its training plants: run it "
-                         "with `minksort experiment --trackers`")
+                         "with `minksort experiment --trackers`, or on a suite with `minksort bench run ... "
+                         "--from-run RUN` (a finished experiment run that has them)")
     return BuiltinSession(named.setup(), spec, options or {})
 
 
@@ -232,7 +240,18 @@ def frame_message(frame: Frame) -> dict:
                            "boxes": frame.boxes.tolist(), "scores": frame.scores.tolist(),
                            "radii": None if frame.radii is None else frame.radii.tolist(),
                            **({} if frame.clouds is None else
-                              {"clouds": [np.asarray(c, dtype=np.float64).tolist() for c in frame.clouds]})}}
+                              {"clouds": [np.asarray(c, dtype=np.float64).tolist() for c in frame.clouds]}),
+                           **({} if frame.crops is None else {"crops": [_crop_message(c) for c in frame.crops]})}}
+
+
+def _crop_message(crop: dict) -> dict:
+    """One RGB-D crop as JSON: its pixels as base64 of fixed layouts (a crop of 100 x 100 pixels
+    is 40 kB of floats; as JSON numbers it would be several times that)."""
+    rgb = np.ascontiguousarray(crop["rgb"], dtype=np.uint8)
+    depth = np.ascontiguousarray(crop["depth"], dtype="<f4")
+    return {"origin": [int(v) for v in crop["origin"]], "shape": list(depth.shape),
+            "rgb": base64.b64encode(rgb.tobytes()).decode("ascii"),
+            "depth": base64.b64encode(depth.tobytes()).decode("ascii")}
 
 
 class CommandSession(TrackerSession):

@@ -1,0 +1,114 @@
+"""Built-in trackers with what a finished experiment run chose for them, on a suite.
+
+``minksort bench run --suite S --tracker minksort-ce --from-run RUN`` tracks the suite with the
+run's network of that loss, its appearance weight (the run's lambda sweep on its training
+plants) and its feature gate; a configuration the run resolved on its training plants (a tuned
+3D-SORT, the hand-made histograms: ``minksort experiment --trackers NAME``) takes the run's
+recorded setup. The card names the run, its preset and seed, the setup and the SHA-256 of each
+network file, so that two cards of one name from different runs are told apart.
+
+A run whose training plants are among the suite's test plants is refused: the network would
+have learnt the very tomatoes it is scored on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..features import FeatureNet, colour_histogram, colour_shape_histogram
+from ..io.atomic import file_digest
+from ..trackers import COLOUR_SHAPE, HISTOGRAM, NamedTracker, TrackerSetup, parse_tracker
+from ..trackers.plugins import SequenceInfo, TrackerSession
+
+__all__ = ["RunTrackerSession", "tracker_from_run", "check_plants_apart"]
+
+
+class RunTrackerSession(TrackerSession):
+    """A built-in configuration resolved on a finished run: a fresh Rust tracker per sequence,
+    and the features of a plant's detections (:meth:`features`)."""
+
+    wants = frozenset()
+
+    def __init__(self, named: NamedTracker, setup: TrackerSetup, net: Optional[FeatureNet], provenance: dict,
+                 options: Optional[dict] = None, training_plants: tuple = ()):
+        self.named, self.setup, self.net = named, setup, net
+        self.name = named.name
+        self.provenance = provenance
+        #: the run's tracker_options, under which its choices were made
+        self.options = dict(options or {})
+        #: the run's training plant folders (:func:`check_plants_apart`)
+        self.training_plants = tuple(training_plants)
+
+    def sequence(self, info: SequenceInfo):
+        return self.setup.build(self.options)
+
+    def features(self, dets: dict) -> Optional[np.ndarray]:
+        """(M, D) features of every detection of ``dets`` (None: the configuration has none)."""
+        if not self.setup.uses_features:
+            return None
+        clouds = list(dets["clouds"])
+        if self.net is not None:
+            if not clouds:
+                return np.zeros((0, self.net.feature_dim), np.float32)
+            # centred on the detection's sphere centre, as the experiment's embed stage does
+            return self.net.embed(clouds, centres=np.asarray(dets["mean"], dtype=np.float64))
+        return colour_histogram(clouds) if self.setup.features == HISTOGRAM else colour_shape_histogram(clouds)
+
+
+def tracker_from_run(spec: str, run: "str | os.PathLike") -> RunTrackerSession:
+    """The session of the built-in configuration ``spec`` as the finished run ``run`` resolved it.
+
+    ValueError naming what is missing: the run is not finished, has no network of that loss, or
+    did not resolve a configuration whose choices need its training plants."""
+    from ..experiments.layout import RunLayout
+
+    run = Path(run)
+    results_path = run / "results.json"
+    if not results_path.is_file():
+        raise ValueError(f"--from-run {run}: not a finished experiment run (no results.json)")
+    results = json.loads(results_path.read_text())
+    named = parse_tracker(spec)
+    layout = RunLayout(run, results["config"])
+    net, models = None, {}
+    if named.network is not None:
+        loss = named.network
+        path = layout.model_path(loss)
+        if not path.is_file() or loss not in results.get("chosen_lambda", {}):
+            raise ValueError(f"--from-run {run}: the run has no network of loss {loss!r} (it trained "
+                             f"{', '.join(results['config'].get('losses', [])) or 'none'})")
+        net = FeatureNet.load(str(path))
+        models[loss] = {"file": str(path.relative_to(run)), "sha256": file_digest(path)}
+    recorded = (results.get("tracker_choices") or {}).get(named.name)
+    if recorded is not None:
+        setup = TrackerSetup.from_description(recorded["setup"])
+    elif named.needs_training_plants:
+        raise ValueError(f"--from-run {run}: the run did not resolve {named.name!r} on its training plants "
+                         f"(run `minksort experiment --trackers {named.name}` first)")
+    elif named.network is not None:
+        setup = named.setup(float(results["chosen_lambda"][named.network]), results["feature_gates"].get(named.network))
+    else:
+        setup = named.setup()
+    if setup.features in (HISTOGRAM, COLOUR_SHAPE) and net is not None:  # pragma: no cover - by construction
+        raise AssertionError("a hand-made configuration with a network")
+    options = dict(results["config"].get("tracker_options") or {})
+    provenance = {"path": str(run.resolve()), "preset": results["config"].get("name"), "seed": results.get("seed"),
+                  "setup": setup.describe(), "tracker_options": options, "models": models}
+    return RunTrackerSession(named, setup, net, provenance, options, tuple(layout.plant_dirs("train")))
+
+
+def check_plants_apart(session: RunTrackerSession, suite_plants: list) -> None:
+    """ValueError when one of the run's training plants is one of the suite's test plants
+    (``suite_plants``: their folders): the same sequence.json, the same plant."""
+    theirs = {file_digest(Path(d) / "sequence.json"): Path(d).name for d in session.training_plants
+              if (Path(d) / "sequence.json").is_file()}
+    for d in suite_plants:
+        f = Path(d) / "sequence.json"
+        if f.is_file() and file_digest(f) in theirs:
+            raise ValueError(f"--from-run {session.provenance['path']}: its training plant {theirs[file_digest(f)]} "
+                             f"is the suite's test plant {Path(d).name}; a tracker is not scored on the plants "
+                             "it learnt")
