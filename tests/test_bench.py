@@ -382,3 +382,63 @@ def test_a_hand_made_tracker_takes_the_run_s_recorded_setup_and_its_features(car
     assert np.array_equal(session.features(dets), colour_histogram(dets["clouds"]))
     # without features, none are computed
     assert tracker_from_run("3d-sort", run).features(dets) is None
+
+
+def test_suite_v2_is_the_paper_preset_s_bench_with_its_detector_and_r():
+    from minksort.experiments.config import CALIBRATED_DETECTOR, get_preset
+
+    suite = load_suite("v2")
+    assert suite.detections == ("paper", "gt") and suite.detection_covariance == "training"
+    paper = get_preset("paper")
+    cond = {c.name: c for c in suite.conditions}["calibrated"]
+    cfg = suite.experiment_config(cond)
+    assert dict(cond.detector) == CALIBRATED_DETECTOR
+    for field in ("sim_preset", "views", "width", "height", "min_pixels", "detector_overrides",
+                  "detection_covariance", "train_plants", "test_plants", "sim_overrides"):
+        assert getattr(cfg, field) == getattr(paper, field), field
+    assert suite.seed == 0  # the paper preset's test plants
+
+
+@pytest.mark.parametrize("change, message", [
+    ('detection_covariance = "training"\n', "set train_plants >= 1"),
+    ('detection_covariance = "nearest"\ntrain_plants = 1\n', "detection_covariance must be one of"),
+    ('[[condition]]\nname = "x"\nscene = "tiny"\ndetector = { bogus = 1 }\n', "unknown detector parameter 'bogus'"),
+    ('[[condition]]\nname = "y"\nscene = "tiny"\ndetectors = { bias = 1 }\n', "unknown key(s) ['detectors']"),
+])
+def test_a_suite_with_a_bad_detector_or_r_is_refused_naming_it(tmp_path, change, message):
+    from minksort.bench import SUITE_DIR
+
+    text = (SUITE_DIR / "tiny.toml").read_text()
+    top, _, conds = text.partition("[[condition]]")
+    bad = tmp_path / "bad.toml"
+    if change.startswith("[[condition]]"):
+        bad.write_text(text + "\n" + change)
+    else:
+        bad.write_text(top + change + "\n[[condition]]" + conds)
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
+        load_suite(str(bad))
+
+
+def test_a_suite_estimates_r_on_its_training_plants_and_its_detections_carry_it(tmp_path):
+    """`detection_covariance = "training"`: R from plants of the training seed (the experiment's
+    covariance stage), in every detection of the test plants; the fingerprint moves with it."""
+    from minksort.bench import SUITE_DIR, _contexts
+    from minksort.io.detections import load_detections
+    from minksort.perception.covariance import load_detection_covariance
+
+    text = (SUITE_DIR / "tiny.toml").read_text()
+    top, _, conds = text.partition("[[condition]]")
+    path = tmp_path / "tiny-r.toml"
+    path.write_text(top.replace('name = "tiny"', 'name = "tiny-r"') + 'detection_covariance = "training"\n'
+                    "train_plants = 1\n\n[[condition]]" + conds)
+    suite = load_suite(str(path))
+    fp = prepare_suite(suite, tmp_path / "cache", log=lambda _: None)
+    (_, ctx), = _contexts(suite, tmp_path / "cache")
+    own = load_detection_covariance(str(ctx.layout.covariance_path()))["cov"]
+    stored = load_detection_covariance()["cov"]
+    assert not np.allclose(own, stored)
+    for d in ctx.plant_dirs("test"):
+        dets = load_detections(ctx.layout.detections_path(d, "paper"))
+        assert len(dets["cov"]) and np.array_equal(dets["cov"], np.broadcast_to(own, dets["cov"].shape))
+    assert [p.name for p in ctx.plant_dirs("train")] and not set(ctx.plant_dirs("train")) & set(ctx.plant_dirs("test"))
+    assert fp == prepare_suite(suite, tmp_path / "cache", log=lambda _: None)

@@ -40,6 +40,7 @@ from ..pipeline.frames import track_frames
 from ..pipeline.orders import SUBSET_FRACTION, frame_order
 from ..pipeline.tracking import renumber_gt
 from ..sim.config import resolve_config
+from ..sim.detector import SimulatedDetector
 from ..trackers.plugins import PROTOCOL, SequenceInfo, load_tracker
 from ..tracking import Camera
 
@@ -74,11 +75,13 @@ BREAKDOWNS = {"hota_by_visibility": ("HOTA", VISIBILITY_BINS, "GT visible fracti
 
 @dataclass(frozen=True)
 class Condition:
-    """One bench of a suite: a scene preset and the keys it changes."""
+    """One bench of a suite: a scene preset and the keys it changes, and the keys of the
+    `paper` simulated detector's preset it changes (``detector``, e.g. the calibrated bench's)."""
 
     name: str
     scene: str
     overrides: tuple = ()
+    detector: tuple = ()
 
     def leaf_density(self) -> float:
         """The scene's ``plant.leaf_density`` (preset and overrides)."""
@@ -102,6 +105,11 @@ class Suite:
     threshold: float = 0.5
     #: detection tracks (:data:`DETECTION_TRACKS`): each condition is tracked on each
     detections: tuple = ("paper",)
+    #: the detections' covariance R: "stored" (the package's file) or "training" (estimated, as an
+    #: experiment does, on ``train_plants`` plants of the training seed, never on test plants)
+    detection_covariance: str = "stored"
+    #: plants of the training seed per condition, made only to estimate R (no tracker sees them)
+    train_plants: int = 0
     description: str = ""
     #: the definition as read (what the fingerprint hashes)
     definition: dict = field(default_factory=dict, compare=False)
@@ -110,12 +118,14 @@ class Suite:
         """The experiment configuration whose test plants and detections are this condition's data."""
         from ..experiments.config import ExperimentConfig
 
-        return ExperimentConfig(name=f"suite-{self.name}-{cond.name}", sim_preset=cond.scene, train_plants=0,
-                                test_plants=self.plants, views=tuple(self.views), width=self.width,
-                                height=self.height, min_pixels=self.min_pixels, subsets=self.subsets,
-                                subset_fraction=self.subset_fraction, orders=tuple(self.orders), losses=(),
-                                thresholds=(self.threshold,), main_threshold=self.threshold, gt_experiment=False,
-                                test_sweep=False, sim_overrides=dict(cond.overrides))
+        return ExperimentConfig(name=f"suite-{self.name}-{cond.name}", sim_preset=cond.scene,
+                                train_plants=self.train_plants, test_plants=self.plants, views=tuple(self.views),
+                                width=self.width, height=self.height, min_pixels=self.min_pixels,
+                                subsets=self.subsets, subset_fraction=self.subset_fraction, orders=tuple(self.orders),
+                                losses=(), thresholds=(self.threshold,), main_threshold=self.threshold,
+                                gt_experiment=False, test_sweep=False, sim_overrides=dict(cond.overrides),
+                                detector_overrides=dict(cond.detector),
+                                detection_covariance=self.detection_covariance)
 
 
 def suite_names() -> list[str]:
@@ -133,12 +143,18 @@ def load_suite(name_or_path: str) -> Suite:
         path = str(res)
     d = load_toml(path, "suite file")
     known = {"name", "version", "description", "seed", "plants", "views", "width", "height", "min_pixels", "orders",
-             "subsets", "subset_fraction", "threshold", "detections", "condition"}
+             "subsets", "subset_fraction", "threshold", "detections", "detection_covariance", "train_plants",
+             "condition"}
     unknown = sorted(set(d) - known)
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {unknown}")
     try:
-        conds = tuple(Condition(str(c["name"]), str(c["scene"]), tuple(sorted(dict(c.get("overrides", {})).items())))
+        for c in d["condition"]:
+            extra = sorted(set(c) - {"name", "scene", "overrides", "detector"})
+            if extra:
+                raise ValueError(f"condition {c.get('name')!r} has unknown key(s) {extra}")
+        conds = tuple(Condition(str(c["name"]), str(c["scene"]), tuple(sorted(dict(c.get("overrides", {})).items())),
+                                tuple(sorted(dict(c.get("detector", {})).items())))
                       for c in d["condition"])
         suite = Suite(name=str(d["name"]), version=int(d["version"]), conditions=conds, seed=int(d.get("seed", 0)),
                       plants=int(d.get("plants", 5)), views=tuple(int(v) for v in d.get("views", (10, 10))),
@@ -147,12 +163,25 @@ def load_suite(name_or_path: str) -> Suite:
                       subsets=int(d.get("subsets", 5)), subset_fraction=float(d.get("subset_fraction", SUBSET_FRACTION)),
                       threshold=float(d.get("threshold", 0.5)),
                       detections=tuple(str(x) for x in d.get("detections", ("paper",))),
+                      detection_covariance=str(d.get("detection_covariance", "stored")),
+                      train_plants=int(d.get("train_plants", 0)),
                       description=str(d.get("description", "")),
                       definition=json.loads(json.dumps(d, sort_keys=True)))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: not a suite ({type(exc).__name__}: {exc})") from None
     if not conds or len({c.name for c in conds}) != len(conds):
         raise ValueError(f"{path}: a suite needs conditions with distinct names")
+    if suite.detection_covariance == "training" and suite.train_plants < 1:
+        raise ValueError(f"{path}: detection_covariance = \"training\" estimates R on training plants: "
+                         "set train_plants >= 1")
+    for c in conds:
+        try:  # every condition's options checked now, not when its data are made
+            cfg = suite.experiment_config(c)
+            cfg.check()
+            SimulatedDetector("paper", **cfg.detector_overrides)
+            resolve_config(c.scene, dict(c.overrides))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: condition {c.name!r}: {exc}") from None
     unknown = [x for x in suite.detections if x not in DETECTION_TRACKS]
     if not suite.detections or unknown or len(set(suite.detections)) != len(suite.detections):
         raise ValueError(f"{path}: detections must name distinct tracks of {sorted(DETECTION_TRACKS)}, "
@@ -181,7 +210,9 @@ def prepare_suite(suite: Suite, cache: "str | os.PathLike", workers: int = 1,
         ctx.out.mkdir(parents=True, exist_ok=True)
         ctx.engine = make_engine("local", workers)
         try:
-            inputs.prepare(ctx, ["test"], [], list(suite.detections))
+            # training plants only where R is estimated on them (the experiment's covariance stage)
+            splits = (["train"] if suite.train_plants else []) + ["test"]
+            inputs.prepare(ctx, splits, [], list(suite.detections))
         finally:
             ctx.engine.close()
         for d in ctx.plant_dirs("test"):
