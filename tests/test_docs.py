@@ -420,7 +420,10 @@ def test_python_blocks_run(block, tmp_path, monkeypatch):
 
 # --- nothing refers outside the repository -----------------------------------------------------
 
-OUTSIDE = re.compile(r"(?<![\w.-])/wor" r"k/|\.\./shar" r"ed(?![\w-])")  # split: this file names them too
+# the machine's paths, the notes folder beside the checkout and the notes in it, by name (split:
+# this file names them too)
+OUTSIDE = re.compile(r"(?<![\w.-])/wor" r"k/|\.\./shar" r"ed(?![\w-])|\bDESI" r"GN\.md|\bpaper-no" r"tes\.md|"
+                     r"\breal-err" r"ors\.md")
 SCANNED = ("README.md", "Makefile", "pyproject.toml", "docs", "sim", "tests", "benches", "crates", ".ci")
 
 

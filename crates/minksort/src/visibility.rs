@@ -45,7 +45,7 @@ pub const POSE_TOLERANCE: f64 = 1e-5;
 /// Pinhole intrinsics in pixels (the dataset's `fx, fy, cx, cy, width, height`).
 ///
 /// `minksort-geom` has a pinhole `Intrinsics` too, but the tracker crate depends on no other
-/// crate of the workspace (DESIGN.md: it knows nothing of clouds or files), and this one also
+/// crate of the workspace (it knows nothing of clouds or files: its boundary is the tracker), and this one also
 /// carries the image size that the frustum test needs; the bindings fill both from the same
 /// dataset dict.
 #[derive(Debug, Clone, Copy, PartialEq)]

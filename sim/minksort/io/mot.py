@@ -1,4 +1,4 @@
-"""MOTChallenge text files as this project writes them (see DESIGN.md, "Conventions").
+"""MOTChallenge text files as this project writes them (docs/dataset-format.md, "Conventions").
 
 Tracker rows ``frame,id,left,top,width,height,conf,-1,-1,-1,x,y,z`` and ground-truth rows
 ``frame,id,left,top,width,height,conf,class,visibility,x,y,z``: TrackEval reads the first ten
