@@ -442,3 +442,63 @@ def test_a_suite_estimates_r_on_its_training_plants_and_its_detections_carry_it(
         assert len(dets["cov"]) and np.array_equal(dets["cov"], np.broadcast_to(own, dets["cov"].shape))
     assert [p.name for p in ctx.plant_dirs("train")] and not set(ctx.plant_dirs("train")) & set(ctx.plant_dirs("test"))
     assert fp == prepare_suite(suite, tmp_path / "cache", log=lambda _: None)
+
+
+def test_a_plug_in_that_asks_for_features_gets_the_run_s_network_s(cards, tiny_run, tmp_path, capsys):
+    """`wants = ("features",)` with `--from-run RUN`: each detection's feature by RUN's network
+    (as the experiment embeds it), the same as a class and as a process; without a run, refused."""
+    from minksort import FeatureNet
+    from minksort.bench.from_run import run_features
+
+    _, cache, c = cards
+    got = {}
+    for name, spec in (("class", "plugins.lookalike:Lookalike"),
+                       ("cmd", f"cmd:{sys.executable} {HERE / 'plugins' / 'lookalike.py'}")):
+        assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", spec, "--from-run", str(tiny_run),
+                         "--features", "ce", "--out", str(tmp_path / name), "--cache", str(cache)]) == 0
+        got[name] = load_card(tmp_path / name)
+    assert got["class"]["conditions"] == got["cmd"]["conditions"]
+    src = got["cmd"]["tracker"]["features_from"]
+    assert src["loss"] == "ce" and len(src["models"]["ce"]["sha256"]) == 64
+    # the features are the network's embedding of each cloud, centred on its sphere centre
+    from minksort.experiments.context import RunContext
+
+    suite = load_suite("tiny")
+    cond = suite.conditions[0]
+    ctx = RunContext(suite.experiment_config(cond), cache / "tiny-v1" / cond.name, suite.seed, progress=False)
+    dets = ctx.plant_inputs(ctx.plant_dirs("test")[0], "paper").detections
+    net = FeatureNet.load(str(tiny_run / "models" / "ce.safetensors"))
+    assert len(dets["clouds"]) > 0
+    assert np.array_equal(run_features(tiny_run).features(dets), net.embed(dets["clouds"], centres=dets["mean"]))
+    # asked for without a run: refused, no card
+    assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", "plugins.lookalike:Lookalike",
+                     "--out", str(tmp_path / "none"), "--cache", str(cache)]) == 1
+    assert "asks for features" in capsys.readouterr().err and not (tmp_path / "none").exists()
+    assert cli_main(["bench", "run", "--suite", "tiny", "--tracker", "3d-sort", "--features", "ce",
+                     "--out", str(tmp_path / "f"), "--cache", str(cache)]) == 1
+    assert "--features LOSS needs --from-run" in capsys.readouterr().err
+
+
+def test_the_experiment_s_minksort_rows_are_a_suite_run_of_the_built_in_with_the_run(tiny_run, tmp_path):
+    """The paper's experiment as a suite run: a suite whose plants, views and detector are the
+    `tiny` experiment's test plants gives, for minksort-ce from that run, the experiment's own
+    MinkSORT (CE) numbers subset for subset (and 3d-sort its 3D-SORT numbers)."""
+    from minksort.experiments.config import get_preset
+
+    cfg = get_preset("tiny")
+    path = tmp_path / "tiny-exp.toml"
+    path.write_text(f'name = "tiny-exp"\nversion = 1\nseed = 0\nplants = {cfg.test_plants}\n'
+                    f"views = {list(cfg.views)}\nwidth = {cfg.width}\nheight = {cfg.height}\n"
+                    f"min_pixels = {cfg.min_pixels}\norders = {list(cfg.orders)}\nsubsets = {cfg.subsets}\n"
+                    f'threshold = {cfg.main_threshold}\n\n[[condition]]\nname = "tiny"\nscene = "{cfg.sim_preset}"\n')
+    run = json.loads((tiny_run / "results.json").read_text())
+    for spec in ("minksort-ce", "3d-sort"):
+        assert cli_main(["bench", "run", "--suite", str(path), "--tracker", spec, "--from-run", str(tiny_run),
+                         "--out", str(tmp_path / spec), "--cache", str(tmp_path / "cache")]) == 0
+        card = load_card(tmp_path / spec)
+        for order in cfg.orders:
+            theirs = sorted((r for r in run["runs"] if r["tracker"] == spec and r["order"] == order
+                             and r["threshold"] == cfg.main_threshold), key=lambda r: r["subset"])
+            assert len(theirs) == cfg.subsets
+            for k in ("HOTA", "AssA", "IDSW", "DetRe"):
+                assert card["conditions"]["tiny"][order][k]["subsets"] == [r["metrics"][k] for r in theirs], (spec, k)

@@ -243,14 +243,15 @@ def _bin_entry(metric: str, per_subset: list) -> dict:
             "mean": float(np.mean(have)) if have else None}
 
 
-def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: dict) -> tuple[dict, dict]:
+def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: dict,
+                     featurize: "Callable | None" = None) -> tuple[dict, dict]:
     """One condition on one detection track: per order the card's metrics over the subsets and
-    the breakdowns; ``clock`` adds up the tracker's time and frames."""
+    the breakdowns; ``clock`` adds up the tracker's time and frames. ``featurize``: a plant's
+    detections -> their (M, D) features (None: the tracker gets none)."""
     per_order: dict = {}
     by_bins: dict = {k: {} for k in BREAKDOWNS}
-    # a configuration with features of its own (a run's network, a histogram): each plant's
-    # detections embedded once, the rows above the threshold taken for every order and subset
-    featurize = getattr(session, "features", None)
+    # each plant's detections embedded once, the rows above the threshold taken for every order
+    # and subset
     features: dict = {}
     for order in suite.orders:
         subsets: list = []
@@ -313,29 +314,57 @@ def _track_condition(session, suite: Suite, ctx, det: str, label: str, clock: di
 
 def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | os.PathLike",
               timeout: float = 30.0, log: Callable[[str], None] = print, workers: int = 1,
-              from_run: "str | os.PathLike | None" = None) -> dict:
-    """Track the suite with the tracker ``spec`` (:func:`minksort.trackers.plugins.load_tracker`;
-    with ``from_run``, a built-in configuration as that finished experiment run resolved it,
-    :mod:`.from_run`) and write its card into ``out`` (card.json last: its presence marks the
-    card complete)."""
-    from .from_run import check_plants_apart, tracker_from_run
+              from_run: "str | os.PathLike | None" = None, features: "str | None" = None) -> dict:
+    """Track the suite with the tracker ``spec`` (:func:`minksort.trackers.plugins.load_tracker`)
+    and write its card into ``out`` (card.json last: its presence marks the card complete).
 
-    # a run that cannot give the tracker is refused before the suite's data are made
-    run_session = tracker_from_run(spec, from_run) if from_run is not None else None
+    ``from_run`` (a finished experiment folder, :mod:`.from_run`): a built-in configuration as
+    that run resolved it, or, for a plug-in that asks for ``features``, the features of the run's
+    network of loss ``features`` (default its first)."""
+    from ..trackers import parse_tracker
+    from .from_run import check_plants_apart, run_features, tracker_from_run
+
+    # a run that cannot give the tracker or its features is refused before the data are made
+    run_session = given = None
+    if from_run is not None:
+        try:
+            parse_tracker(spec)
+            builtin = True
+        except ValueError:
+            builtin = False
+        if builtin:
+            if features is not None:
+                raise ValueError(f"--features names the network whose features a plug-in tracker asks for; "
+                                 f"the built-in {spec!r} takes its own from the run")
+            run_session = tracker_from_run(spec, from_run)
+        else:
+            given = run_features(from_run, features)
+    elif features is not None:
+        raise ValueError("--features LOSS needs --from-run RUN (the run whose network of that loss computes them)")
     fingerprint = prepare_suite(suite, cache, workers=workers, log=log)
-    if run_session is not None:
-        for _, ctx in _contexts(suite, Path(cache)):
-            check_plants_apart(run_session, ctx.plant_dirs("test"))
+    for source in (run_session, given):
+        if source is not None:
+            for _, ctx in _contexts(suite, Path(cache)):
+                check_plants_apart(source, ctx.plant_dirs("test"))
     out = Path(out)
     conditions: dict = {}
     breakdowns: dict = {k: {} for k in BREAKDOWNS}
     clock = {"seconds": 0.0, "frames": 0}
     with run_session or load_tracker(spec, timeout=timeout) as session:
         declared = getattr(session, "announced", getattr(session, "name", spec))
+        if run_session is not None:
+            featurize = run_session.features
+        elif "features" in session.wants:
+            if given is None:
+                raise ValueError(f"tracker {spec} asks for features: name the run whose network computes them "
+                                 "with --from-run RUN (and --features LOSS)")
+            featurize = given.features
+        else:
+            featurize = None
         for cond, ctx in _contexts(suite, Path(cache)):
             for det in suite.detections:
                 label = cond.name + DETECTION_TRACKS[det]
-                per_order, by_bins = _track_condition(session, suite, ctx, det, label, clock)
+                per_order, by_bins = _track_condition(session, suite, ctx, det, label, clock, featurize)
                 conditions[label] = per_order
                 for key in BREAKDOWNS:
                     breakdowns[key][label] = by_bins[key]
@@ -343,7 +372,9 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
     card = {"schema": CARD_SCHEMA, "suite": {"name": suite.name, "version": suite.version, "fingerprint": fingerprint},
             "protocol": PROTOCOL, "minksort": __version__,
             "tracker": {"spec": spec, "name": declared,
-                        **({"from_run": session.provenance} if from_run is not None else {})},
+                        **({"from_run": run_session.provenance} if run_session is not None else {}),
+                        **({"features_from": given.provenance} if featurize is not None and given is not None
+                           else {})},
             "orders": list(suite.orders), "subsets": suite.subsets, "threshold": suite.threshold,
             "conditions": conditions, **breakdowns,
             "leaf_density": {c.name + DETECTION_TRACKS[det]: c.leaf_density() for c in suite.conditions

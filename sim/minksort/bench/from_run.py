@@ -25,7 +25,63 @@ from ..io.atomic import file_digest
 from ..trackers import COLOUR_SHAPE, HISTOGRAM, NamedTracker, TrackerSetup, parse_tracker
 from ..trackers.plugins import SequenceInfo, TrackerSession
 
-__all__ = ["RunTrackerSession", "tracker_from_run", "check_plants_apart"]
+__all__ = ["RunTrackerSession", "RunFeatures", "tracker_from_run", "run_features", "check_plants_apart"]
+
+
+class RunFeatures:
+    """A finished run's network of one loss, giving the features of a plant's detections: what a
+    plug-in tracker that asks for ``features`` gets (``bench run --from-run RUN --features LOSS``)."""
+
+    def __init__(self, net: FeatureNet, provenance: dict, training_plants: tuple = ()):
+        self.net, self.provenance, self.training_plants = net, provenance, tuple(training_plants)
+
+    def features(self, dets: dict) -> np.ndarray:
+        """(M, D) unit features of every detection of ``dets``."""
+        return _embed(self.net, dets)
+
+
+def _embed(net: FeatureNet, dets: dict) -> np.ndarray:
+    """The network's features of every detection's cloud, each centred on its sphere centre as
+    the experiment's embed stage does."""
+    clouds = list(dets["clouds"])
+    if not clouds:
+        return np.zeros((0, net.feature_dim), np.float32)
+    return net.embed(clouds, centres=np.asarray(dets["mean"], dtype=np.float64))
+
+
+def _finished(run: Path) -> dict:
+    results_path = run / "results.json"
+    if not results_path.is_file():
+        raise ValueError(f"--from-run {run}: not a finished experiment run (no results.json)")
+    return json.loads(results_path.read_text())
+
+
+def _network(run: Path, results: dict, loss: str):
+    """The run's network of ``loss`` and its record for the card."""
+    from ..experiments.layout import RunLayout
+
+    path = RunLayout(run, results["config"]).model_path(loss)
+    if not path.is_file() or loss not in results.get("chosen_lambda", {}):
+        raise ValueError(f"--from-run {run}: the run has no network of loss {loss!r} (it trained "
+                         f"{', '.join(results['config'].get('losses', [])) or 'none'})")
+    return FeatureNet.load(str(path)), {"file": str(path.relative_to(run)), "sha256": file_digest(path)}
+
+
+def run_features(run: "str | os.PathLike", loss: "str | None" = None) -> RunFeatures:
+    """The features of the finished run ``run``'s network of ``loss`` (default: its first loss)."""
+    from ..experiments.layout import RunLayout
+
+    run = Path(run)
+    results = _finished(run)
+    if loss is None:
+        losses = results["config"].get("losses") or []
+        if not losses:
+            raise ValueError(f"--from-run {run}: the run trained no network, so it has no features to give")
+        loss = losses[0]
+    net, model = _network(run, results, loss)
+    provenance = {"path": str(run.resolve()), "preset": results["config"].get("name"), "seed": results.get("seed"),
+                  "loss": loss, "models": {loss: model}}
+    return RunFeatures(net, provenance, tuple(RunLayout(run, results["config"]).plant_dirs("train")))
 
 
 class RunTrackerSession(TrackerSession):
@@ -51,12 +107,9 @@ class RunTrackerSession(TrackerSession):
         """(M, D) features of every detection of ``dets`` (None: the configuration has none)."""
         if not self.setup.uses_features:
             return None
-        clouds = list(dets["clouds"])
         if self.net is not None:
-            if not clouds:
-                return np.zeros((0, self.net.feature_dim), np.float32)
-            # centred on the detection's sphere centre, as the experiment's embed stage does
-            return self.net.embed(clouds, centres=np.asarray(dets["mean"], dtype=np.float64))
+            return _embed(self.net, dets)
+        clouds = list(dets["clouds"])
         return colour_histogram(clouds) if self.setup.features == HISTOGRAM else colour_shape_histogram(clouds)
 
 
@@ -68,21 +121,12 @@ def tracker_from_run(spec: str, run: "str | os.PathLike") -> RunTrackerSession:
     from ..experiments.layout import RunLayout
 
     run = Path(run)
-    results_path = run / "results.json"
-    if not results_path.is_file():
-        raise ValueError(f"--from-run {run}: not a finished experiment run (no results.json)")
-    results = json.loads(results_path.read_text())
+    results = _finished(run)
     named = parse_tracker(spec)
     layout = RunLayout(run, results["config"])
     net, models = None, {}
     if named.network is not None:
-        loss = named.network
-        path = layout.model_path(loss)
-        if not path.is_file() or loss not in results.get("chosen_lambda", {}):
-            raise ValueError(f"--from-run {run}: the run has no network of loss {loss!r} (it trained "
-                             f"{', '.join(results['config'].get('losses', [])) or 'none'})")
-        net = FeatureNet.load(str(path))
-        models[loss] = {"file": str(path.relative_to(run)), "sha256": file_digest(path)}
+        net, models[named.network] = _network(run, results, named.network)
     recorded = (results.get("tracker_choices") or {}).get(named.name)
     if recorded is not None:
         setup = TrackerSetup.from_description(recorded["setup"])
@@ -101,7 +145,7 @@ def tracker_from_run(spec: str, run: "str | os.PathLike") -> RunTrackerSession:
     return RunTrackerSession(named, setup, net, provenance, options, tuple(layout.plant_dirs("train")))
 
 
-def check_plants_apart(session: RunTrackerSession, suite_plants: list) -> None:
+def check_plants_apart(session: "RunTrackerSession | RunFeatures", suite_plants: list) -> None:
     """ValueError when one of the run's training plants is one of the suite's test plants
     (``suite_plants``: their folders): the same sequence.json, the same plant."""
     theirs = {file_digest(Path(d) / "sequence.json"): Path(d).name for d in session.training_plants

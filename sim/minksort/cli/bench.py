@@ -30,6 +30,9 @@ def register_cli(subparsers) -> None:
                      help="a finished `minksort experiment` folder: a built-in tracker with trained features "
                           "(minksort-ce, ...) or choices on training plants takes that run's networks, lambda, "
                           "gate and choices (recorded in the card)")
+    run.add_argument("--features", default=None, metavar="LOSS",
+                     help="with --from-run: the run's network whose features a plug-in tracker that asks for "
+                          "'features' gets (default: the run's first loss)")
     run.add_argument("--timeout", type=float, default=30.0, help="seconds a cmd: tracker may take per frame")
     run.add_argument("--workers", type=int, default=0,
                      help="processes generating and detecting the suite's data on first use (default 0: one per "
@@ -65,7 +68,8 @@ def _run(args) -> int:
     from ..bench import load_suite, run_suite
 
     card = run_suite(load_suite(args.suite), args.tracker, args.out, args.cache or _default_cache(),
-                     timeout=args.timeout, workers=args.workers, from_run=args.from_run)
+                     timeout=args.timeout, workers=args.workers, from_run=args.from_run,
+                     features=args.features)
     print(f"wrote {Path(args.out) / 'card.json'} and card.md ({card['ms_per_frame']:.2f} ms per frame)")
     return 0
 

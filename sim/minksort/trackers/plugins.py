@@ -22,7 +22,10 @@ attribute, a process by ``"wants"`` in its ready answer, naming inputs of :data:
 - ``"crops"``: each detection's RGB-D crop of the frame at its box (``frame.crops``: dicts of
   ``rgb`` (h, w, 3) uint8, ``depth`` (h, w) float32 metres, 0 = no depth, ``origin`` (left, top);
   in a message ``detections.crops``: ``{"origin": [l, t], "shape": [h, w], "rgb": base64 of the
-  h*w*3 bytes row by row, "depth": base64 of h*w little-endian float32}``).
+  h*w*3 bytes row by row, "depth": base64 of h*w little-endian float32}``);
+- ``"features"``: each detection's appearance feature by a finished run's network (``bench run
+  --from-run RUN [--features LOSS]``): ``frame.features`` (N, D) float32 unit rows; in a message
+  ``detections.features``, one list of D numbers per detection.
 
 An unknown name is an error before the first frame.
 
@@ -62,7 +65,7 @@ DEFAULT_TIMEOUT = 30.0
 #: ``importlib.metadata`` entry-point group of installed trackers
 ENTRY_POINT_GROUP = "minksort.trackers"
 #: what a tracker may ask for beyond means, covariances, boxes, scores, radii and the camera
-EXTRA_INPUTS = ("clouds", "crops")
+EXTRA_INPUTS = ("clouds", "crops", "features")
 
 
 class TrackerError(ValueError):
@@ -241,7 +244,9 @@ def frame_message(frame: Frame) -> dict:
                            "radii": None if frame.radii is None else frame.radii.tolist(),
                            **({} if frame.clouds is None else
                               {"clouds": [np.asarray(c, dtype=np.float64).tolist() for c in frame.clouds]}),
-                           **({} if frame.crops is None else {"crops": [_crop_message(c) for c in frame.crops]})}}
+                           **({} if frame.crops is None else {"crops": [_crop_message(c) for c in frame.crops]}),
+                           **({} if frame.features is None else
+                              {"features": np.asarray(frame.features, dtype=np.float64).tolist()})}}
 
 
 def _crop_message(crop: dict) -> dict:
