@@ -396,6 +396,8 @@ def test_suite_v2_is_the_paper_preset_s_bench_with_its_detector_and_r():
     for field in ("sim_preset", "views", "width", "height", "min_pixels", "detector_overrides",
                   "detection_covariance", "train_plants", "test_plants", "sim_overrides"):
         assert getattr(cfg, field) == getattr(paper, field), field
+    # the detection files keep what the experiment's keep: the same floor, so the same fits
+    assert cfg.detection_floor() == paper.detection_floor() and cfg.main_threshold == paper.main_threshold
     assert suite.seed == 0  # the paper preset's test plants
 
 
@@ -502,3 +504,24 @@ def test_the_experiment_s_minksort_rows_are_a_suite_run_of_the_built_in_with_the
             assert len(theirs) == cfg.subsets
             for k in ("HOTA", "AssA", "IDSW", "DetRe"):
                 assert card["conditions"]["tiny"][order][k]["subsets"] == [r["metrics"][k] for r in theirs], (spec, k)
+
+
+def test_a_suite_keeps_detections_down_to_its_floor_and_its_cache_to_its_definition(tmp_path):
+    from minksort.bench import SUITE_DIR
+
+    text = (SUITE_DIR / "tiny.toml").read_text()
+    top, _, conds = text.partition("[[condition]]")
+    path = tmp_path / "floor.toml"
+    path.write_text(top.replace('name = "tiny"', 'name = "floor"') + "detection_floor = 0.1\n\n[[condition]]" + conds)
+    suite = load_suite(str(path))
+    cfg = suite.experiment_config(suite.conditions[0])
+    assert cfg.detection_floor() == 0.1 and cfg.main_threshold == 0.5
+    bad = tmp_path / "bad.toml"
+    bad.write_text(top + "detection_floor = 0.7\n\n[[condition]]" + conds)
+    with pytest.raises(ValueError, match="detection_floor <= threshold"):
+        load_suite(str(bad))
+    # the cache folder is the definition's: another definition of the same name and version is refused
+    prepare_suite(suite, tmp_path / "cache", log=lambda _: None)
+    path.write_text(top.replace('name = "tiny"', 'name = "floor"') + "detection_floor = 0.2\n\n[[condition]]" + conds)
+    with pytest.raises(ValueError, match="holds the data of another definition of suite floor v1"):
+        prepare_suite(load_suite(str(path)), tmp_path / "cache", log=lambda _: None)

@@ -103,6 +103,11 @@ class Suite:
     subsets: int = 5
     subset_fraction: float = SUBSET_FRACTION
     threshold: float = 0.5
+    #: the score down to which the detection files keep the simulated detector's detections (None:
+    #: the threshold). An experiment keeps them down to its lowest threshold, and a frame's sphere
+    #: fits are seeded by their place among the kept masks, so a suite that is to hold an
+    #: experiment's very detections keeps them down to the experiment's floor
+    detection_floor: "float | None" = None
     #: detection tracks (:data:`DETECTION_TRACKS`): each condition is tracked on each
     detections: tuple = ("paper",)
     #: the detections' covariance R: "stored" (the package's file) or "training" (estimated, as an
@@ -114,6 +119,10 @@ class Suite:
     #: the definition as read (what the fingerprint hashes)
     definition: dict = field(default_factory=dict, compare=False)
 
+    def floor(self) -> float:
+        """The detection files' score floor (:attr:`detection_floor`, else the threshold)."""
+        return self.threshold if self.detection_floor is None else float(self.detection_floor)
+
     def experiment_config(self, cond: Condition):
         """The experiment configuration whose test plants and detections are this condition's data."""
         from ..experiments.config import ExperimentConfig
@@ -122,7 +131,8 @@ class Suite:
                                 train_plants=self.train_plants, test_plants=self.plants, views=tuple(self.views),
                                 width=self.width, height=self.height, min_pixels=self.min_pixels,
                                 subsets=self.subsets, subset_fraction=self.subset_fraction, orders=tuple(self.orders),
-                                losses=(), thresholds=(self.threshold,), main_threshold=self.threshold,
+                                losses=(), thresholds=tuple(sorted({self.threshold, self.floor()})),
+                                main_threshold=self.threshold,
                                 gt_experiment=False, test_sweep=False, sim_overrides=dict(cond.overrides),
                                 detector_overrides=dict(cond.detector),
                                 detection_covariance=self.detection_covariance)
@@ -143,8 +153,8 @@ def load_suite(name_or_path: str) -> Suite:
         path = str(res)
     d = load_toml(path, "suite file")
     known = {"name", "version", "description", "seed", "plants", "views", "width", "height", "min_pixels", "orders",
-             "subsets", "subset_fraction", "threshold", "detections", "detection_covariance", "train_plants",
-             "condition"}
+             "subsets", "subset_fraction", "threshold", "detection_floor", "detections", "detection_covariance",
+             "train_plants", "condition"}
     unknown = sorted(set(d) - known)
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {unknown}")
@@ -162,6 +172,7 @@ def load_suite(name_or_path: str) -> Suite:
                       min_pixels=int(d.get("min_pixels", 50)), orders=tuple(d.get("orders", ("sequential", "random"))),
                       subsets=int(d.get("subsets", 5)), subset_fraction=float(d.get("subset_fraction", SUBSET_FRACTION)),
                       threshold=float(d.get("threshold", 0.5)),
+                      detection_floor=None if d.get("detection_floor") is None else float(d["detection_floor"]),
                       detections=tuple(str(x) for x in d.get("detections", ("paper",))),
                       detection_covariance=str(d.get("detection_covariance", "stored")),
                       train_plants=int(d.get("train_plants", 0)),
@@ -171,6 +182,9 @@ def load_suite(name_or_path: str) -> Suite:
         raise ValueError(f"{path}: not a suite ({type(exc).__name__}: {exc})") from None
     if not conds or len({c.name for c in conds}) != len(conds):
         raise ValueError(f"{path}: a suite needs conditions with distinct names")
+    if not 0.0 <= suite.floor() <= suite.threshold <= 1.0:
+        raise ValueError(f"{path}: need 0 <= detection_floor <= threshold <= 1, got {suite.floor()} and "
+                         f"{suite.threshold}")
     if suite.detection_covariance == "training" and suite.train_plants < 1:
         raise ValueError(f"{path}: detection_covariance = \"training\" estimates R on training plants: "
                          "set train_plants >= 1")
@@ -206,6 +220,7 @@ def prepare_suite(suite: Suite, cache: "str | os.PathLike", workers: int = 1,
 
     cache = Path(cache)
     digest = hashlib.sha256(json.dumps(suite.definition, sort_keys=True).encode())
+    _claim_cache(suite, cache)
     for cond, ctx in _contexts(suite, cache):
         ctx.out.mkdir(parents=True, exist_ok=True)
         ctx.engine = make_engine("local", workers)
@@ -222,6 +237,24 @@ def prepare_suite(suite: Suite, cache: "str | os.PathLike", workers: int = 1,
                 digest.update(f"{cond.name}/{Path(d).name}/{f.name}:{file_digest(f)}".encode())
         log(f"[suite {suite.name}] condition {cond.name}: {len(ctx.plant_dirs('test'))} plants ready")
     return digest.hexdigest()
+
+
+def _claim_cache(suite: Suite, cache: Path) -> None:
+    """The suite's cache folder holds the data of one definition: a folder made for another
+    definition under the same name and version is an error (its files would be taken as this
+    suite's), not silently reused."""
+    root = cache / f"{suite.name}-v{suite.version}"
+    mark = root / "suite.json"
+    mine = json.dumps(suite.definition, sort_keys=True, indent=1)
+    if mark.is_file():
+        if mark.read_text() != mine:
+            raise ValueError(f"{root} holds the data of another definition of suite {suite.name} v{suite.version} "
+                             f"(see {mark}): a changed suite needs a new version, or remove that folder")
+        return
+    # a new folder, or one of data made before suites marked their folders (taken as they are:
+    # the fingerprint hashes every file, so cards still say whether they are comparable)
+    root.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(mark, mine)
 
 
 def _interval(vals: Sequence[float]) -> list:
