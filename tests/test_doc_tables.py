@@ -81,3 +81,20 @@ def test_experiment_render_demotes_the_report_under_results_md(tmp_path, monkeyp
     out = experiment.render("x")
     assert out.startswith("Run: `minksort experiment --preset x` (commit abc).\n\n#### MinkSORT on synthetic plants")
     assert "\n##### Main table\n" in out and "\n###### sequential order" in out and "| 3D-SORT | 1.00 |" in out
+
+
+def test_the_cards_table_has_a_row_per_card_and_refuses_cards_of_another_suite():
+    import pytest
+
+    table = _load("cards").table
+
+    def card(name, hota, fingerprint="f"):
+        return {"suite": {"name": "s", "version": 1, "fingerprint": fingerprint}, "protocol": "p",
+                "tracker": {"spec": name, "name": name}, "orders": ["sequential", "random"], "ms_per_frame": 0.5,
+                "conditions": {"c": {o: {"HOTA": {"mean": hota + k}} for k, o in enumerate(["sequential", "random"])}}}
+
+    out = table([card("a", 40.0), card("b", 41.5)], labels=["A", "B"])
+    assert out.splitlines() == ["| tracker | c seq | c random | ms per frame |", "|---|---|---|---|",
+                                "| A | 40.00 | 41.00 | 0.50 |", "| B | 41.50 | 42.50 | 0.50 |"]
+    with pytest.raises(ValueError, match="not comparable"):
+        table([card("a", 40.0), card("b", 41.0, fingerprint="g")])
