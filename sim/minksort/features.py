@@ -15,6 +15,9 @@ Example::
     feats = net.embed(clouds)                              # (M, D) float32, unit rows
     net.feature_gate                                       # tau for the tracker
     net.save("model.safetensors"); net = minksort.FeatureNet.load("model.safetensors")
+    # several networks on the same clouds, each batch two of them draw alike prepared once:
+    a, b = minksort.FeatureNet(seed=0), minksort.FeatureNet(seed=0)
+    minksort.FeatureNet.fit_many([a, b], ["ce", "ce+center"], clouds, labels, epochs=40)
 
 Clouds are world XYZRGB (metres; colours 0-1 or 0-255); pass ``centres`` (the detections'
 sphere-fit centres, ``(M, 3)``) to centre them, else each cloud is centred on its centroid.
