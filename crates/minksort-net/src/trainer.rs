@@ -299,7 +299,7 @@ impl FeatureNet {
                 }
             }
             for (j, &k) in live.iter().enumerate() {
-                let stats = trainers[k].end_epoch(&mut work[k], epoch, &sums[j]);
+                let stats = trainers[k].end_epoch(&work[k], epoch, &sums[j]);
                 history[k].push(stats.clone());
                 if !progress(k, &stats) || trainers[k].should_stop() {
                     active[k] = false;
