@@ -22,7 +22,7 @@ import numpy as np
 
 from ..features import FeatureNet, colour_histogram, colour_shape_histogram
 from ..io.atomic import file_digest
-from ..trackers import COLOUR_SHAPE, HISTOGRAM, NamedTracker, TrackerSetup, parse_tracker
+from ..trackers import HISTOGRAM, NamedTracker, TrackerSetup, parse_tracker
 from ..trackers.plugins import SequenceInfo, TrackerSession
 
 __all__ = ["RunTrackerSession", "RunFeatures", "tracker_from_run", "run_features", "check_plants_apart"]
@@ -137,8 +137,6 @@ def tracker_from_run(spec: str, run: "str | os.PathLike") -> RunTrackerSession:
         setup = named.setup(float(results["chosen_lambda"][named.network]), results["feature_gates"].get(named.network))
     else:
         setup = named.setup()
-    if setup.features in (HISTOGRAM, COLOUR_SHAPE) and net is not None:  # pragma: no cover - by construction
-        raise AssertionError("a hand-made configuration with a network")
     options = dict(results["config"].get("tracker_options") or {})
     provenance = {"path": str(run.resolve()), "preset": results["config"].get("name"), "seed": results.get("seed"),
                   "setup": setup.describe(), "tracker_options": options, "models": models}
