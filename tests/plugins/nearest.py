@@ -45,6 +45,19 @@ class Nearest:
         return out
 
 
+class NearestWantingFeatures(Nearest):
+    """:class:`Nearest` that asks for the bench's features and ignores them (benches/bench_plugins.py:
+    what sending them costs)."""
+
+    wants = ("features",)
+
+
+class NearestWantingCrops(Nearest):
+    """:class:`Nearest` that asks for RGB-D crops and ignores them."""
+
+    wants = ("crops",)
+
+
 def serve(ready: dict, reset, frame_ids) -> int:
     """Answer every message of minksort-bench/1 on stdin: ``ready`` to the hello, ``reset(msg)``
     per sequence, ``frame_ids(msg["detections"])`` per frame."""
@@ -67,11 +80,15 @@ def serve(ready: dict, reset, frame_ids) -> int:
     return 0
 
 
-def main() -> int:
-    """The JSON-lines client of the nearest-object tracker."""
+def main(argv: list) -> int:
+    """The JSON-lines client of the nearest-object tracker (``--wants a,b``: ask for extra inputs
+    and ignore them, as the benchmark of their cost does)."""
     t = Nearest()
-    return serve({"type": "ready", "name": "nearest (process)"}, t.reset, lambda d: t.assign(d["means"], d["scores"]))
+    ready = {"type": "ready", "name": "nearest (process)"}
+    if argv[:1] == ["--wants"] and len(argv) == 2:
+        ready["wants"] = argv[1].split(",")
+    return serve(ready, t.reset, lambda d: t.assign(d["means"], d["scores"]))
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(sys.argv[1:]))
