@@ -218,28 +218,6 @@ class FeatureNet:
         voxel_size: Optional[float] = ...,
         coord_scale: Optional[float] = ...,
     ) -> None: ...
-    def fit(
-        self,
-        clouds: Sequence[npt.NDArray[np.float32]],
-        labels: Sequence[int],
-        loss: str = "ce",
-        epochs: Optional[int] = ...,
-        val_clouds: Optional[Sequence[npt.NDArray[np.float32]]] = None,
-        val_labels: Optional[Sequence[int]] = None,
-        centres: Optional[npt.NDArray[np.float32]] = None,
-        val_centres: Optional[npt.NDArray[np.float32]] = None,
-        batch_size: Optional[int] = ...,
-        lr: Optional[float] = ...,
-        weight_decay: Optional[float] = ...,
-        augment: bool = True,
-        val_fraction: Optional[float] = ...,
-        train_seed: Optional[int] = None,
-        callback: Optional[Any] = None,
-        centre_weight: Optional[float] = ...,
-        triplet_weight: Optional[float] = ...,
-        triplet_margin: Optional[float] = ...,
-        patience: Optional[int] = ...,
-    ) -> dict[str, Any]: ...
     @staticmethod
     def fit_many(
         nets: Sequence[FeatureNet],

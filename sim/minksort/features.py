@@ -295,14 +295,15 @@ class FeatureNet:
         val_acc`` (val_* are None without validation clouds of trained ids) plus
         ``gate_source``, ``train_size`` and ``val_size``.
         """
-        if loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
-        _check_patience(patience)
-        return self._net.fit(**self._fit_data(clouds, labels, val_clouds, val_labels, centres, val_centres),
-                             loss=loss, epochs=int(epochs), batch_size=int(batch_size), lr=lr,
-                             weight_decay=weight_decay, augment=bool(augment), val_fraction=val_fraction,
-                             train_seed=train_seed, callback=callback, centre_weight=centre_weight,
-                             triplet_weight=triplet_weight, triplet_margin=triplet_margin, patience=patience)
+        # fit_many with one network: the one training entry (a fit and a fit_many of the same
+        # network and options leave it alike, to the byte)
+        each = None if callback is None else (lambda _k, stats: callback(stats))
+        return FeatureNet.fit_many([self], [loss], clouds, labels, epochs=epochs, val_clouds=val_clouds,
+                                   val_labels=val_labels, centres=centres, val_centres=val_centres,
+                                   batch_size=batch_size, lr=lr, weight_decay=weight_decay, augment=augment,
+                                   val_fraction=val_fraction, train_seed=train_seed, callback=each,
+                                   centre_weight=centre_weight, triplet_weight=triplet_weight,
+                                   triplet_margin=triplet_margin, patience=patience)[0]
 
     @staticmethod
     def fit_many(

@@ -92,60 +92,11 @@ impl PyFeatureNet {
         })
     }
 
-    /// Trains; returns the per-epoch history as a dict of lists. Omitted (None) numbers take
-    /// the crate's defaults (`TRAIN_DEFAULTS`).
-    #[pyo3(signature = (clouds, labels, loss="ce", epochs=None, val_clouds=None, val_labels=None, centres=None,
-        val_centres=None, batch_size=None, lr=None, weight_decay=None, augment=true, val_fraction=None,
-        train_seed=None, callback=None, centre_weight=None, triplet_weight=None, triplet_margin=None,
-        patience=None))]
-    #[allow(clippy::too_many_arguments)]
-    fn fit<'py>(
-        mut slf: PyRefMut<'py, Self>,
-        py: Python<'py>,
-        clouds: Vec<PyReadonlyArray2<'py, f32>>,
-        labels: Vec<i64>,
-        loss: &str,
-        epochs: Option<usize>,
-        val_clouds: Option<Vec<PyReadonlyArray2<'py, f32>>>,
-        val_labels: Option<Vec<i64>>,
-        centres: Option<PyReadonlyArray2<'py, f32>>,
-        val_centres: Option<PyReadonlyArray2<'py, f32>>,
-        batch_size: Option<usize>,
-        lr: Option<f64>,
-        weight_decay: Option<f64>,
-        augment: bool,
-        val_fraction: Option<f64>,
-        train_seed: Option<u64>,
-        callback: Option<Py<PyAny>>,
-        centre_weight: Option<f64>,
-        triplet_weight: Option<f64>,
-        triplet_margin: Option<f64>,
-        patience: Option<usize>,
-    ) -> PyResult<Bound<'py, PyDict>> {
-        let opts = FitOptions {
-            epochs,
-            batch_size,
-            lr,
-            weight_decay,
-            augment,
-            val_fraction,
-            train_seed,
-            centre_weight,
-            triplet_weight,
-            triplet_margin,
-            patience,
-        };
-        let cfg = opts.config(loss, slf.net.seed)?;
-        let data = FitData::new(clouds, labels, val_clouds, val_labels, centres, val_centres)?;
-        let mut nets = vec![slf.net.clone()];
-        let mut hists = fit_nets(py, &mut nets, &[cfg], &data, callback, false)?;
-        slf.net = nets.pop().unwrap();
-        history_dict(py, &hists.pop().unwrap())
-    }
-
     /// Trains `nets[k]` with `losses[k]` on the same clouds and options, in one pass over the
     /// batches (`minksort_net::FeatureNet::fit_many`); returns one history dict per network.
-    /// `callback(k, stats)` follows each epoch of network `k`.
+    /// `callback(k, stats)` follows each epoch of network `k`. Omitted (None) numbers take the
+    /// crate's defaults (`TRAIN_DEFAULTS`). The one training entry: `FeatureNet.fit` in Python
+    /// is this with one network.
     #[staticmethod]
     #[pyo3(signature = (nets, losses, clouds, labels, epochs=None, val_clouds=None, val_labels=None, centres=None,
         val_centres=None, batch_size=None, lr=None, weight_decay=None, augment=true, val_fraction=None,
@@ -202,7 +153,7 @@ impl PyFeatureNet {
             .collect::<PyResult<Vec<_>>>()?;
         let data = FitData::new(clouds, labels, val_clouds, val_labels, centres, val_centres)?;
         let mut work: Vec<FeatureNet> = nets.iter().map(|n| n.net.clone()).collect();
-        let hists = fit_nets(py, &mut work, &cfgs, &data, callback, true)?;
+        let hists = fit_nets(py, &mut work, &cfgs, &data, callback)?;
         for (mut n, w) in nets.into_iter().zip(work) {
             n.net = w;
         }
@@ -354,16 +305,15 @@ impl<'py> FitData<'py> {
     }
 }
 
-/// Trains `nets` (one config each) with the GIL released; the callback gets `(stats)` or,
-/// with `indexed`, `(k, stats)`. Ctrl-C or a callback's exception stops training and is
-/// raised; the networks are changed only on success.
+/// Trains `nets` (one config each) with the GIL released; the callback gets `(k, stats)`.
+/// Ctrl-C or a callback's exception stops training and is raised; the networks are changed
+/// only on success.
 fn fit_nets(
     py: Python<'_>,
     nets: &mut [FeatureNet],
     cfgs: &[TrainConfig],
     data: &FitData<'_>,
     callback: Option<Py<PyAny>>,
-    indexed: bool,
 ) -> PyResult<Vec<minksort_net::History>> {
     let train = slices(&data.clouds, "cloud")?;
     let val = slices(&data.val_clouds, "validation cloud")?;
@@ -392,11 +342,7 @@ fn fit_nets(
                     d.set_item("train_acc", s.train_acc)?;
                     d.set_item("val_loss", s.val_loss)?;
                     d.set_item("val_acc", s.val_acc)?;
-                    let out = if indexed {
-                        cb.call1(py, (k, d))?
-                    } else {
-                        cb.call1(py, (d,))?
-                    };
+                    let out = cb.call1(py, (k, d))?;
                     // returning False stops training; None or True continues
                     Ok(!out.bind(py).is(pyo3::types::PyBool::new(py, false)))
                 })();
