@@ -222,8 +222,7 @@ impl PyFeatureNet {
     }
 }
 
-/// The defaults of `FeatureNet.fit`'s numeric keywords (`TrainConfig::default()`).
-/// The training options `fit` and `fit_many` take; None = the crate's default.
+/// The training options `fit_many` takes; None = the crate's default.
 struct FitOptions {
     epochs: Option<usize>,
     batch_size: Option<usize>,
@@ -403,6 +402,7 @@ fn history_dict<'py>(
     Ok(out)
 }
 
+/// The defaults of `FeatureNet.fit`'s numeric keywords (`TrainConfig::default()`).
 fn train_defaults<'py>(py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
     let d = TrainConfig::default();
     let out = PyDict::new(py);
