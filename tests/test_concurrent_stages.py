@@ -191,3 +191,13 @@ def test_a_bad_patience_is_refused_before_the_run_folder_is_touched(tmp_path, ca
     assert cli_main(["experiment", "--preset", "tiny", "--out", str(out), "--patience", "-1", "--no-progress"]) != 0
     assert "patience must be an integer >= 0" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_bad_option_through_the_api_writes_nothing_either(tmp_path):
+    import dataclasses
+
+    out = tmp_path / "run"
+    exp = Experiment(dataclasses.replace(get_preset("tiny"), patience=-2), out, progress=False, log=lambda _: None)
+    with pytest.raises(ValueError, match="patience must be an integer >= 0"):
+        exp.run()
+    assert not out.exists()

@@ -110,6 +110,8 @@ class Experiment:
 
     def run(self) -> dict:
         """Every stage; returns the results dict (also written to results.json)."""
+        # the options (tracker names, ...) are checked before anything is written or computed
+        self.cfg.check()
         self.out.mkdir(parents=True, exist_ok=True)
         # one run per folder: a second would compute the same stages from files this one rewrites
         with output_lock(self.out, is_file=False):
@@ -134,8 +136,6 @@ class Experiment:
 
     def _run(self) -> dict:
         t_start = time.perf_counter()
-        # the options (tracker names, ...) are checked before anything is written or computed
-        self.cfg.check()
         self.check_config()
         state = RunState(results={"config": self.cfg.to_json(), "seed": self.seed})
         for stage in PROTOCOL:
