@@ -87,6 +87,26 @@ def test_the_fingerprint_seals_the_data(cards, tmp_path):
     d["score"] = d["score"] * 0.99
     save_detections(det, d)
     assert prepare_suite(suite, copy, log=lambda _: None) != c["sort"]["suite"]["fingerprint"]
+    # a frame's pixels are data too (a tracker may ask for its crops) ...
+    shutil.rmtree(copy)
+    shutil.copytree(cache, copy)
+    plant = next((copy / "tiny-v1" / "tiny" / "data" / "test").iterdir())
+    rgb = plant / "frames" / "000001" / "rgb.png"
+    from minksort.io.png import read_png, write_png
+
+    pixels = read_png(rgb, "rgb").copy()
+    pixels[0, 0] = 255 - pixels[0, 0]
+    write_png(rgb, pixels)
+    assert prepare_suite(suite, copy, log=lambda _: None) != c["sort"]["suite"]["fingerprint"]
+    # ... but the record of how the plant was made is not: a config key more moves nothing
+    shutil.rmtree(copy)
+    shutil.copytree(cache, copy)
+    seq = plant / "sequence.json"
+    meta = json.loads(seq.read_text())
+    meta["source"]["config"]["realism"]["a_new_knob"] = 0.0
+    seq.write_text(json.dumps(meta))
+    assert prepare_suite(suite, copy, log=lambda _: None) == c["sort"]["suite"]["fingerprint"]
+    assert c["sort"]["suite"]["fingerprint_scheme"] == 2
     other = json.loads(json.dumps(c["sort"]))
     other["suite"]["fingerprint"] = "0" * 64
     with pytest.raises(ValueError, match="not comparable"):

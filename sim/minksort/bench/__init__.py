@@ -7,7 +7,8 @@ orders and the subsets. Its data are generated on first use into a cache folder,
 experiment-style run folder per condition (the experiment's own generate and detect stages, so
 a suite's plants and detections are those of ``minksort experiment`` with the same settings),
 and shared by every tracker run on it. The suite's *fingerprint* hashes its definition, every
-plant's sequence.json and gt.txt and every detections file.
+test plant's data (sequence header, poses, GT, each frame's RGB-D: what a tracker can be given
+and the evaluation reads) and every detections file (:data:`FINGERPRINT_SCHEME`).
 
 A *card* (:func:`run_suite`: ``card.json``, schema :data:`CARD_SCHEMA`, and ``card.md``) holds,
 per condition and order, the TrackEval-combined metrics over the test plants of every subset,
@@ -34,6 +35,7 @@ from .. import __version__
 from ..evaluation import evaluate_sequences
 from ..experiments.evaluate import gt_range, gt_visibility, metrics_by_bins, views_since_seen, visibility_bin_labels
 from ..io.atomic import atomic_write_json, atomic_write_text, file_digest
+from ..io.dataset import SequenceReader
 from ..io.detections import select_detections
 from ..io.toml import load_toml
 from ..pipeline.frames import track_frames
@@ -51,6 +53,11 @@ __all__ = ["Suite", "Condition", "SUITE_DIR", "CARD_SCHEMA", "CARD_METRICS", "su
 #: the shipped suites (package data; scenes/suites/ at the repository root)
 SUITE_DIR = resources.files("minksort.sim") / "presets" / "suites"
 CARD_SCHEMA = "minksort-card/1"
+#: how a suite's fingerprint is made (in every card's suite block, so cards of another scheme are
+#: not comparable): 2 = the definition, each test plant's data (sequence header, poses, GT, every
+#: frame's RGB-D) and its detection files; 1 (cards without the key) hashed sequence.json whole,
+#: with the generator's config, and gt.txt and the detection files only
+FINGERPRINT_SCHEME = 2
 #: what a card holds per condition, order and subset
 CARD_METRICS = ("HOTA", "DetA", "DetRe", "DetPr", "AssA", "MOTA", "IDSW", "IDF1")
 #: a suite's detection tracks: detector -> the suffix of its card conditions. ``paper``: the
@@ -231,10 +238,17 @@ def prepare_suite(suite: Suite, cache: "str | os.PathLike", workers: int = 1,
         finally:
             ctx.engine.close()
         for d in ctx.plant_dirs("test"):
-            files = [Path(d) / "sequence.json", Path(d) / "gt.txt"] + [ctx.layout.detections_path(d, det)
-                                                                      for det in suite.detections]
+            # what a tracker can be given and the evaluation reads: the sequence's data (header,
+            # poses, GT, every frame's RGB-D) and the detection files; not sequence.json's record
+            # of how the plant was made, so a new scene key that is off moves nothing
+            reader = SequenceReader(d)
+            digest.update(f"{cond.name}/{Path(d).name}/header:"
+                          f"{json.dumps(reader.data_header(), sort_keys=True)}".encode())
+            files = [Path(f) for f in reader.data_files()] + [ctx.layout.detections_path(d, det)
+                                                              for det in suite.detections]
             for f in files:
-                digest.update(f"{cond.name}/{Path(d).name}/{f.name}:{file_digest(f)}".encode())
+                digest.update(f"{cond.name}/{Path(d).name}/{f.relative_to(d) if f.is_relative_to(d) else f.name}:"
+                              f"{file_digest(f)}".encode())
         log(f"[suite {suite.name}] condition {cond.name}: {len(ctx.plant_dirs('test'))} plants ready")
     return digest.hexdigest()
 
@@ -402,7 +416,8 @@ def run_suite(suite: Suite, spec: str, out: "str | os.PathLike", cache: "str | o
                 for key in BREAKDOWNS:
                     breakdowns[key][label] = by_bins[key]
                 log(f"[{spec}] {label}: " + ", ".join(f"{o} HOTA {v['HOTA']['mean']:.2f}" for o, v in per_order.items()))
-    card = {"schema": CARD_SCHEMA, "suite": {"name": suite.name, "version": suite.version, "fingerprint": fingerprint},
+    card = {"schema": CARD_SCHEMA, "suite": {"name": suite.name, "version": suite.version, "fingerprint": fingerprint,
+                                             "fingerprint_scheme": FINGERPRINT_SCHEME},
             "protocol": PROTOCOL, "minksort": __version__,
             "tracker": {"spec": spec, "name": declared,
                         **({"from_run": run_session.provenance} if run_session is not None else {}),

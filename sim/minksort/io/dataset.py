@@ -354,6 +354,24 @@ class SequenceReader:
             raise ValueError(f"{path}: size {raw.shape[1]}x{raw.shape[0]} differs from intrinsics {W}x{H}")
         return (raw * self.depth_scale).astype(np.float32)
 
+    def data_header(self) -> dict:
+        """The data of sequence.json: format, intrinsics, depth scale and frame count (not its
+        ``source``, the record of how the sequence was made)."""
+        return {"format": FORMAT, "intrinsics": dict(self.intrinsics), "depth_scale": float(self.depth_scale),
+                "num_frames": int(self.num_frames)}
+
+    def data_files(self) -> list[str]:
+        """The files whose bytes are the sequence's data beside :meth:`data_header`: what a
+        tracker or an evaluation can read (poses.json, gt.txt and gt_objects.json where present,
+        every frame's rgb.png and depth.png). A digest of these and the header seals the data
+        and does not move when the generator's recorded config merely gains a key."""
+        files = [os.path.join(self.seq_dir, f) for f in (POSES_FILE, GT_FILE, GT_OBJECTS_FILE)]
+        files = [f for f in files if os.path.exists(f)]
+        for n in range(1, self.num_frames + 1):
+            d = _frame_dir(self.seq_dir, n)
+            files += [os.path.join(d, "rgb.png"), os.path.join(d, "depth.png")]
+        return files
+
     def frames(self) -> Iterator[dict]:
         """Frame dicts in file order (1, 2, ...)."""
         for n in range(1, self.num_frames + 1):
