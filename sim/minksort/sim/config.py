@@ -42,6 +42,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "joint_noise": True, "joint_noise_deg": 0.02,
         "sway": True, "truss_sway": 0.003, "fruit_sway": 0.001, "leaf_sway_deg": 1.0,
         "lighting": True, "light_dir_deg": 15.0, "light_intensity": 0.25,
+        # automatic exposure across the arc (sim/exposure.py): stops between facing the sun and
+        # the perpendicular view; 0 = off (judgement: no source for its size)
+        "exposure_ev": 0.0,
         "depth_noise": True,
         # errors that change along the path (sim/motion.py, docs/plant-motion.md): off here
         "plant_motion": False,
@@ -66,6 +69,7 @@ _POSITIVE = {
     "row.behind": False, "row.behind_distance": True, "ik.max_iterations": True,
     "scene.fruit_segments": True, "depth_noise.max_range": True, "depth_noise.min_range": False,
     "realism.hand_eye_drift_translation": False, "realism.hand_eye_drift_rotation_deg": False,
+    "realism.exposure_ev": False,
     "motion.stem_hook_height": False, "motion.stem_frequency_hz": True, "motion.stem_damping_ratio": False,
     "motion.truss_frequency_hz": True, "motion.truss_damping_ratio": False, "motion.leaf_frequency_hz": True,
     "motion.leaf_damping_ratio": False, "motion.tissue_density": True, "motion.leaf_area_density": True,

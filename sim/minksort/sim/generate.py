@@ -48,6 +48,7 @@ from ..progress import progress_bar
 from ..seeds import plant_seed, stream
 from .arm import ArmIK
 from .config import load_preset, resolve_config, sensor_of
+from .exposure import apply_exposure, exposure_gain
 from .plants import generate_plant, plant_extent
 from .scene import build_scene
 from .sensor import apply_sensor
@@ -303,11 +304,15 @@ class PlantRun:
             m.light_diffuse[sc.sun_light] = [s["sun_diffuse"]] * 3
             m.vis.headlight.ambient[:] = [s["headlight_ambient"]] * 3
         update_kinematics(m, d)
+        T_true = camera_pose_opencv(m, d, sc.camera_id)
         return {
-            "T_true": camera_pose_opencv(m, d, sc.camera_id),
+            "T_true": T_true,
             "T_reported": self.ik.site_pose(q_reported),
             "q_true": q_true,
             "fruit_centres": d.mocap_pos[sc.fruit_mocap].copy(),
+            # the colour stream's auto-exposure for this view (1 when off): the optical axis is
+            # the camera frame's z axis (OpenCV convention)
+            "exposure_gain": exposure_gain(T_true[:3, 2], m.light_dir[sc.sun_light], rz["exposure_ev"]),
         }
 
 
@@ -469,7 +474,8 @@ def _generate_plant(job: PlantJob, progress: bool, gl: "_GL") -> dict:
                     model, params = sensor_of(cfg)
                     depth = apply_sensor(depth, model, params, stream(run.seed, "view", vp["index"], "depth"),
                                          material=out["material"], intrinsics=run.intrinsics)
-                job = (n, out["rgb"], depth, out["instances"], st["T_reported"], st["T_true"], q,
+                rgb = apply_exposure(out["rgb"], st["exposure_gain"])
+                job = (n, rgb, depth, out["instances"], st["T_reported"], st["T_true"], q,
                        {"gt": rows, "visibility": vis})
                 if pending is not None:
                     pending.result()
@@ -478,7 +484,6 @@ def _generate_plant(job: PlantJob, progress: bool, gl: "_GL") -> dict:
                     writer.write_frame(*job)
                 else:
                     pending = pool.submit(writer.write_frame, *job)
-                rgb = out["rgb"]
                 rendered += 1
             all_rows += rows
             all_vis += vis
